@@ -1,0 +1,477 @@
+"""The recorder contract and the append algorithm every backend shares.
+
+A backend supplies storage primitives (look up ids and stream heads, insert rows,
+read rows) inside its own transaction; the decisions — idempotency, optimistic
+concurrency, global positions, timestamps — are made once, here, by ``plan_commit``,
+so the memory and DuckDB backends cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import datetime as dt
+import threading
+import uuid
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import orjson
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from store.errors import ConcurrencyError, DuplicateEventError, SchemaError
+from store.events import LOG_SCHEMA, AppendBatch, AppendResult, NewEvent, RecordedEvent
+from store.schemas import SchemaRegistry
+
+UTC = dt.UTC
+
+
+def encode_payload(payload: Any) -> str:
+    """Canonical JSON text of a payload: sorted keys, no spaces, numpy allowed."""
+    try:
+        return orjson.dumps(payload, option=_JSON_OPTIONS).decode()
+    except TypeError as error:
+        raise SchemaError(f"payload is not JSON-serialisable: {error}") from error
+
+
+_JSON_OPTIONS = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class PreparedBatch:
+    """A validated batch in columns, ready for ``plan_commit``."""
+
+    stream_id: str
+    expected_version: int | None
+    event_ids: list[int]
+    """``uuid.UUID.int`` of each event id (ints hash and pack far faster than UUIDs)."""
+    event_id_bytes: bytes
+    """The ids packed as 16 big-endian bytes each, for Arrow."""
+    event_types: list[str]
+    schema_versions: list[int]
+    payloads: list[str]
+    actors: list[str]
+    correlation_ids: list[str | None]
+    causation_ids: list[str | None]
+
+    def __len__(self) -> int:
+        return len(self.event_ids)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class StoredRef:
+    """What the log already holds under an event id (for the idempotency check)."""
+
+    stream_id: str
+    stream_version: int
+    global_position: int
+    event_type: str
+    schema_version: int
+    payload: str
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class RowChunk:
+    """One batch's new rows: positions and versions count up from the given starts."""
+
+    batch: PreparedBatch
+    first_position: int
+    first_version: int
+
+
+@dataclasses.dataclass(slots=True)
+class CommitPlan:
+    """Rows to insert and the new heads, decided before anything is written."""
+
+    chunks: list[RowChunk]
+    results: list[AppendResult]
+    stream_heads: dict[str, tuple[int, int]]
+    """``{stream_id: (version, last_position)}`` for streams that grew."""
+    head_position: int
+    recorded_at: dt.datetime
+
+    def to_arrow(self, *, uuid_ids: bool = False) -> pa.Table:
+        """The new rows as ``LOG_SCHEMA`` (event ids as text, or as Arrow UUIDs)."""
+        n = sum(len(chunk.batch) for chunk in self.chunks)
+        positions = np.empty(n, np.int64)
+        versions = np.empty(n, np.int64)
+        streams: list[str] = []
+        ids: list[int] = []
+        id_bytes: list[bytes] = []
+        columns: dict[str, list[Any]] = {
+            "event_type": [],
+            "schema_version": [],
+            "payload": [],
+            "actor": [],
+            "correlation_id": [],
+            "causation_id": [],
+        }
+        offset = 0
+        for chunk in self.chunks:
+            batch = chunk.batch
+            k = len(batch)
+            positions[offset : offset + k] = np.arange(k) + chunk.first_position
+            versions[offset : offset + k] = np.arange(k) + chunk.first_version
+            offset += k
+            streams.extend([batch.stream_id] * k)
+            ids.extend(batch.event_ids)
+            id_bytes.append(batch.event_id_bytes)
+            columns["event_type"].extend(batch.event_types)
+            columns["schema_version"].extend(batch.schema_versions)
+            columns["payload"].extend(batch.payloads)
+            columns["actor"].extend(batch.actors)
+            columns["correlation_id"].extend(batch.correlation_ids)
+            columns["causation_id"].extend(batch.causation_ids)
+        micros = (self.recorded_at - _EPOCH) // dt.timedelta(microseconds=1)
+        arrays = {
+            "global_position": pa.array(positions),
+            "event_id": packed_uuid_array(b"".join(id_bytes))
+            if uuid_ids
+            else pa.array([str(uuid.UUID(int=i)) for i in ids], pa.string()),
+            "stream_id": pa.array(streams, pa.string()),
+            "stream_version": pa.array(versions),
+            "event_type": pa.array(columns["event_type"], pa.string()),
+            "schema_version": pa.array(columns["schema_version"], pa.int32()),
+            "payload": pa.array(columns["payload"], pa.string()),
+            "actor": pa.array(columns["actor"], pa.string()),
+            "recorded_at": pa.array(
+                np.full(n, micros, np.int64), LOG_SCHEMA.field("recorded_at").type
+            ),
+            "correlation_id": pa.array(columns["correlation_id"], pa.string()),
+            "causation_id": pa.array(columns["causation_id"], pa.string()),
+        }
+        return pa.table(arrays)
+
+
+_EPOCH = dt.datetime(1970, 1, 1, tzinfo=UTC)
+
+
+def packed_uuid_array(packed: bytes) -> pa.Array:
+    """Arrow ``uuid`` array from ids packed as 16 big-endian bytes each."""
+    storage = pa.FixedSizeBinaryArray.from_buffers(
+        pa.binary(16), len(packed) // 16, [None, pa.py_buffer(packed)]
+    )
+    return pa.ExtensionArray.from_storage(pa.uuid(), storage)
+
+
+def prepare_batch(batch: AppendBatch, schemas: SchemaRegistry, default_actor: str) -> PreparedBatch:
+    """Validate every payload and encode it; raises before anything is written."""
+    if not batch.events:
+        return PreparedBatch(
+            batch.stream_id, batch.expected_version, [], b"", [], [], [], [], [], []
+        )
+    # One comprehension per field keeps the per-event work small; this is the hot path.
+    events = batch.events
+    ids = [e.event_id for e in events]
+    types = [e.event_type for e in events]
+    versions = [e.schema_version for e in events]
+    raw_payloads = [e.payload for e in events]
+    actors = [e.actor or default_actor for e in events]
+    correlations = [e.correlation_id for e in events]
+    causations = [e.causation_id for e in events]
+    try:
+        if len(set(types)) == 1 and len(set(versions)) == 1:
+            payloads = _encode_all(schemas, types[0], versions[0], raw_payloads)
+        else:
+            keys = list(zip(types, versions, strict=True))
+            payloads = [""] * len(keys)
+            for kind in set(keys):
+                rows = [i for i, key in enumerate(keys) if key == kind]
+                texts = _encode_all(schemas, *kind, [raw_payloads[i] for i in rows])
+                for i, text in zip(rows, texts, strict=True):
+                    payloads[i] = text
+    except (SchemaError, TypeError) as error:
+        index = _first_bad(batch, schemas)
+        if isinstance(error, TypeError):
+            error = SchemaError(f"payload is not JSON-serialisable: {error}")
+        raise SchemaError(f"{batch.stream_id} event {index}: {error}") from None
+    event_ints = [event_id.int for event_id in ids]
+    return PreparedBatch(
+        batch.stream_id,
+        batch.expected_version,
+        event_ints,
+        b"".join([i.to_bytes(16, "big") for i in event_ints]),
+        types,
+        versions,
+        payloads,
+        actors,
+        correlations,
+        causations,
+    )
+
+
+def _encode_all(
+    schemas: SchemaRegistry, event_type: str, version: int, payloads: Sequence[Any]
+) -> list[str]:
+    """Validate and encode payloads of one type and version."""
+    dumps = orjson.dumps
+    try:
+        all_valid = all(map(schemas.is_valid_function(event_type, version), payloads))
+    except ValueError:  # numpy values: take the careful path below
+        all_valid = False
+    if not all_valid:
+        check = schemas.validator(event_type, version)
+        payloads = [check(p) for p in payloads]
+    return [dumps(p, option=_JSON_OPTIONS).decode() for p in payloads]
+
+
+def _first_bad(batch: AppendBatch, schemas: SchemaRegistry) -> int:
+    """Index of the first event that fails, for the error message (slow path only)."""
+    for i, event in enumerate(batch.events):
+        try:
+            encode_payload(schemas.validate(event.event_type, event.schema_version, event.payload))
+        except SchemaError:
+            return i
+    return -1
+
+
+def plan_commit(
+    batches: Sequence[PreparedBatch],
+    *,
+    existing: dict[int, StoredRef],
+    stream_versions: dict[str, int],
+    head_position: int,
+    last_recorded_at: dt.datetime | None,
+    now: dt.datetime,
+) -> CommitPlan:
+    """Decide one commit: which batches are retries, check versions, assign positions.
+
+    Args:
+        batches: the commit's batches, applied in order.
+        existing: stored events among the batches' ids (keyed by ``UUID.int``).
+        stream_versions: current version of every stream the batches name (absent = 0).
+        head_position: the log's last global position (0 when empty).
+        last_recorded_at: the last event's timestamp, or None.
+        now: the clock; the commit's timestamp never goes below ``last_recorded_at``.
+
+    Raises:
+        ConcurrencyError: a stream is not at its batch's expected version.
+        DuplicateEventError: an id repeats within the commit, a retry is partial,
+            or a stored id is reused for a different event.
+    """
+    all_ids = [event_id for batch in batches for event_id in batch.event_ids]
+    if len(set(all_ids)) != len(all_ids):
+        seen: set[int] = set()
+        twice = next(i for i in all_ids if i in seen or seen.add(i))  # type: ignore[func-returns-value]
+        raise DuplicateEventError(f"event_id {uuid.UUID(int=twice)} appears twice in one append")
+
+    recorded_at = now if last_recorded_at is None or now > last_recorded_at else last_recorded_at
+    versions = dict(stream_versions)
+    position = head_position
+    chunks: list[RowChunk] = []
+    results: list[AppendResult] = []
+    heads: dict[str, tuple[int, int]] = {}
+    for batch in batches:
+        stream = batch.stream_id
+        hits = [existing.get(event_id) for event_id in batch.event_ids] if existing else []
+        n_hits = sum(hit is not None for hit in hits)
+        if n_hits and n_hits == len(batch):
+            results.append(_retried(batch, hits))  # type: ignore[arg-type]
+            continue
+        if n_hits:
+            first = next(i for i, hit in enumerate(hits) if hit is not None)
+            raise DuplicateEventError(
+                f"event_id {uuid.UUID(int=batch.event_ids[first])} is already stored but the "
+                "rest of its batch is not; a retry must repeat the whole batch"
+            )
+        current = versions.get(stream, 0)
+        if batch.expected_version is not None and batch.expected_version != current:
+            raise ConcurrencyError(stream, batch.expected_version, current)
+        n = len(batch)
+        if n == 0:
+            results.append(
+                AppendResult(
+                    stream_id=stream,
+                    stream_version=current,
+                    first_position=0,
+                    last_position=0,
+                    n_events=0,
+                )
+            )
+            continue
+        chunks.append(RowChunk(batch, position + 1, current + 1))
+        results.append(
+            AppendResult(
+                stream_id=stream,
+                stream_version=current + n,
+                first_position=position + 1,
+                last_position=position + n,
+                n_events=n,
+            )
+        )
+        position += n
+        versions[stream] = current + n
+        heads[stream] = (current + n, position)
+    return CommitPlan(chunks, results, heads, position, recorded_at)
+
+
+def _retried(batch: PreparedBatch, hits: list[StoredRef]) -> AppendResult:
+    for i, hit in enumerate(hits):
+        same = (
+            hit.stream_id == batch.stream_id
+            and hit.event_type == batch.event_types[i]
+            and hit.schema_version == batch.schema_versions[i]
+            and orjson.loads(hit.payload) == orjson.loads(batch.payloads[i])
+        )
+        if not same:
+            raise DuplicateEventError(
+                f"event_id {uuid.UUID(int=batch.event_ids[i])} is already stored as a different "
+                f"event ({hit.event_type} on {hit.stream_id}); event ids must be unique"
+            )
+    positions = [hit.global_position for hit in hits]
+    return AppendResult(
+        stream_id=batch.stream_id,
+        stream_version=max(hit.stream_version for hit in hits),
+        first_position=min(positions),
+        last_position=max(positions),
+        n_events=len(hits),
+        duplicate=True,
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, slots=True)
+class ReadFilter:
+    """Which slice of the log to read."""
+
+    stream_id: str | None = None
+    after: int = 0
+    """Exclusive lower bound on global_position."""
+    until: int | None = None
+    """Inclusive upper bound on global_position ("as of" a position)."""
+    until_time: dt.datetime | None = None
+    """Inclusive upper bound on recorded_at ("as of" a time)."""
+    event_types: tuple[str, ...] | None = None
+    limit: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.until_time is not None and self.until_time.tzinfo is None:
+            raise ValueError("until_time must be timezone-aware (UTC)")
+        if self.event_types is not None:
+            object.__setattr__(self, "event_types", tuple(self.event_types))
+
+
+class Recorder(abc.ABC):
+    """An append-only event log with the guarantees of DESIGN section 4."""
+
+    def __init__(self, schemas: SchemaRegistry, *, default_actor: str = "system") -> None:
+        self.schemas = schemas
+        self.default_actor = default_actor
+        self._write_lock = threading.RLock()
+        self._test_pause_before_commit: Callable[[], None] | None = None
+        """Test seam: called inside the transaction, after positions are assigned."""
+
+    # -- writing ---------------------------------------------------------------
+    def append(
+        self,
+        stream_id: str,
+        events: Sequence[NewEvent],
+        *,
+        expected_version: int | None = None,
+    ) -> AppendResult:
+        """Append ``events`` to one stream atomically.
+
+        Raises:
+            ConcurrencyError: ``expected_version`` given and the stream is elsewhere.
+            SchemaError: a payload fails its schema. Nothing is written in either case.
+        """
+        batch = AppendBatch(stream_id=stream_id, events=events, expected_version=expected_version)
+        return self.append_batches([batch])[0]
+
+    def append_batches(self, batches: Sequence[AppendBatch]) -> list[AppendResult]:
+        """Append several batches (any streams) in one transaction: all or nothing."""
+        prepared = [prepare_batch(b, self.schemas, self.default_actor) for b in batches]
+        return self.commit(prepared)
+
+    @abc.abstractmethod
+    def commit(self, batches: Sequence[PreparedBatch]) -> list[AppendResult]:
+        """Commit prepared batches atomically (see ``plan_commit`` for the rules)."""
+
+    # -- reading ---------------------------------------------------------------
+    @abc.abstractmethod
+    def stream_version(self, stream_id: str) -> int:
+        """Current version of a stream; 0 when it has no events."""
+
+    @abc.abstractmethod
+    def head_position(self) -> int:
+        """The last committed global position; 0 for an empty log."""
+
+    @abc.abstractmethod
+    def position_at(self, time: dt.datetime) -> int:
+        """The last global position recorded at or before ``time`` (0 if none)."""
+
+    @abc.abstractmethod
+    def read_raw(self, where: ReadFilter) -> pa.Table:
+        """The stored rows (``LOG_SCHEMA``), in global order, as written."""
+
+    def read_arrow(self, *, upcast: bool = True, **where: Any) -> pa.Table:
+        """Rows of the log in global order; payloads upcast to the latest versions.
+
+        Keyword arguments are the fields of ``ReadFilter``.
+        """
+        table = self.read_raw(ReadFilter(**where))
+        return upcast_table(table, self.schemas) if upcast else table
+
+    def read(self, *, upcast: bool = True, **where: Any) -> list[RecordedEvent]:
+        """Events of the log in global order (see ``read_arrow``)."""
+        return table_to_events(self.read_arrow(upcast=upcast, **where))
+
+    def close(self) -> None:  # noqa: B027 - optional for backends holding nothing
+        """Release what the backend holds."""
+
+
+def upcast_table(table: pa.Table, schemas: SchemaRegistry) -> pa.Table:
+    """Return ``table`` with every known payload at its latest schema version.
+
+    Unknown event types pass through unchanged; a version newer than the registry
+    knows raises ``SchemaError``.
+    """
+    if table.num_rows == 0:
+        return table
+    types = table.column("event_type")
+    versions = table.column("schema_version")
+    stale = None
+    for event_type in pc.unique(types).to_pylist():
+        if event_type not in schemas.event_types:
+            continue
+        latest = schemas.latest(event_type)
+        is_type = pc.equal(types, event_type)
+        newer = pc.and_(is_type, pc.greater(versions, latest))
+        if pc.any(newer).as_py():
+            index = pc.index(newer, True).as_py()
+            raise SchemaError(
+                f"event at position {table.column('global_position')[index].as_py()} is "
+                f"{event_type} v{versions[index].as_py()}, newer than this program knows "
+                f"(up to v{latest}); upgrade it"
+            )
+        older = pc.and_(is_type, pc.less(versions, latest))
+        stale = older if stale is None else pc.or_(stale, older)
+    if stale is None or not pc.any(stale).as_py():
+        return table
+    rows = pc.indices_nonzero(stale).to_pylist()
+    payloads = table.column("payload").to_pylist()
+    new_versions = versions.to_pylist()
+    type_list = types.to_pylist()
+    for i in rows:
+        version, payload = schemas.upcast(type_list[i], new_versions[i], orjson.loads(payloads[i]))
+        new_versions[i] = version
+        payloads[i] = encode_payload(payload)
+    table = table.set_column(
+        table.schema.get_field_index("payload"), "payload", pa.array(payloads, pa.string())
+    )
+    return table.set_column(
+        table.schema.get_field_index("schema_version"),
+        "schema_version",
+        pa.array(new_versions, pa.int32()),
+    )
+
+
+def table_to_events(table: pa.Table) -> list[RecordedEvent]:
+    """Rows of ``LOG_SCHEMA`` as ``RecordedEvent`` objects."""
+    out = []
+    for row in table.to_pylist():
+        row["event_id"] = uuid.UUID(row["event_id"])
+        row["payload"] = orjson.loads(row["payload"])
+        out.append(RecordedEvent(**row))
+    return out

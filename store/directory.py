@@ -1,0 +1,461 @@
+"""A store is a directory: the log, its artifacts, its inbox and its snapshots.
+
+```
+<root>/store.json     marker and format version
+<root>/events.duckdb  the log and the projection tables (one writer process)
+<root>/artifacts/     content-addressed arrays
+<root>/inbox/         segments from other processes; rejected/ beside reasons
+<root>/views/         Parquet snapshots for readers while the database is held
+```
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as dt
+import json
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import pyarrow as pa
+
+from store.artifacts import ArtifactStore
+from store.base import UTC, Recorder, prepare_batch
+from store.duckdb_backend import DuckDBRecorder
+from store.errors import (
+    ConcurrencyError,
+    DuplicateEventError,
+    NotAStoreError,
+    SchemaError,
+    SegmentError,
+    StoreError,
+    StoreFormatError,
+    StoreLockedError,
+)
+from store.events import AppendBatch, AppendResult, NewEvent, RecordedEvent
+from store.export import ExportReport, export_log
+from store.fsutil import atomic_writer, fsync_dir
+from store.inbox import pending_segments, read_segment, write_segment
+from store.projections import ProjectionRunner, Projector, project_as_of
+from store.query import run_query
+from store.schemas import SchemaRegistry
+from store.snapshot import Manifest, SnapshotReader, write_snapshot
+from store.verify import VerifyReport, verify_store
+
+MARKER = "store.json"
+STORE_FORMAT = "event-store"
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class IngestReport:
+    """What one pass over the inbox did."""
+
+    ingested: list[tuple[str, int]]
+    """``(segment, events)`` committed now."""
+    skipped: list[str]
+    """Segments found already ingested (a crash after commit); removed now."""
+    rejected: list[tuple[str, str]]
+    """``(segment, reason)`` moved to ``inbox/rejected/``."""
+
+    @property
+    def n_events(self) -> int:
+        return sum(n for _, n in self.ingested)
+
+
+def _read_marker(root: Path) -> dict[str, Any]:
+    path = root / MARKER
+    if not root.is_dir():
+        raise NotAStoreError(f"{root} is not an event store (no such folder); initialise it first")
+    try:
+        marker = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise NotAStoreError(
+            f"{root} is not an event store (no {MARKER}); initialise it first"
+        ) from None
+    except (OSError, ValueError) as error:
+        raise NotAStoreError(f"{path} is damaged ({error})") from None
+    if marker.get("format") != STORE_FORMAT:
+        raise NotAStoreError(f"{root} is not an event store ({MARKER} says {marker!r})")
+    if int(marker.get("format_version", 0)) > FORMAT_VERSION:
+        raise StoreFormatError(
+            f"{root} has store format {marker['format_version']}, newer than this program "
+            f"supports ({FORMAT_VERSION}); upgrade it"
+        )
+    return marker
+
+
+class Store:
+    """An event store directory opened for writing, for reading, or from its snapshot.
+
+    Use ``Store.init`` and ``Store.open``; close it (or use ``with``) so the snapshot
+    readers see the last commits.
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        recorder: Recorder,
+        projectors: Sequence[Projector],
+    ) -> None:
+        self.root = root
+        self.recorder = recorder
+        self.schemas = recorder.schemas
+        self.artifacts = ArtifactStore(root / "artifacts")
+        self.inbox = root / "inbox"
+        self.views = root / "views"
+        self.projectors = list(projectors)
+        self._runner = (
+            ProjectionRunner(recorder, self.projectors)
+            if isinstance(recorder, DuckDBRecorder) and not recorder.read_only
+            else None
+        )
+        self._snapshot_position = -1
+        self._snapshot_lock = threading.Lock()
+        self._background: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # -- opening ----------------------------------------------------------------
+    @classmethod
+    def init(
+        cls,
+        root: Path | str,
+        schemas: SchemaRegistry,
+        *,
+        projectors: Sequence[Projector] = (),
+        default_actor: str = "system",
+    ) -> Store:
+        """Create a store in ``root`` (new or empty folder) and open it for writing."""
+        root = Path(root)
+        if (root / MARKER).exists():
+            raise StoreError(f"{root} is already a store")
+        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+            raise NotAStoreError(f"{root} exists and is not an empty folder")
+        for folder in ("artifacts", "inbox", "inbox/rejected", "views"):
+            (root / folder).mkdir(parents=True, exist_ok=True)
+        store = cls.open(
+            root, schemas, projectors=projectors, default_actor=default_actor, _creating=True
+        )
+        marker = {
+            "format": STORE_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "created_at": dt.datetime.now(UTC).isoformat(),
+        }
+        # Written last: a folder without it was never a finished store.
+        with atomic_writer(root / MARKER) as handle:
+            handle.write(json.dumps(marker, indent=2).encode())
+        return store
+
+    @classmethod
+    def open(
+        cls,
+        root: Path | str,
+        schemas: SchemaRegistry,
+        *,
+        projectors: Sequence[Projector] = (),
+        read_only: bool = False,
+        snapshot_fallback: bool = False,
+        wait_s: float = 0.0,
+        default_actor: str = "system",
+        _creating: bool = False,
+    ) -> Store:
+        """Open an existing store.
+
+        Args:
+            read_only: open the database read-only (no appends, no projection updates).
+            snapshot_fallback: with ``read_only``, read ``views/`` when another process
+                holds the database; ``store.snapshot_age`` then says how old it is.
+            wait_s: how long to retry a database another process holds.
+
+        Raises:
+            NotAStoreError: ``root`` is not a store.
+            StoreLockedError: the database is held (and no snapshot was asked for).
+        """
+        root = Path(root)
+        if not _creating:
+            _read_marker(root)
+        path = root / "events.duckdb"
+        if read_only and not path.exists():
+            raise NotAStoreError(f"{root} has no events.duckdb")
+        try:
+            recorder: Recorder = DuckDBRecorder(
+                path, schemas, read_only=read_only, default_actor=default_actor, wait_s=wait_s
+            )
+        except StoreLockedError:
+            if not (read_only and snapshot_fallback):
+                raise
+            try:
+                recorder = SnapshotReader(root / "views", schemas)
+            except StoreError:
+                raise StoreLockedError(str(path), None) from None
+        store = cls(root, recorder, projectors)
+        if store._runner is not None:
+            store._runner.catch_up()
+        return store
+
+    @property
+    def writable(self) -> bool:
+        return self._runner is not None
+
+    @property
+    def snapshot_age(self) -> dt.timedelta | None:
+        """Age of the snapshot being read, or None when reading the database itself."""
+        return self.recorder.age if isinstance(self.recorder, SnapshotReader) else None
+
+    def _writer(self) -> DuckDBRecorder:
+        if self._runner is None:
+            raise StoreError(f"{self.root} is open read-only")
+        assert isinstance(self.recorder, DuckDBRecorder)
+        return self.recorder
+
+    # -- writing ----------------------------------------------------------------
+    def append(
+        self, stream_id: str, events: Sequence[NewEvent], *, expected_version: int | None = None
+    ) -> AppendResult:
+        """Append to one stream (see ``Recorder.append``)."""
+        return self._writer().append(stream_id, events, expected_version=expected_version)
+
+    def append_batches(self, batches: Sequence[AppendBatch]) -> list[AppendResult]:
+        """Append batches to several streams in one transaction."""
+        return self._writer().append_batches(batches)
+
+    def ingest_inbox(self) -> IngestReport:
+        """Commit every pending inbox segment exactly once, oldest first."""
+        writer = self._writer()
+        ingested: list[tuple[str, int]] = []
+        skipped: list[str] = []
+        rejected: list[tuple[str, str]] = []
+        for path in pending_segments(self.inbox):
+            with writer.write_lock:
+                cur = writer.cursor()
+                try:
+                    done = cur.execute(
+                        "SELECT count(*) FROM meta.ingested_segments WHERE name = ?", [path.name]
+                    ).fetchall()[0][0]
+                finally:
+                    cur.close()
+                if done:
+                    path.unlink()
+                    skipped.append(path.name)
+                    continue
+                try:
+                    segment = read_segment(path)
+                    prepared = [
+                        prepare_batch(b, self.schemas, writer.default_actor)
+                        for b in segment.batches
+                    ]
+
+                    def book(
+                        con: duckdb.DuckDBPyConnection, results: list[AppendResult], segment=segment
+                    ) -> None:
+                        new = [r for r in results if r.n_events and not r.duplicate]
+                        con.execute(
+                            "INSERT INTO meta.ingested_segments VALUES (?, ?, ?, ?, ?, ?)",
+                            [
+                                segment.name,
+                                segment.sha256,
+                                sum(r.n_events for r in new),
+                                min((r.first_position for r in new), default=0),
+                                max((r.last_position for r in new), default=0),
+                                dt.datetime.now(UTC),
+                            ],
+                        )
+
+                    results = writer.commit(prepared, hook=book)
+                except (SegmentError, SchemaError, ConcurrencyError, DuplicateEventError) as error:
+                    self._reject(writer, path, str(error))
+                    rejected.append((path.name, str(error)))
+                    continue
+                path.unlink()
+                ingested.append((path.name, sum(r.n_events for r in results if not r.duplicate)))
+        if ingested or skipped or rejected:
+            fsync_dir(self.inbox)
+        return IngestReport(ingested, skipped, rejected)
+
+    def _reject(self, writer: DuckDBRecorder, path: Path, reason: str) -> None:
+        folder = self.inbox / "rejected"
+        folder.mkdir(exist_ok=True)
+        with atomic_writer(folder / f"{path.name}.reason") as handle:
+            handle.write((reason + "\n").encode())
+        path.replace(folder / path.name)
+        fsync_dir(folder)
+        with writer.transaction() as con:
+            con.execute(
+                "INSERT INTO meta.rejected_segments VALUES (?, ?, ?)",
+                [path.name, reason, dt.datetime.now(UTC)],
+            )
+
+    def enqueue(self, batches: Sequence[AppendBatch]) -> Path:
+        """Write batches as an inbox segment (for a process that is not the writer)."""
+        return write_segment(
+            self.inbox, batches, self.schemas, default_actor=self.recorder.default_actor
+        )
+
+    # -- projections ------------------------------------------------------------
+    def catch_up(self) -> dict[str, int]:
+        """Bring every projection up to the log's head."""
+        return self._runner.catch_up() if self._runner else {}
+
+    def rebuild(self, name: str | None = None) -> dict[str, int]:
+        """Refold one projection (or all) from position 0."""
+        if self._runner is None:
+            raise StoreError(f"{self.root} is open read-only")
+        return self._runner.rebuild(name)
+
+    def project_as_of(
+        self, *, until: int | None = None, until_time: dt.datetime | None = None
+    ) -> duckdb.DuckDBPyConnection:
+        """The projections as they were at a position or a time (in memory)."""
+        return project_as_of(self.recorder, self.projectors, until=until, until_time=until_time)
+
+    # -- reading ----------------------------------------------------------------
+    def read(self, **where: Any) -> list[RecordedEvent]:
+        return self.recorder.read(**where)
+
+    def read_arrow(self, **where: Any) -> pa.Table:
+        return self.recorder.read_arrow(**where)
+
+    def stream_version(self, stream_id: str) -> int:
+        return self.recorder.stream_version(stream_id)
+
+    def head_position(self) -> int:
+        return self.recorder.head_position()
+
+    def query(self, sql: str, params: Sequence[Any] | None = None) -> pa.Table:
+        """Run one read-only statement over the log, ``streams`` and the projections."""
+        self.catch_up()
+        cur = self.recorder.cursor()  # type: ignore[attr-defined]
+        try:
+            return run_query(cur, sql, params)
+        finally:
+            cur.close()
+
+    def stats(self) -> dict[str, Any]:
+        """Counts a person wants to see first."""
+        self.catch_up()
+        cur = self.recorder.cursor()  # type: ignore[attr-defined]
+        try:
+            n, streams, first, last = cur.execute(
+                "SELECT count(*), count(DISTINCT stream_id), min(recorded_at), max(recorded_at) "
+                "FROM events"
+            ).fetchall()[0]
+            by_type = dict(
+                cur.execute(
+                    "SELECT event_type, count(*) FROM events GROUP BY 1 ORDER BY 1"
+                ).fetchall()
+            )
+            by_kind = dict(
+                cur.execute(
+                    "SELECT split_part(stream_id, ':', 1), count(DISTINCT stream_id) FROM events "
+                    "GROUP BY 1 ORDER BY 1"
+                ).fetchall()
+            )
+        finally:
+            cur.close()
+        n_artifacts, artifact_bytes = self.artifacts.stats()
+        out: dict[str, Any] = {
+            "store": str(self.root),
+            "events": n,
+            "head_position": self.head_position(),
+            "streams": streams,
+            "streams_by_kind": by_kind,
+            "events_by_type": by_type,
+            "first_recorded_at": first.isoformat() if first else None,
+            "last_recorded_at": last.isoformat() if last else None,
+            "artifacts": n_artifacts,
+            "artifact_bytes": artifact_bytes,
+            "inbox_pending": len(pending_segments(self.inbox)),
+            "inbox_rejected": len(list((self.inbox / "rejected").glob("*.parquet"))),
+            "projections": self._runner.positions() if self._runner else {},
+        }
+        db = self.root / "events.duckdb"
+        out["database_bytes"] = db.stat().st_size if db.exists() else 0
+        if self.snapshot_age is not None:
+            out["snapshot_age_s"] = round(self.snapshot_age.total_seconds(), 1)
+        return out
+
+    def verify(self) -> VerifyReport:
+        """Check ordering, stream versions, schemas, triggers, artifacts, projections."""
+        if not isinstance(self.recorder, DuckDBRecorder):
+            raise StoreError("verify needs the database itself, not a snapshot")
+        return verify_store(self.recorder, self.artifacts, self.inbox)
+
+    def export_parquet(
+        self, out: Path | str, *, labels: tuple[str, str] = ("kind", "key")
+    ) -> ExportReport:
+        """Write the whole log as a Parquet dataset partitioned by stream kind and key."""
+        cur = self.recorder.cursor()  # type: ignore[attr-defined]
+        try:
+            return export_log(cur, Path(out), labels=labels)
+        finally:
+            cur.close()
+
+    # -- snapshots and background work ----------------------------------------
+    def write_snapshot(self) -> Manifest:
+        """Refresh ``views/`` for readers in other processes."""
+        writer = self._writer()
+        with self._snapshot_lock:
+            tables = [t for p in self.projectors for t in p.tables]
+            manifest = write_snapshot(self.views, writer, tables, self.catch_up())
+            self._snapshot_position = manifest.position
+            return manifest
+
+    def _snapshot_stale(self) -> bool:
+        return self.writable and self.head_position() != self._snapshot_position
+
+    def start_background(self, *, interval_s: float = 1.0) -> None:
+        """Ingest the inbox and refresh the snapshot every ``interval_s`` (a daemon thread).
+
+        For long-lived writers such as the annotation server; short-lived ones rely on
+        ``close``. The refresh is debounced: it runs when the log has been quiet for one
+        interval, or at least every ten intervals while appends keep coming.
+        """
+        self._writer()
+        if self._background is not None:
+            return
+        self._stop.clear()
+
+        def loop() -> None:
+            last_head, stale_since = self.head_position(), None
+            while not self._stop.wait(interval_s):
+                with contextlib.suppress(StoreError):
+                    self.ingest_inbox()
+                head = self.head_position()
+                if head != self._snapshot_position:
+                    stale_since = stale_since or time.monotonic()
+                    quiet = head == last_head
+                    overdue = time.monotonic() - stale_since > 10 * interval_s
+                    if quiet or overdue:
+                        with contextlib.suppress(StoreError, duckdb.Error, OSError):
+                            self.write_snapshot()
+                            stale_since = None
+                last_head = head
+
+        self._background = threading.Thread(target=loop, name="store-background", daemon=True)
+        self._background.start()
+
+    def stop_background(self) -> None:
+        if self._background is not None:
+            self._stop.set()
+            self._background.join()
+            self._background = None
+
+    def close(self) -> None:
+        """Stop background work, refresh the snapshot if the log moved, release the file."""
+        self.stop_background()
+        try:
+            if self._snapshot_stale():
+                self.write_snapshot()
+        finally:
+            self.recorder.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,431 @@
+"""The DuckDB recorder: one read-write process owns ``events.duckdb``.
+
+How each guarantee is kept (DESIGN section 4, research/store.md):
+
+- append-only: statement triggers on ``events`` abort any UPDATE, DELETE or TRUNCATE;
+- idempotency and optimistic concurrency: decided by ``plan_commit`` inside the
+  transaction, from the stored ids and the ``streams`` heads;
+- one total order: every commit reads and rewrites the single row of
+  ``meta.log_head``, so two transactions that both assign positions conflict in the
+  database itself, and this process serialises its own commits with a lock; positions
+  are therefore assigned in commit order and a reader can never skip one;
+- durability: DuckDB fsyncs its write-ahead log at every commit.
+
+The log table carries no index: a unique index on random UUIDs would double the cost
+of an append (BENCHMARKS.md), and the checks above already cover what it would catch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import os
+import re
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import pyarrow as pa
+
+from store.base import (
+    UTC,
+    CommitPlan,
+    PreparedBatch,
+    ReadFilter,
+    Recorder,
+    StoredRef,
+    packed_uuid_array,
+    plan_commit,
+)
+from store.errors import (
+    StoreError,
+    StoreFormatError,
+    StoreLockedError,
+)
+from store.events import LOG_SCHEMA, AppendResult
+from store.schemas import SchemaRegistry
+
+MIGRATIONS: tuple[tuple[str, str], ...] = (
+    (
+        "0001_log",
+        """
+        CREATE TABLE events (
+            global_position BIGINT NOT NULL,
+            event_id UUID NOT NULL,
+            stream_id VARCHAR NOT NULL,
+            stream_version BIGINT NOT NULL,
+            event_type VARCHAR NOT NULL,
+            schema_version INTEGER NOT NULL,
+            payload JSON NOT NULL,
+            actor VARCHAR NOT NULL,
+            recorded_at TIMESTAMPTZ NOT NULL,
+            correlation_id VARCHAR,
+            causation_id VARCHAR
+        );
+        CREATE TABLE streams (
+            stream_id VARCHAR PRIMARY KEY,
+            version BIGINT NOT NULL,
+            last_position BIGINT NOT NULL
+        );
+        CREATE TABLE meta.log_head (
+            id INTEGER PRIMARY KEY,
+            position BIGINT NOT NULL,
+            recorded_at TIMESTAMPTZ
+        );
+        INSERT INTO meta.log_head VALUES (1, 0, NULL);
+        CREATE TABLE meta.immutable_sink (x INTEGER);
+        CREATE TRIGGER events_no_update AFTER UPDATE ON events FOR EACH STATEMENT
+            INSERT INTO meta.immutable_sink
+            SELECT error('events are immutable: the log is append-only');
+        CREATE TRIGGER events_no_delete AFTER DELETE ON events FOR EACH STATEMENT
+            INSERT INTO meta.immutable_sink
+            SELECT error('events are immutable: the log is append-only');
+        """,
+    ),
+    (
+        "0002_inbox",
+        """
+        CREATE TABLE meta.ingested_segments (
+            name VARCHAR PRIMARY KEY,
+            sha256 VARCHAR NOT NULL,
+            n_events BIGINT NOT NULL,
+            first_position BIGINT NOT NULL,
+            last_position BIGINT NOT NULL,
+            ingested_at TIMESTAMPTZ NOT NULL
+        );
+        CREATE TABLE meta.rejected_segments (
+            name VARCHAR NOT NULL,
+            reason VARCHAR NOT NULL,
+            rejected_at TIMESTAMPTZ NOT NULL
+        );
+        """,
+    ),
+    (
+        "0003_projections",
+        """
+        CREATE TABLE meta.projections (
+            name VARCHAR PRIMARY KEY,
+            version INTEGER NOT NULL,
+            position BIGINT NOT NULL,
+            updated_at TIMESTAMPTZ NOT NULL
+        );
+        """,
+    ),
+)
+
+_LOCK_PID_RE = re.compile(r"PID (\d+)")
+_open_writers: set[str] = set()
+_open_writers_lock = threading.Lock()
+
+_READ_COLUMNS = (
+    "global_position, event_id::VARCHAR AS event_id, stream_id, stream_version, event_type, "
+    "schema_version, payload::VARCHAR AS payload, actor, recorded_at, correlation_id, causation_id"
+)
+
+
+def connect(path: Path, *, read_only: bool, wait_s: float = 0.0) -> duckdb.DuckDBPyConnection:
+    """Open ``path``; a lock held elsewhere becomes ``StoreLockedError`` after ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    delay = 0.02
+    while True:
+        try:
+            con = duckdb.connect(str(path), read_only=read_only)
+            break
+        except duckdb.IOException as error:
+            message = str(error)
+            if "lock" not in message.lower():
+                raise StoreFormatError(f"cannot open {path}: {message}") from error
+            if time.monotonic() >= deadline:
+                match = _LOCK_PID_RE.search(message)
+                raise StoreLockedError(str(path), int(match.group(1)) if match else None) from None
+            time.sleep(delay)
+            delay = min(delay * 2, 0.25)
+        except duckdb.ConnectionException as error:
+            # Same process, other configuration (read-only beside read-write).
+            raise StoreError(f"{path} is already open in this process: {error}") from error
+        except duckdb.Error as error:
+            raise StoreFormatError(f"cannot open {path}: {error}") from error
+    # Timestamps come back in UTC whatever the machine's zone.
+    con.execute("SET GLOBAL TimeZone = 'UTC'")
+    return con
+
+
+def migrate(con: duckdb.DuckDBPyConnection) -> list[str]:
+    """Apply the named migrations this store lacks, each in its own transaction."""
+    con.execute("CREATE SCHEMA IF NOT EXISTS meta")
+    con.execute(
+        "CREATE TABLE IF NOT EXISTS meta.migrations "
+        "(name VARCHAR PRIMARY KEY, applied_at TIMESTAMPTZ NOT NULL)"
+    )
+    applied = {row[0] for row in con.execute("SELECT name FROM meta.migrations").fetchall()}
+    check_known_migrations(applied)
+    done = []
+    for name, sql in MIGRATIONS:
+        if name in applied:
+            continue
+        con.execute("BEGIN TRANSACTION")
+        try:
+            con.execute(sql)
+            con.execute("INSERT INTO meta.migrations VALUES (?, ?)", [name, dt.datetime.now(UTC)])
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+        done.append(name)
+    return done
+
+
+def check_known_migrations(applied: set[str]) -> None:
+    known = {name for name, _ in MIGRATIONS}
+    future = sorted(applied - known)
+    if future:
+        raise StoreFormatError(
+            f"store was written by a newer program (unknown migrations: {', '.join(future)}); "
+            "upgrade WildLIFT"
+        )
+
+
+def read_sql(where: ReadFilter, table: str = "events") -> tuple[str, list[Any]]:
+    """SQL and parameters selecting ``where`` from a table or view shaped like the log."""
+    clauses = ["global_position > ?"]
+    params: list[Any] = [where.after]
+    if where.until is not None:
+        clauses.append("global_position <= ?")
+        params.append(where.until)
+    if where.until_time is not None:
+        clauses.append("recorded_at <= ?")
+        params.append(where.until_time)
+    if where.stream_id is not None:
+        clauses.append("stream_id = ?")
+        params.append(where.stream_id)
+    if where.event_types is not None:
+        clauses.append("list_contains(?, event_type)")
+        params.append(list(where.event_types))
+    conditions = " AND ".join(clauses)
+    sql = f"SELECT {_READ_COLUMNS} FROM {table} WHERE {conditions} ORDER BY global_position"
+    if where.limit is not None:
+        sql += f" LIMIT {int(where.limit)}"
+    return sql, params
+
+
+def fetch_log(con: duckdb.DuckDBPyConnection, sql: str, params: list[Any]) -> pa.Table:
+    table = con.sql(sql, params=params).to_arrow_table()
+    return table.cast(LOG_SCHEMA)
+
+
+class DuckDBRecorder(Recorder):
+    """The log in a DuckDB file, opened by one writer process (or read-only)."""
+
+    def __init__(
+        self,
+        path: Path | str,
+        schemas: SchemaRegistry,
+        *,
+        read_only: bool = False,
+        default_actor: str = "system",
+        wait_s: float = 0.0,
+    ) -> None:
+        super().__init__(schemas, default_actor=default_actor)
+        self.path = Path(path)
+        self.read_only = read_only
+        self._key = os.path.realpath(self.path)
+        if not read_only:
+            with _open_writers_lock:
+                if self._key in _open_writers:
+                    raise StoreError(
+                        f"{self.path} is already open for writing in this process; reuse that store"
+                    )
+                _open_writers.add(self._key)
+        try:
+            self._con = connect(self.path, read_only=read_only, wait_s=wait_s)
+            if read_only:
+                self._check_read_only_format()
+            else:
+                migrate(self._con)
+        except BaseException:
+            self._release()
+            raise
+        self._closed = False
+
+    def _check_read_only_format(self) -> None:
+        try:
+            applied = {
+                r[0] for r in self._con.execute("SELECT name FROM meta.migrations").fetchall()
+            }
+        except duckdb.CatalogException:
+            raise StoreFormatError(f"{self.path} is not an event-store database") from None
+        check_known_migrations(applied)
+        missing = [name for name, _ in MIGRATIONS if name not in applied]
+        if missing:
+            raise StoreFormatError(
+                f"{self.path} needs migrations {missing}; open it once for writing"
+            )
+
+    def _release(self) -> None:
+        if not self.read_only:
+            with _open_writers_lock:
+                _open_writers.discard(self._key)
+
+    @property
+    def write_lock(self) -> threading.RLock:
+        """Held for every write of this process; hold it to make check-then-commit atomic."""
+        return self._write_lock
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
+        """A write transaction on the writer's connection (serialised in this process)."""
+        if self.read_only:
+            raise StoreError(f"{self.path} is open read-only")
+        with self._write_lock:
+            con = self._con
+            con.execute("BEGIN TRANSACTION")
+            try:
+                yield con
+            except BaseException:
+                with contextlib.suppress(duckdb.Error):
+                    con.execute("ROLLBACK")
+                raise
+            try:
+                con.execute("COMMIT")
+            except duckdb.TransactionException as error:
+                with contextlib.suppress(duckdb.Error):
+                    con.execute("ROLLBACK")
+                raise StoreError(
+                    f"another writer committed concurrently ({error}); retry"
+                ) from error
+
+    def cursor(self) -> duckdb.DuckDBPyConnection:
+        """A connection of its own for reading from any thread; close it after use."""
+        with self._write_lock:
+            return self._con.cursor()
+
+    def commit(
+        self,
+        batches: Sequence[PreparedBatch],
+        *,
+        hook: Callable[[duckdb.DuckDBPyConnection, list[AppendResult]], None] | None = None,
+    ) -> list[AppendResult]:
+        """Commit batches atomically; ``hook`` runs in the same transaction before COMMIT."""
+        with self.transaction() as con:
+            plan = self._plan(con, batches)
+            self._write(con, plan)
+            if hook is not None:
+                hook(con, plan.results)
+            if self._test_pause_before_commit is not None:
+                self._test_pause_before_commit()
+        return plan.results
+
+    def _plan(self, con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch]) -> CommitPlan:
+        ids = [event_id for batch in batches for event_id in batch.event_ids]
+        existing: dict[int, StoredRef] = {}
+        if ids:
+            packed = b"".join(batch.event_id_bytes for batch in batches)
+            con.register("_wl_ids", pa.table({"event_id": packed_uuid_array(packed)}))
+            try:
+                rows = con.execute(
+                    "SELECT event_id, stream_id, stream_version, global_position, event_type, "
+                    "schema_version, payload::VARCHAR FROM events "
+                    "WHERE event_id IN (SELECT event_id FROM _wl_ids)"
+                ).fetchall()
+            finally:
+                con.unregister("_wl_ids")
+            existing = {row[0].int: StoredRef(*row[1:]) for row in rows}
+        streams = sorted({batch.stream_id for batch in batches})
+        versions = dict(
+            con.execute(
+                "SELECT stream_id, version FROM streams WHERE list_contains(?, stream_id)",
+                [streams],
+            ).fetchall()
+        )
+        ((head, last_time),) = con.execute(
+            "SELECT position, recorded_at FROM meta.log_head WHERE id = 1"
+        ).fetchall()
+        return plan_commit(
+            batches,
+            existing=existing,
+            stream_versions=versions,
+            head_position=head,
+            last_recorded_at=last_time,
+            now=dt.datetime.now(UTC),
+        )
+
+    @staticmethod
+    def _write(con: duckdb.DuckDBPyConnection, plan: CommitPlan) -> None:
+        if not plan.chunks:
+            return
+        rows = plan.to_arrow(uuid_ids=True)
+        con.register("_wl_rows", rows)
+        try:
+            con.execute("INSERT INTO events SELECT * FROM _wl_rows")
+        finally:
+            con.unregister("_wl_rows")
+        heads = pa.table(
+            {
+                "stream_id": list(plan.stream_heads),
+                "version": [v for v, _ in plan.stream_heads.values()],
+                "last_position": [p for _, p in plan.stream_heads.values()],
+            }
+        )
+        con.register("_wl_heads", heads)
+        try:
+            con.execute(
+                "INSERT INTO streams SELECT * FROM _wl_heads ON CONFLICT (stream_id) "
+                "DO UPDATE SET version = excluded.version, last_position = excluded.last_position"
+            )
+        finally:
+            con.unregister("_wl_heads")
+        con.execute(
+            "UPDATE meta.log_head SET position = ?, recorded_at = ? WHERE id = 1",
+            [plan.head_position, plan.recorded_at],
+        )
+
+    def stream_version(self, stream_id: str) -> int:
+        cur = self.cursor()
+        try:
+            rows = cur.execute(
+                "SELECT version FROM streams WHERE stream_id = ?", [stream_id]
+            ).fetchall()
+        finally:
+            cur.close()
+        return rows[0][0] if rows else 0
+
+    def head_position(self) -> int:
+        cur = self.cursor()
+        try:
+            return cur.execute("SELECT position FROM meta.log_head WHERE id = 1").fetchall()[0][0]
+        finally:
+            cur.close()
+
+    def position_at(self, time: dt.datetime) -> int:
+        cur = self.cursor()
+        try:
+            return cur.execute(
+                "SELECT coalesce(max(global_position), 0) FROM events WHERE recorded_at <= ?",
+                [time],
+            ).fetchall()[0][0]
+        finally:
+            cur.close()
+
+    def read_raw(self, where: ReadFilter) -> pa.Table:
+        sql, params = read_sql(where)
+        cur = self.cursor()
+        try:
+            return fetch_log(cur, sql, params)
+        finally:
+            cur.close()
+
+    def checkpoint(self) -> None:
+        """Fold the write-ahead log into the database file."""
+        with self._write_lock:
+            self._con.execute("CHECKPOINT")
+
+    def close(self) -> None:
+        if getattr(self, "_closed", True):
+            return
+        self._closed = True
+        with self._write_lock:
+            self._con.close()
+        self._release()

@@ -1,0 +1,104 @@
+"""An in-memory recorder: the reference backend for the contract suite and fast tests."""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Sequence
+
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from store.base import (
+    UTC,
+    PreparedBatch,
+    ReadFilter,
+    Recorder,
+    StoredRef,
+    plan_commit,
+)
+from store.events import LOG_SCHEMA, AppendResult
+from store.schemas import SchemaRegistry
+
+
+class MemoryRecorder(Recorder):
+    """Keeps the log in Python lists; nothing survives the process."""
+
+    def __init__(self, schemas: SchemaRegistry, *, default_actor: str = "system") -> None:
+        super().__init__(schemas, default_actor=default_actor)
+        self._tables: list[pa.Table] = []
+        self._by_id: dict[int, StoredRef] = {}
+        self._versions: dict[str, int] = {}
+        self._head = 0
+        self._last_time: dt.datetime | None = None
+
+    def commit(self, batches: Sequence[PreparedBatch]) -> list[AppendResult]:
+        with self._write_lock:
+            ids = [event_id for batch in batches for event_id in batch.event_ids]
+            existing = {i: self._by_id[i] for i in ids if i in self._by_id}
+            plan = plan_commit(
+                batches,
+                existing=existing,
+                stream_versions={b.stream_id: self._versions.get(b.stream_id, 0) for b in batches},
+                head_position=self._head,
+                last_recorded_at=self._last_time,
+                now=dt.datetime.now(UTC),
+            )
+            if self._test_pause_before_commit is not None:
+                self._test_pause_before_commit()
+            if plan.chunks:
+                self._tables.append(plan.to_arrow())
+                for chunk in plan.chunks:
+                    b = chunk.batch
+                    for i, event_id in enumerate(b.event_ids):
+                        self._by_id[event_id] = StoredRef(
+                            b.stream_id,
+                            chunk.first_version + i,
+                            chunk.first_position + i,
+                            b.event_types[i],
+                            b.schema_versions[i],
+                            b.payloads[i],
+                        )
+                for stream, (version, _) in plan.stream_heads.items():
+                    self._versions[stream] = version
+                self._head = plan.head_position
+                self._last_time = plan.recorded_at
+            return plan.results
+
+    def stream_version(self, stream_id: str) -> int:
+        return self._versions.get(stream_id, 0)
+
+    def head_position(self) -> int:
+        return self._head
+
+    def position_at(self, time: dt.datetime) -> int:
+        table = self.read_raw(ReadFilter(until_time=time))
+        return table.column("global_position")[-1].as_py() if table.num_rows else 0
+
+    def read_raw(self, where: ReadFilter) -> pa.Table:
+        with self._write_lock:
+            tables = list(self._tables)
+        table = pa.concat_tables(tables) if tables else LOG_SCHEMA.empty_table()
+        mask = pc.greater(table.column("global_position"), where.after)
+        if where.until is not None:
+            mask = pc.and_(mask, pc.less_equal(table.column("global_position"), where.until))
+        if where.until_time is not None:
+            mask = pc.and_(
+                mask,
+                pc.less_equal(
+                    table.column("recorded_at"),
+                    pa.scalar(where.until_time, LOG_SCHEMA.field("recorded_at").type),
+                ),
+            )
+        if where.stream_id is not None:
+            mask = pc.and_(mask, pc.equal(table.column("stream_id"), where.stream_id))
+        if where.event_types is not None:
+            mask = pc.and_(
+                mask,
+                pc.is_in(
+                    table.column("event_type"), value_set=pa.array(where.event_types, pa.string())
+                ),
+            )
+        table = table.filter(mask)
+        if where.limit is not None:
+            table = table.slice(0, where.limit)
+        return table.combine_chunks()

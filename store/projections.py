@@ -1,0 +1,186 @@
+"""Projections: DuckDB tables folded from the log, kept up to date incrementally.
+
+A projector consumes events in global order and owns some tables. The runner keeps,
+per projector, the last global position it applied (``meta.projections``), in the same
+transaction as the rows it wrote, so a crash never leaves a projection ahead of or
+behind its bookkeeping. A projector whose ``version`` changes is rebuilt from zero,
+and a rebuild gives exactly the tables that incremental updates gave (tested).
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+import datetime as dt
+from collections.abc import Iterator, Sequence
+from typing import ClassVar
+
+import duckdb
+import pyarrow as pa
+
+from store.base import UTC, Recorder
+from store.duckdb_backend import DuckDBRecorder
+from store.errors import StoreError
+
+
+@contextlib.contextmanager
+def registered(con: duckdb.DuckDBPyConnection, name: str, table: pa.Table) -> Iterator[str]:
+    """Expose an Arrow table to SQL as ``name`` for the duration of the block."""
+    con.register(name, table)
+    try:
+        yield name
+    finally:
+        con.unregister(name)
+
+
+class Projector(abc.ABC):
+    """Folds events into tables. Subclasses set the class attributes below."""
+
+    name: ClassVar[str]
+    """Unique name, recorded in ``meta.projections``."""
+    version: ClassVar[int] = 1
+    """Bump when the tables or the folding change: the projection is rebuilt."""
+    tables: ClassVar[tuple[str, ...]]
+    """The tables this projector owns (dropped on rebuild)."""
+    event_types: ClassVar[tuple[str, ...] | None] = None
+    """The event types it reads; None for all."""
+
+    @abc.abstractmethod
+    def create(self, con: duckdb.DuckDBPyConnection) -> None:
+        """Create the (empty) tables."""
+
+    @abc.abstractmethod
+    def apply(self, con: duckdb.DuckDBPyConnection, events: pa.Table) -> None:
+        """Fold ``events`` (``LOG_SCHEMA``, upcast, global order) into the tables."""
+
+    def drop(self, con: duckdb.DuckDBPyConnection) -> None:
+        for table in self.tables:
+            con.execute(f"DROP TABLE IF EXISTS {table}")
+
+
+def _check_unique(projectors: Sequence[Projector]) -> None:
+    names = [p.name for p in projectors]
+    if len(set(names)) != len(names):
+        raise StoreError(f"projector names must be unique, got {names}")
+
+
+def fold(
+    source: Recorder,
+    projector: Projector,
+    *,
+    after: int,
+    until: int,
+    chunk: int,
+) -> Iterator[tuple[pa.Table, int]]:
+    """Yield ``(events, position reached)`` chunks of ``source`` for ``projector``."""
+    position = after
+    while position < until:
+        events = source.read_arrow(
+            after=position, until=until, event_types=projector.event_types, limit=chunk
+        )
+        position = (
+            events.column("global_position")[-1].as_py() if events.num_rows == chunk else until
+        )
+        yield events, position
+
+
+class ProjectionRunner:
+    """Keeps projections of a DuckDB-backed log current (the writer's side)."""
+
+    def __init__(
+        self, recorder: Recorder, projectors: Sequence[Projector], *, chunk: int = 200_000
+    ) -> None:
+        if not isinstance(recorder, DuckDBRecorder):
+            raise StoreError("persistent projections need the DuckDB recorder")
+        _check_unique(projectors)
+        self.recorder = recorder
+        self.projectors = {p.name: p for p in projectors}
+        self.chunk = chunk
+
+    def positions(self) -> dict[str, tuple[int, int]]:
+        """``{name: (version, position)}`` as recorded."""
+        cur = self.recorder.cursor()
+        try:
+            rows = cur.execute("SELECT name, version, position FROM meta.projections").fetchall()
+        finally:
+            cur.close()
+        return {name: (version, position) for name, version, position in rows}
+
+    def catch_up(self) -> dict[str, int]:
+        """Apply every committed event each projector has not seen; returns positions."""
+        # Serialised with all writes of this process: two threads catching up at once
+        # would otherwise both fold the same events.
+        with self.recorder.write_lock:
+            return self._catch_up()
+
+    def _catch_up(self) -> dict[str, int]:
+        head = self.recorder.head_position()
+        state = self.positions()
+        reached = {}
+        for name, projector in self.projectors.items():
+            version, start = state.get(name, (None, 0))
+            if version != projector.version:
+                self._reset(projector)
+                start = 0
+            reached[name] = start
+            for events, position in fold(
+                self.recorder, projector, after=start, until=head, chunk=self.chunk
+            ):
+                with self.recorder.transaction() as con:
+                    if events.num_rows:
+                        projector.apply(con, events)
+                    self._record(con, projector, position)
+                reached[name] = position
+        return reached
+
+    def rebuild(self, name: str | None = None) -> dict[str, int]:
+        """Drop and refold one projection (or all) from position 0."""
+        targets = [self.projectors[name]] if name else list(self.projectors.values())
+        if name and name not in self.projectors:
+            raise StoreError(f"unknown projection {name!r} (known: {sorted(self.projectors)})")
+        with self.recorder.write_lock:
+            for projector in targets:
+                self._reset(projector)
+            return self._catch_up()
+
+    def _reset(self, projector: Projector) -> None:
+        with self.recorder.transaction() as con:
+            projector.drop(con)
+            projector.create(con)
+            self._record(con, projector, 0)
+
+    @staticmethod
+    def _record(con: duckdb.DuckDBPyConnection, projector: Projector, position: int) -> None:
+        con.execute(
+            "INSERT INTO meta.projections VALUES (?, ?, ?, ?) ON CONFLICT (name) DO UPDATE SET "
+            "version = excluded.version, position = excluded.position, "
+            "updated_at = excluded.updated_at",
+            [projector.name, projector.version, position, dt.datetime.now(UTC)],
+        )
+
+
+def project_as_of(
+    source: Recorder,
+    projectors: Sequence[Projector],
+    *,
+    until: int | None = None,
+    until_time: dt.datetime | None = None,
+    chunk: int = 200_000,
+) -> duckdb.DuckDBPyConnection:
+    """Fold the log up to a position or a time into a fresh in-memory database.
+
+    Returns the connection; its tables are the projections "as of" that point.
+    """
+    _check_unique(projectors)
+    if until_time is not None:
+        last = source.position_at(until_time)
+        until = last if until is None else min(until, last)
+    head = source.head_position() if until is None else min(until, source.head_position())
+    con = duckdb.connect()
+    con.execute("SET TimeZone = 'UTC'")
+    for projector in projectors:
+        projector.create(con)
+        for events, _ in fold(source, projector, after=0, until=head, chunk=chunk):
+            if events.num_rows:
+                projector.apply(con, events)
+    return con

@@ -1,0 +1,222 @@
+"""Parquet snapshots in ``views/`` for readers that find the database held.
+
+The writer appends a Parquet part per refresh with the log's new rows and rewrites
+each projection table; ``views/manifest.json`` (replaced atomically, last) names the
+files that make up one consistent snapshot. A reader opens the manifest and gets an
+in-memory DuckDB with ``events``, ``streams`` and the tables, and says how old it is.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as dt
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import pyarrow as pa
+
+from store.base import UTC, PreparedBatch, ReadFilter, Recorder
+from store.duckdb_backend import DuckDBRecorder, fetch_log, read_sql
+from store.errors import StoreError, StoreFormatError
+from store.events import AppendResult
+from store.fsutil import atomic_writer, fsync_dir
+from store.schemas import SchemaRegistry
+
+SNAPSHOT_FORMAT = "event-store-snapshot/1"
+_MAX_PARTS = 32
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, slots=True)
+class Manifest:
+    """One consistent snapshot."""
+
+    position: int
+    """The log's head when it was taken."""
+    written_at: dt.datetime
+    log_parts: tuple[str, ...]
+    """Parquet files, relative to ``views/``, holding positions 1..position."""
+    tables: dict[str, str]
+    """``{table: file}`` of projection tables (and ``streams``)."""
+    projections: dict[str, int]
+    """Position each projection had reached."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": SNAPSHOT_FORMAT,
+            "position": self.position,
+            "written_at": self.written_at.isoformat(),
+            "log_parts": list(self.log_parts),
+            "tables": dict(sorted(self.tables.items())),
+            "projections": dict(sorted(self.projections.items())),
+        }
+
+    @classmethod
+    def load(cls, views: Path) -> Manifest | None:
+        path = views / "manifest.json"
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as error:
+            raise StoreFormatError(f"{path}: unreadable snapshot manifest ({error})") from None
+        if data.get("format") != SNAPSHOT_FORMAT:
+            raise StoreFormatError(f"{path}: unknown snapshot format {data.get('format')!r}")
+        return cls(
+            position=int(data["position"]),
+            written_at=dt.datetime.fromisoformat(data["written_at"]),
+            log_parts=tuple(data["log_parts"]),
+            tables=dict(data["tables"]),
+            projections={k: int(v) for k, v in data["projections"].items()},
+        )
+
+
+def sql_path(path: Path) -> str:
+    """A path as an SQL string literal."""
+    return "'" + str(path).replace("'", "''") + "'"
+
+
+def _copy_to(cur: duckdb.DuckDBPyConnection, sql: str, final: Path) -> None:
+    """COPY a query to Parquet at ``final``, atomically and durably."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".tmp-{os.getpid()}-{final.name}"
+    cur.execute(f"COPY ({sql}) TO {sql_path(tmp)} (FORMAT parquet)")
+    with open(tmp, "rb") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, final)
+
+
+def write_snapshot(
+    views: Path, recorder: DuckDBRecorder, tables: list[str], projections: dict[str, int]
+) -> Manifest:
+    """Bring ``views/`` up to the log's head; returns the new manifest."""
+    old = Manifest.load(views)
+    cur = recorder.cursor()
+    # One read transaction: the log part, streams and tables all see the same commit.
+    cur.execute("BEGIN TRANSACTION")
+    try:
+        head = cur.execute("SELECT position FROM meta.log_head WHERE id = 1").fetchall()[0][0]
+        parts = list(old.log_parts) if old else []
+        start = old.position if old else 0
+        if head > start:
+            name = f"log/part-{start + 1:012d}-{head:012d}.parquet"
+            _copy_to(
+                cur,
+                f"SELECT * FROM events WHERE global_position > {start} "
+                f"AND global_position <= {head} ORDER BY global_position",
+                views / name,
+            )
+            parts.append(name)
+        if len(parts) > _MAX_PARTS:
+            name = f"log/part-{1:012d}-{head:012d}.parquet"
+            _copy_to(
+                cur,
+                f"SELECT * FROM events WHERE global_position <= {head} ORDER BY global_position",
+                views / name,
+            )
+            parts = [name]
+        files = {}
+        for table in ["streams", *tables]:
+            files[table] = f"tables/{table}-{head:012d}.parquet"
+            _copy_to(cur, f"SELECT * FROM {table}", views / files[table])
+        cur.execute("COMMIT")
+    finally:
+        cur.close()
+    manifest = Manifest(
+        position=head,
+        written_at=dt.datetime.now(UTC),
+        log_parts=tuple(parts),
+        tables=files,
+        projections=dict(projections),
+    )
+    with atomic_writer(views / "manifest.json") as handle:
+        handle.write(json.dumps(manifest.to_json(), indent=2).encode())
+    _remove_unlisted(views, manifest)
+    return manifest
+
+
+def _remove_unlisted(views: Path, manifest: Manifest) -> None:
+    keep = {views / p for p in manifest.log_parts} | {views / p for p in manifest.tables.values()}
+    for folder in (views / "log", views / "tables"):
+        folder.mkdir(parents=True, exist_ok=True)
+        for path in folder.glob("*.parquet"):
+            if path not in keep:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+        fsync_dir(folder)
+
+
+class SnapshotReader(Recorder):
+    """The log and views as of the last snapshot, read-only."""
+
+    def __init__(self, views: Path, schemas: SchemaRegistry) -> None:
+        super().__init__(schemas)
+        manifest = Manifest.load(views)
+        if manifest is None:
+            raise StoreError(f"{views} holds no snapshot yet")
+        self.manifest = manifest
+        self._con = duckdb.connect()
+        self._con.execute("SET TimeZone = 'UTC'")
+        parts = ", ".join(sql_path(views / p) for p in manifest.log_parts)
+        if parts:
+            self._con.execute(f"CREATE VIEW events AS SELECT * FROM read_parquet([{parts}])")
+        else:
+            self._con.execute(
+                "CREATE TABLE events (global_position BIGINT, event_id UUID, stream_id VARCHAR, "
+                "stream_version BIGINT, event_type VARCHAR, schema_version INTEGER, payload JSON, "
+                "actor VARCHAR, recorded_at TIMESTAMPTZ, correlation_id VARCHAR, "
+                "causation_id VARCHAR)"
+            )
+        for table, file in manifest.tables.items():
+            self._con.execute(
+                f"CREATE VIEW {table} AS SELECT * FROM read_parquet({sql_path(views / file)})"
+            )
+
+    @property
+    def age(self) -> dt.timedelta:
+        """How long ago the snapshot was written."""
+        return dt.datetime.now(UTC) - self.manifest.written_at
+
+    def cursor(self) -> duckdb.DuckDBPyConnection:
+        with self._write_lock:
+            return self._con.cursor()
+
+    def commit(self, batches: list[PreparedBatch]) -> list[AppendResult]:  # type: ignore[override]
+        raise StoreError("a snapshot is read-only")
+
+    def stream_version(self, stream_id: str) -> int:
+        cur = self.cursor()
+        try:
+            rows = cur.execute(
+                "SELECT version FROM streams WHERE stream_id = ?", [stream_id]
+            ).fetchall()
+        finally:
+            cur.close()
+        return rows[0][0] if rows else 0
+
+    def head_position(self) -> int:
+        return self.manifest.position
+
+    def position_at(self, time: dt.datetime) -> int:
+        cur = self.cursor()
+        try:
+            return cur.execute(
+                "SELECT coalesce(max(global_position), 0) FROM events WHERE recorded_at <= ?",
+                [time],
+            ).fetchall()[0][0]
+        finally:
+            cur.close()
+
+    def read_raw(self, where: ReadFilter) -> pa.Table:
+        sql, params = read_sql(where)
+        cur = self.cursor()
+        try:
+            return fetch_log(cur, sql, params)
+        finally:
+            cur.close()
+
+    def close(self) -> None:
+        self._con.close()

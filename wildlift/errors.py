@@ -1,0 +1,46 @@
+"""WildLIFT's errors. The store's family is re-exported so callers catch one family.
+
+Every message is one line naming what went wrong and where (file and line, frame,
+track), which is what the CLI prints.
+"""
+
+from __future__ import annotations
+
+from store.errors import ArtifactError as ArtifactError
+from store.errors import ConcurrencyError as ConcurrencyError
+from store.errors import DuplicateEventError as DuplicateEventError
+from store.errors import NotAStoreError as NotAStoreError
+from store.errors import QueryError as QueryError
+from store.errors import ReadOnlyQueryError as ReadOnlyQueryError
+from store.errors import SchemaError as SchemaError
+from store.errors import SegmentError as SegmentError
+from store.errors import StoreError as StoreError
+from store.errors import StoreFormatError as StoreFormatError
+from store.errors import StoreLockedError as StoreLockedError
+
+
+class WildliftError(Exception):
+    """Root of every error WildLIFT raises on purpose."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()))
+
+
+class InputError(WildliftError):
+    """A file, argument or value given to WildLIFT is unusable."""
+
+
+class TelemetryError(InputError):
+    """Telemetry (SRT, flight log) cannot be parsed or matched to frames."""
+
+
+class BackendError(WildliftError):
+    """A reconstruction or segmentation backend failed or is misconfigured."""
+
+
+class ExportError(WildliftError):
+    """An export cannot be written as asked."""
+
+
+USER_ERRORS: tuple[type[Exception], ...] = (WildliftError, StoreError)
+"""What the CLI reports as one line and a non-zero exit instead of a traceback."""

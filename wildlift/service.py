@@ -1,0 +1,228 @@
+"""The I/O shell behind the CLI: one function per command, store configured for WildLIFT.
+
+Commands that write open the database for writing; when another process holds it they
+write an inbox segment instead and say so. Commands that read open it for writing if
+they can (bringing the views up to date), else read-only, else read the snapshot that
+the holding process keeps in ``views/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import getpass
+import uuid
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from store import (
+    AppendBatch,
+    AppendResult,
+    IngestReport,
+    NewEvent,
+    Store,
+    StoreError,
+    StoreLockedError,
+    VerifyReport,
+    write_segment,
+)
+from store.base import UTC
+from store.directory import MARKER
+from store.export import ExportReport
+from wildlift.errors import InputError
+from wildlift.registry import schema_registry
+from wildlift.views import projectors
+
+WRITE_WAIT_S = 2.0
+"""How long a writing command waits for a database held by a short-lived reader."""
+
+_JSONL_KEYS = {
+    "event_type",
+    "schema_version",
+    "payload",
+    "event_id",
+    "actor",
+    "correlation_id",
+    "causation_id",
+}
+
+
+def default_actor() -> str:
+    try:
+        return f"user:{getpass.getuser()}"
+    except (KeyError, OSError):
+        return "user:unknown"
+
+
+def init_store(path: Path) -> bool:
+    """Create a store at ``path``; False if it already is one."""
+    if (path / MARKER).exists():
+        return False
+    Store.init(
+        path, schema_registry(), projectors=projectors(), default_actor=default_actor()
+    ).close()
+    return True
+
+
+def open_store(path: Path, *, wait_s: float = WRITE_WAIT_S) -> Store:
+    """Open for writing (the caller closes it)."""
+    return Store.open(
+        path,
+        schema_registry(),
+        projectors=projectors(),
+        wait_s=wait_s,
+        default_actor=default_actor(),
+    )
+
+
+def open_for_reading(path: Path) -> Store:
+    """Writable if free (views caught up), else read-only, else the snapshot."""
+    try:
+        return open_store(path, wait_s=0.0)
+    except StoreLockedError:
+        return Store.open(
+            path,
+            schema_registry(),
+            projectors=projectors(),
+            read_only=True,
+            snapshot_fallback=True,
+        )
+
+
+def read_jsonl(file: Path) -> list[NewEvent]:
+    """Events from a JSONL file, one per line; any bad line fails the whole file."""
+    try:
+        lines = file.read_bytes().splitlines()
+    except OSError as error:
+        raise InputError(f"{file}: cannot read ({error.strerror})") from None
+    events = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        where = f"{file}:{number}"
+        try:
+            record = orjson.loads(line)
+        except orjson.JSONDecodeError as error:
+            raise InputError(f"{where}: not JSON ({error})") from None
+        if not isinstance(record, dict):
+            raise InputError(f"{where}: each line must be a JSON object")
+        unknown = sorted(set(record) - _JSONL_KEYS)
+        missing = sorted({"event_type", "schema_version", "payload"} - set(record))
+        if unknown or missing:
+            raise InputError(
+                f"{where}: "
+                + (f"unknown keys {unknown} " if unknown else "")
+                + (f"missing keys {missing}" if missing else "")
+            )
+        try:
+            event_id = uuid.UUID(record["event_id"]) if "event_id" in record else None
+            events.append(
+                NewEvent(
+                    event_type=record["event_type"],
+                    schema_version=record["schema_version"],
+                    payload=record["payload"],
+                    actor=record.get("actor"),
+                    correlation_id=record.get("correlation_id"),
+                    causation_id=record.get("causation_id"),
+                    **({"event_id": event_id} if event_id else {}),
+                )
+            )
+        except (ValueError, TypeError, AttributeError) as error:
+            raise InputError(f"{where}: {error}") from None
+    if not events:
+        raise InputError(f"{file}: no events")
+    return events
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class AppendOutcome:
+    result: AppendResult | None
+    """What the append did, when the database was free."""
+    segment: Path | None = None
+    """The inbox segment written instead, when another process held the database."""
+    held_by: int | None = None
+
+
+def append_file(
+    path: Path, stream_id: str, file: Path, expected_version: int | None
+) -> AppendOutcome:
+    """Append a JSONL file's events to one stream, atomically."""
+    events = read_jsonl(file)
+    try:
+        batch = AppendBatch(stream_id=stream_id, events=events, expected_version=expected_version)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    try:
+        store = open_store(path)
+    except StoreLockedError as locked:
+        segment = write_segment(
+            path / "inbox", [batch], schema_registry(), default_actor=default_actor()
+        )
+        return AppendOutcome(None, segment, locked.pid)
+    with store:
+        return AppendOutcome(store.append_batches([batch])[0])
+
+
+def parse_as_of(value: str | None) -> dict[str, Any]:
+    """``--as-of``: a global position, or an ISO time (UTC unless it says otherwise)."""
+    if value is None:
+        return {}
+    if value.isdigit():
+        return {"until": int(value)}
+    try:
+        when = dt.datetime.fromisoformat(value)
+    except ValueError:
+        raise InputError(f"--as-of {value!r} is neither a position nor an ISO time") from None
+    return {"until_time": when if when.tzinfo else when.replace(tzinfo=UTC)}
+
+
+def read_log(
+    path: Path, *, stream_id: str | None, start: int, as_of: str | None, limit: int | None
+) -> tuple[list[dict[str, Any]], dt.timedelta | None]:
+    """Log records (JSON-ready) from position ``start`` on, and the snapshot age if any."""
+    where = parse_as_of(as_of)
+    with open_for_reading(path) as store:
+        table = store.read_arrow(stream_id=stream_id, after=max(start - 1, 0), limit=limit, **where)
+        age = store.snapshot_age
+    rows = table.to_pylist()
+    for row in rows:
+        row["payload"] = orjson.loads(row["payload"])
+        row["recorded_at"] = row["recorded_at"].isoformat()
+    return rows, age
+
+
+def stats(path: Path) -> dict[str, Any]:
+    with open_for_reading(path) as store:
+        return store.stats()
+
+
+def verify(path: Path) -> VerifyReport:
+    with open_store(path) as store:
+        return store.verify()
+
+
+def ingest(path: Path) -> IngestReport:
+    try:
+        store = open_store(path)
+    except StoreLockedError as locked:
+        raise StoreError(
+            f"{path} is held by process {locked.pid}; the holder ingests the inbox, "
+            "or run this again once it has stopped"
+        ) from None
+    with store:
+        return store.ingest_inbox()
+
+
+def export_parquet(path: Path, out: Path) -> tuple[ExportReport, dt.timedelta | None]:
+    with open_for_reading(path) as store:
+        return store.export_parquet(out, labels=("kind", "video")), store.snapshot_age
+
+
+def query(path: Path, sql: str) -> tuple[list[str], list[list[Any]], dt.timedelta | None]:
+    """Column names, rows and the snapshot age (None when the database was read)."""
+    with open_for_reading(path) as store:
+        table = store.query(sql)
+        rows = [list(row) for row in zip(*(c.to_pylist() for c in table.columns), strict=True)]
+        return table.column_names, rows, store.snapshot_age

@@ -1,0 +1,9 @@
+"""The views users query: projections of the event log into DuckDB tables."""
+
+from store import Projector
+from wildlift.views.notes import NotesProjector as NotesProjector
+
+
+def projectors() -> list[Projector]:
+    """Every WildLIFT projection, in the order they are brought up to date."""
+    return [NotesProjector()]
