@@ -245,6 +245,8 @@ class DuckDBRecorder(Recorder):
                 self._check_read_only_format()
             else:
                 migrate(self._con)
+            self._cursor_root = self._con.cursor()
+            self._cursor_lock = threading.Lock()
         except BaseException:
             self._release()
             raise
@@ -298,9 +300,13 @@ class DuckDBRecorder(Recorder):
                 ) from error
 
     def cursor(self) -> duckdb.DuckDBPyConnection:
-        """A connection of its own for reading from any thread; close it after use."""
-        with self._write_lock:
-            return self._con.cursor()
+        """A connection of its own for reading from any thread; close it after use.
+
+        Cursors come from a connection that never runs statements, so a reader never
+        waits for a commit in flight on the writer's connection.
+        """
+        with self._cursor_lock:
+            return self._cursor_root.cursor()
 
     def commit(
         self,
@@ -426,6 +432,7 @@ class DuckDBRecorder(Recorder):
         if getattr(self, "_closed", True):
             return
         self._closed = True
-        with self._write_lock:
+        with self._write_lock, self._cursor_lock:
+            self._cursor_root.close()
             self._con.close()
         self._release()

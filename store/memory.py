@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import threading
 from collections.abc import Sequence
 
 import pyarrow as pa
@@ -30,6 +31,9 @@ class MemoryRecorder(Recorder):
         self._versions: dict[str, int] = {}
         self._head = 0
         self._last_time: dt.datetime | None = None
+        # Readers take only this lock, held while a commit publishes its rows, so they
+        # never wait behind a commit in flight (and never see half of one).
+        self._publish_lock = threading.Lock()
 
     def commit(self, batches: Sequence[PreparedBatch]) -> list[AppendResult]:
         with self._write_lock:
@@ -46,7 +50,7 @@ class MemoryRecorder(Recorder):
             if self._test_pause_before_commit is not None:
                 self._test_pause_before_commit()
             if plan.chunks:
-                self._tables.append(plan.to_arrow())
+                table = plan.to_arrow()
                 for chunk in plan.chunks:
                     b = chunk.batch
                     for i, event_id in enumerate(b.event_ids):
@@ -58,9 +62,11 @@ class MemoryRecorder(Recorder):
                             b.schema_versions[i],
                             b.payloads[i],
                         )
-                for stream, (version, _) in plan.stream_heads.items():
-                    self._versions[stream] = version
-                self._head = plan.head_position
+                with self._publish_lock:
+                    self._tables.append(table)
+                    for stream, (version, _) in plan.stream_heads.items():
+                        self._versions[stream] = version
+                    self._head = plan.head_position
                 self._last_time = plan.recorded_at
             return plan.results
 
@@ -75,7 +81,7 @@ class MemoryRecorder(Recorder):
         return table.column("global_position")[-1].as_py() if table.num_rows else 0
 
     def read_raw(self, where: ReadFilter) -> pa.Table:
-        with self._write_lock:
+        with self._publish_lock:
             tables = list(self._tables)
         table = pa.concat_tables(tables) if tables else LOG_SCHEMA.empty_table()
         mask = pc.greater(table.column("global_position"), where.after)
