@@ -58,7 +58,9 @@ def _npy_bytes(array: npt.NDArray[Any]) -> bytes:
     if array.dtype.hasobject:
         raise ArtifactError("object arrays cannot be stored as artifacts")
     buffer = io.BytesIO()
-    np.save(buffer, np.ascontiguousarray(array), allow_pickle=False)
+    # not ascontiguousarray: it turns 0-d arrays into 1-d ones
+    np.save(buffer, array if array.flags.c_contiguous else array.copy(order="C"),
+            allow_pickle=False)
     return buffer.getvalue()
 
 

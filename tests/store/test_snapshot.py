@@ -1,0 +1,87 @@
+"""views/ snapshots: what readers see while another process holds the database."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from support.events import counter, messages
+
+from store import Store, StoreLockedError
+from store.snapshot import Manifest, SnapshotReader
+
+
+def test_snapshot_has_the_log_streams_and_its_age(store, registry):
+    store.append("chat:a", messages(3))
+    manifest = store.write_snapshot()
+    assert manifest.position == 3 and len(manifest.log_parts) == 1
+    store.append("chat:b", messages(2))
+    manifest = store.write_snapshot()
+    assert len(manifest.log_parts) == 2  # a new part for the new rows only
+    reader = SnapshotReader(store.views, registry)
+    try:
+        assert reader.head_position() == 5
+        assert [e.global_position for e in reader.read()] == [1, 2, 3, 4, 5]
+        assert reader.stream_version("chat:b") == 2
+        assert reader.age.total_seconds() < 60
+        cur = reader.cursor()
+        assert cur.execute("SELECT count(*) FROM events").fetchall() == [(5,)]
+        cur.close()
+    finally:
+        reader.close()
+
+
+def test_many_refreshes_are_compacted(store):
+    for i in range(40):
+        store.append("chat:a", messages(1, f"{i}-"))
+        manifest = store.write_snapshot()
+    assert len(manifest.log_parts) <= 33
+    files = list((store.views / "log").glob("*.parquet"))
+    assert len(files) == len(manifest.log_parts)  # superseded parts are removed
+
+
+def test_upcasting_applies_to_snapshot_reads(store, registry):
+    store.append("count:a", [counter(4, version=1)])
+    store.write_snapshot()
+    reader = SnapshotReader(store.views, registry)
+    try:
+        assert reader.read()[0].payload == {"counter": "c", "by": 4, "unit": "count"}
+    finally:
+        reader.close()
+
+
+def test_readers_fall_back_to_the_snapshot_while_another_process_writes(store_dir, registry):
+    with Store.init(store_dir, registry) as store:
+        store.append("chat:a", messages(2))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    holder = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(f"""
+            import sys
+            from support.events import make_registry, messages
+            from store import Store
+            store = Store.open({str(store_dir)!r}, make_registry())
+            store.append("chat:a", messages(1, "held"))
+            store.write_snapshot()
+            print("held", flush=True)
+            sys.stdin.readline()
+            store.close()
+        """)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(StoreLockedError):
+            Store.open(store_dir, registry, read_only=True)
+        with Store.open(store_dir, registry, read_only=True, snapshot_fallback=True) as reader:
+            assert reader.snapshot_age is not None
+            assert [e.payload["text"] for e in reader.read()] == ["m0", "m1", "held0"]
+            assert reader.query("SELECT count(*) AS n FROM events").to_pylist() == [{"n": 3}]
+            assert reader.stats()["snapshot_age_s"] >= 0
+    finally:
+        holder.communicate("\n", timeout=30)
+    manifest = json.loads((store_dir / "views" / "manifest.json").read_text())
+    assert Manifest.load(store_dir / "views").position == manifest["position"] == 3
