@@ -17,10 +17,12 @@ def artifacts(tmp_path) -> ArtifactStore:
 
 
 @settings(max_examples=30, deadline=None)
-@given(array=hnp.arrays(
-    dtype=st.sampled_from([np.float32, np.float64, np.uint8, np.int64, np.bool_]),
-    shape=hnp.array_shapes(min_dims=0, max_dims=3, max_side=6),
-))
+@given(
+    array=hnp.arrays(
+        dtype=st.sampled_from([np.float32, np.float64, np.uint8, np.int64, np.bool_]),
+        shape=hnp.array_shapes(min_dims=0, max_dims=3, max_side=6),
+    )
+)
 def test_array_round_trip(tmp_path_factory, array):
     store = ArtifactStore(tmp_path_factory.mktemp("a"))
     ref = store.put_array(array)

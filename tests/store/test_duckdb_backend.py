@@ -36,7 +36,9 @@ def test_updates_and_deletes_fail_inside_the_database(duck, statement):
     with pytest.raises(duckdb.Error, match="append-only"), duck.transaction() as con:
         con.execute(statement)
     assert [(e.actor, e.payload["text"]) for e in duck.read()] == [
-        ("system", "m0"), ("system", "m1"), ("system", "m2")
+        ("system", "m0"),
+        ("system", "m1"),
+        ("system", "m2"),
     ]
 
 
@@ -89,13 +91,19 @@ def test_one_writer_per_file_in_a_process(tmp_path, registry, duck):
 def test_a_database_held_by_another_process_is_a_clear_error(tmp_path, registry, duck):
     duck.close()
     holder = subprocess.Popen(
-        [sys.executable, "-c", textwrap.dedent(f"""
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""
             import duckdb, sys, time
             con = duckdb.connect({str(tmp_path / "events.duckdb")!r})
             print("held", flush=True)
             sys.stdin.readline()
-        """)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        """),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         assert holder.stdout.readline().strip() == "held"

@@ -28,16 +28,17 @@ def test_segment_is_ingested_once_and_removed(store, registry):
     assert not path.exists()
     assert [e.payload["text"] for e in store.read()] == ["m0", "m1", "m2"]
     assert store.ingest_inbox().ingested == []
-    booked = store.query("SELECT name, n_events, first_position, last_position "
-                         "FROM meta.ingested_segments").to_pylist()
-    assert booked == [{"name": path.name, "n_events": 3, "first_position": 1,
-                       "last_position": 3}]
+    booked = store.query(
+        "SELECT name, n_events, first_position, last_position FROM meta.ingested_segments"
+    ).to_pylist()
+    assert booked == [{"name": path.name, "n_events": 3, "first_position": 1, "last_position": 3}]
 
 
 def test_a_segment_seen_again_after_commit_is_skipped(store, registry, tmp_path):
     """A crash between the commit and the file's removal must not ingest it twice."""
-    path = write_segment(store.inbox, [AppendBatch(stream_id="chat:a", events=messages(2))],
-                         registry)
+    path = write_segment(
+        store.inbox, [AppendBatch(stream_id="chat:a", events=messages(2))], registry
+    )
     keep = tmp_path / "copy.parquet"
     shutil.copy(path, keep)
     store.ingest_inbox()
@@ -49,8 +50,11 @@ def test_a_segment_seen_again_after_commit_is_skipped(store, registry, tmp_path)
 
 def test_segments_keep_their_writers_order(store, registry):
     for start in range(0, 30, 5):
-        batch = AppendBatch(stream_id="chat:a", expected_version=start,
-                            events=[message("x", seq=i) for i in range(start, start + 5)])
+        batch = AppendBatch(
+            stream_id="chat:a",
+            expected_version=start,
+            events=[message("x", seq=i) for i in range(start, start + 5)],
+        )
         write_segment(store.inbox, [batch], registry)
     assert len(store.ingest_inbox().ingested) == 6
     assert [e.payload["seq"] for e in store.read()] == list(range(30))
@@ -58,12 +62,17 @@ def test_segments_keep_their_writers_order(store, registry):
 
 def test_conflicting_segment_is_set_aside_with_its_reason(store, registry):
     store.append("chat:a", messages(2))
-    stale = write_segment(store.inbox, [
-        AppendBatch(stream_id="chat:b", events=messages(1, "b")),
-        AppendBatch(stream_id="chat:a", events=messages(1, "late"), expected_version=0),
-    ], registry)
-    fine = write_segment(store.inbox, [AppendBatch(stream_id="chat:c", events=messages(1))],
-                         registry)
+    stale = write_segment(
+        store.inbox,
+        [
+            AppendBatch(stream_id="chat:b", events=messages(1, "b")),
+            AppendBatch(stream_id="chat:a", events=messages(1, "late"), expected_version=0),
+        ],
+        registry,
+    )
+    fine = write_segment(
+        store.inbox, [AppendBatch(stream_id="chat:c", events=messages(1))], registry
+    )
     report = store.ingest_inbox()
     assert [name for name, _ in report.rejected] == [stale.name]
     assert "expected 0" in report.rejected[0][1]
@@ -79,8 +88,9 @@ def test_conflicting_segment_is_set_aside_with_its_reason(store, registry):
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "foreign"])
 def test_corrupt_segment_is_set_aside(store, registry, damage):
-    good = write_segment(store.inbox, [AppendBatch(stream_id="chat:a", events=messages(1))],
-                         registry)
+    good = write_segment(
+        store.inbox, [AppendBatch(stream_id="chat:a", events=messages(1))], registry
+    )
     bad = store.inbox / "seg-00000000000000000000-1-deadbeef.parquet"
     if damage == "garbage":
         bad.write_bytes(b"\x00\xffnot parquet at all")
@@ -114,8 +124,17 @@ def test_eight_processes_write_concurrently_and_all_events_land_once(store):
     n_writers, n_events, per_segment = 8, 500, 25
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     workers = [
-        subprocess.Popen([sys.executable, str(WORKER), str(store.inbox), str(w),
-                          str(n_events), str(per_segment)], env=env)
+        subprocess.Popen(
+            [
+                sys.executable,
+                str(WORKER),
+                str(store.inbox),
+                str(w),
+                str(n_events),
+                str(per_segment),
+            ],
+            env=env,
+        )
         for w in range(n_writers)
     ]
     stop = threading.Event()

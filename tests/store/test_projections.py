@@ -21,8 +21,10 @@ class Totals(Projector):
     event_types = ("CounterIncremented", "MessagePosted")
 
     def create(self, con: duckdb.DuckDBPyConnection) -> None:
-        con.execute("CREATE TABLE totals (counter VARCHAR PRIMARY KEY, total BIGINT, unit VARCHAR, "
-                    "last_position BIGINT)")
+        con.execute(
+            "CREATE TABLE totals (counter VARCHAR PRIMARY KEY, total BIGINT, unit VARCHAR, "
+            "last_position BIGINT)"
+        )
         con.execute("CREATE TABLE message_count (n BIGINT)")
         con.execute("INSERT INTO message_count VALUES (0)")
 
@@ -36,8 +38,10 @@ class Totals(Projector):
                 FROM _batch WHERE event_type = 'CounterIncremented' GROUP BY 1
                 ON CONFLICT (counter) DO UPDATE SET total = total + excluded.total,
                     unit = excluded.unit, last_position = excluded.last_position""")
-            con.execute("UPDATE message_count SET n = n + (SELECT count(*) FROM _batch "
-                        "WHERE event_type = 'MessagePosted')")
+            con.execute(
+                "UPDATE message_count SET n = n + (SELECT count(*) FROM _batch "
+                "WHERE event_type = 'MessagePosted')"
+            )
 
 
 class Exploding(Totals):
@@ -64,8 +68,10 @@ def test_incremental_updates_equal_a_rebuild(store_dir, registry):
     with Store.init(store_dir, registry, projectors=[Totals()]) as store:
         store._runner.chunk = 7  # many small chunks, as a long-running writer sees them
         for step in range(60):
-            events = [counter(rng.randint(-5, 9), version=rng.choice([1, 2]),
-                              name=rng.choice("abc")) for _ in range(rng.randint(0, 4))]
+            events = [
+                counter(rng.randint(-5, 9), version=rng.choice([1, 2]), name=rng.choice("abc"))
+                for _ in range(rng.randint(0, 4))
+            ]
             store.append("count:x", events + messages(rng.randint(0, 2), f"s{step}"))
             if rng.random() < 0.4:
                 store.catch_up()

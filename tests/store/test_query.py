@@ -69,6 +69,7 @@ def test_parse_and_runtime_errors_are_query_errors(store):
 
 def test_query_parameters(store):
     store.append("chat:a", messages(3))
-    rows = store.query("SELECT stream_version FROM events WHERE stream_version > ? "
-                       "ORDER BY 1", [1]).to_pylist()
+    rows = store.query(
+        "SELECT stream_version FROM events WHERE stream_version > ? ORDER BY 1", [1]
+    ).to_pylist()
     assert rows == [{"stream_version": 2}, {"stream_version": 3}]

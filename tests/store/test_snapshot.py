@@ -59,7 +59,10 @@ def test_readers_fall_back_to_the_snapshot_while_another_process_writes(store_di
         store.append("chat:a", messages(2))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     holder = subprocess.Popen(
-        [sys.executable, "-c", textwrap.dedent(f"""
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""
             import sys
             from support.events import make_registry, messages
             from store import Store
@@ -69,8 +72,12 @@ def test_readers_fall_back_to_the_snapshot_while_another_process_writes(store_di
             print("held", flush=True)
             sys.stdin.readline()
             store.close()
-        """)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
+        """),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
     )
     try:
         assert holder.stdout.readline().strip() == "held"

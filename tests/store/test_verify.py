@@ -23,8 +23,15 @@ def test_healthy_store_passes(store):
     report = store.verify()
     assert report.ok, report.faults
     assert {c.name for c in report.checks} >= {
-        "positions", "timestamps", "event_ids", "streams", "append_only", "schemas",
-        "projections", "artifacts", "inbox",
+        "positions",
+        "timestamps",
+        "event_ids",
+        "streams",
+        "append_only",
+        "schemas",
+        "projections",
+        "artifacts",
+        "inbox",
     }
 
 
@@ -41,15 +48,21 @@ def test_corrupt_and_missing_artifacts_are_faults(store):
 @pytest.mark.parametrize(
     ("damage", "fault"),
     [
-        ("INSERT INTO events SELECT global_position + 10, uuid(), stream_id, 99, event_type, "
-         "schema_version, payload, actor, recorded_at, NULL, NULL FROM events LIMIT 1",
-         {"positions", "streams"}),
-        ("INSERT INTO events SELECT 4, event_id, 'chat:z', 1, event_type, schema_version, "
-         "payload, actor, recorded_at, NULL, NULL FROM events LIMIT 1",
-         {"event_ids", "streams", "positions"}),
-        ("INSERT INTO events SELECT 4, uuid(), 'chat:z', 1, 'MessagePosted', 1, "
-         "'{\"txt\": 1}', actor, recorded_at - INTERVAL 1 DAY, NULL, NULL FROM events LIMIT 1",
-         {"schemas", "timestamps", "positions", "streams"}),
+        (
+            "INSERT INTO events SELECT global_position + 10, uuid(), stream_id, 99, event_type, "
+            "schema_version, payload, actor, recorded_at, NULL, NULL FROM events LIMIT 1",
+            {"positions", "streams"},
+        ),
+        (
+            "INSERT INTO events SELECT 4, event_id, 'chat:z', 1, event_type, schema_version, "
+            "payload, actor, recorded_at, NULL, NULL FROM events LIMIT 1",
+            {"event_ids", "streams", "positions"},
+        ),
+        (
+            "INSERT INTO events SELECT 4, uuid(), 'chat:z', 1, 'MessagePosted', 1, "
+            "'{\"txt\": 1}', actor, recorded_at - INTERVAL 1 DAY, NULL, NULL FROM events LIMIT 1",
+            {"schemas", "timestamps", "positions", "streams"},
+        ),
         ("DROP TRIGGER events_no_delete ON events", {"append_only"}),
     ],
 )

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 from store import AppendBatch
-
 from wildlift import service
 from wildlift.events import NoteAdded, track_stream, video_stream
 
@@ -22,13 +21,17 @@ def main() -> None:
     batch = 0
     while True:
         size = 1 + batch % 7
-        notes = [NoteAdded(video_id="v1", text=f"c{cycle}-b{batch}-{i}/{size}").to_new_event()
-                 for i in range(size)]
+        notes = [
+            NoteAdded(video_id="v1", text=f"c{cycle}-b{batch}-{i}/{size}").to_new_event()
+            for i in range(size)
+        ]
         if batch % 3 == 0:  # split over two streams: one atomic commit
-            store.append_batches([
-                AppendBatch(stream_id=video_stream("v1"), events=notes[: size // 2]),
-                AppendBatch(stream_id=track_stream("v1", 1), events=notes[size // 2:]),
-            ])
+            store.append_batches(
+                [
+                    AppendBatch(stream_id=video_stream("v1"), events=notes[: size // 2]),
+                    AppendBatch(stream_id=track_stream("v1", 1), events=notes[size // 2 :]),
+                ]
+            )
         else:
             store.append(video_stream("v1"), notes)
         print(f"ack {cycle} {batch} {size}", flush=True)

@@ -10,9 +10,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from support.events import make_registry, message  # noqa: E402
-
 from store import AppendBatch, write_segment  # noqa: E402
+from support.events import make_registry, message  # noqa: E402
 
 
 def main() -> None:
@@ -20,8 +19,10 @@ def main() -> None:
     registry = make_registry()
     stream = f"worker:w{writer}"
     for start in range(0, n_events, per_segment):
-        events = [message(f"w{writer}", seq=seq, writer=writer)
-                  for seq in range(start, min(start + per_segment, n_events))]
+        events = [
+            message(f"w{writer}", seq=seq, writer=writer)
+            for seq in range(start, min(start + per_segment, n_events))
+        ]
         batch = AppendBatch(stream_id=stream, events=events, expected_version=start)
         write_segment(Path(inbox), [batch], registry)
 

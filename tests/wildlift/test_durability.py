@@ -24,8 +24,11 @@ TEXT_RE = re.compile(r"^c(\d+)-b(\d+)-(\d+)/(\d+)$")
 
 
 def _run_and_kill(store_path: Path, cycle: int, rng: random.Random) -> set[tuple[int, int, int]]:
-    writer = subprocess.Popen([sys.executable, str(WRITER), str(store_path), str(cycle)],
-                              stdout=subprocess.PIPE, text=True)
+    writer = subprocess.Popen(
+        [sys.executable, str(WRITER), str(store_path), str(cycle)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     acked: set[tuple[int, int, int]] = set()
     ready = threading.Event()
 
