@@ -25,7 +25,7 @@ import duckdb
 import pyarrow as pa
 
 from store.artifacts import ArtifactStore
-from store.base import UTC, Recorder, prepare_batch
+from store.base import UTC, Recorder
 from store.duckdb_backend import DuckDBRecorder
 from store.errors import (
     ConcurrencyError,
@@ -244,11 +244,7 @@ class Store:
                     skipped.append(path.name)
                     continue
                 try:
-                    segment = read_segment(path)
-                    prepared = [
-                        prepare_batch(b, self.schemas, writer.default_actor)
-                        for b in segment.batches
-                    ]
+                    segment = read_segment(path, self.schemas)
 
                     def book(
                         con: duckdb.DuckDBPyConnection, results: list[AppendResult], segment=segment
@@ -266,7 +262,7 @@ class Store:
                             ],
                         )
 
-                    results = writer.commit(prepared, hook=book)
+                    results = writer.commit(segment.batches, hook=book)
                 except (SegmentError, SchemaError, ConcurrencyError, DuplicateEventError) as error:
                     self._reject(writer, path, str(error))
                     rejected.append((path.name, str(error)))

@@ -23,6 +23,7 @@ import os
 import re
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -117,6 +118,8 @@ MIGRATIONS: tuple[tuple[str, str], ...] = (
 )
 
 _LOCK_PID_RE = re.compile(r"PID (\d+)")
+_SMALL = 256
+"""Up to this many ids, look them up through a parameter rather than an Arrow table."""
 _open_writers: set[str] = set()
 _open_writers_lock = threading.Lock()
 
@@ -326,37 +329,44 @@ class DuckDBRecorder(Recorder):
 
     def _plan(self, con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch]) -> CommitPlan:
         ids = [event_id for batch in batches for event_id in batch.event_ids]
-        existing: dict[int, StoredRef] = {}
-        if ids:
-            packed = b"".join(batch.event_id_bytes for batch in batches)
-            con.register("_wl_ids", pa.table({"event_id": packed_uuid_array(packed)}))
-            try:
-                rows = con.execute(
-                    "SELECT event_id, stream_id, stream_version, global_position, event_type, "
-                    "schema_version, payload::VARCHAR FROM events "
-                    "WHERE event_id IN (SELECT event_id FROM _wl_ids)"
-                ).fetchall()
-            finally:
-                con.unregister("_wl_ids")
-            existing = {row[0].int: StoredRef(*row[1:]) for row in rows}
+        existing = {row[0].int: StoredRef(*row[1:]) for row in self._stored(con, batches, ids)}
         streams = sorted({batch.stream_id for batch in batches})
-        versions = dict(
-            con.execute(
-                "SELECT stream_id, version FROM streams WHERE list_contains(?, stream_id)",
-                [streams],
-            ).fetchall()
-        )
-        ((head, last_time),) = con.execute(
-            "SELECT position, recorded_at FROM meta.log_head WHERE id = 1"
+        # One round trip for the log head and the stream heads: statements are not free.
+        rows = con.execute(
+            "SELECT NULL, position, recorded_at FROM meta.log_head WHERE id = 1 UNION ALL "
+            "SELECT stream_id, version, NULL FROM streams WHERE list_contains(?, stream_id)",
+            [streams],
         ).fetchall()
+        (head, last_time) = next((r[1], r[2]) for r in rows if r[0] is None)
         return plan_commit(
             batches,
             existing=existing,
-            stream_versions=versions,
+            stream_versions={r[0]: r[1] for r in rows if r[0] is not None},
             head_position=head,
             last_recorded_at=last_time,
             now=dt.datetime.now(UTC),
         )
+
+    @staticmethod
+    def _stored(
+        con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch], ids: list[int]
+    ) -> list[tuple]:
+        """Stored rows among the commit's event ids."""
+        if not ids:
+            return []
+        columns = (
+            "SELECT event_id, stream_id, stream_version, global_position, event_type, "
+            "schema_version, payload::VARCHAR FROM events WHERE event_id IN "
+        )
+        if len(ids) <= _SMALL:
+            texts = [str(uuid.UUID(int=i)) for i in ids]
+            return con.execute(columns + "(SELECT unnest(?::UUID[]))", [texts]).fetchall()
+        packed = b"".join(batch.event_id_bytes for batch in batches)
+        con.register("_wl_ids", pa.table({"event_id": packed_uuid_array(packed)}))
+        try:
+            return con.execute(columns + "(SELECT event_id FROM _wl_ids)").fetchall()
+        finally:
+            con.unregister("_wl_ids")
 
     @staticmethod
     def _write(con: duckdb.DuckDBPyConnection, plan: CommitPlan) -> None:
@@ -368,21 +378,13 @@ class DuckDBRecorder(Recorder):
             con.execute("INSERT INTO events SELECT * FROM _wl_rows")
         finally:
             con.unregister("_wl_rows")
-        heads = pa.table(
-            {
-                "stream_id": list(plan.stream_heads),
-                "version": [v for v, _ in plan.stream_heads.values()],
-                "last_position": [p for _, p in plan.stream_heads.values()],
-            }
+        heads = [(s, v, p) for s, (v, p) in plan.stream_heads.items()]
+        con.execute(
+            "INSERT INTO streams VALUES " + ", ".join(["(?, ?, ?)"] * len(heads))
+            + " ON CONFLICT (stream_id) DO UPDATE SET version = excluded.version, "
+            "last_position = excluded.last_position",
+            [value for head in heads for value in head],
         )
-        con.register("_wl_heads", heads)
-        try:
-            con.execute(
-                "INSERT INTO streams SELECT * FROM _wl_heads ON CONFLICT (stream_id) "
-                "DO UPDATE SET version = excluded.version, last_position = excluded.last_position"
-            )
-        finally:
-            con.unregister("_wl_heads")
         con.execute(
             "UPDATE meta.log_head SET position = ?, recorded_at = ? WHERE id = 1",
             [plan.head_position, plan.recorded_at],

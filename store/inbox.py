@@ -27,8 +27,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from store.base import PreparedBatch, prepare_batch
-from store.errors import SegmentError
-from store.events import AppendBatch, NewEvent
+from store.errors import SchemaError, SegmentError
+from store.events import AppendBatch, check_stream_id
 from store.fsutil import atomic_writer
 from store.schemas import SchemaRegistry
 
@@ -108,15 +108,19 @@ def prepared_to_table(prepared: Sequence[PreparedBatch]) -> pa.Table:
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Segment:
-    """A segment read back: its batches, ready to validate and commit."""
+    """A segment read back and validated: its batches, ready to commit."""
 
     name: str
     sha256: str
-    batches: list[AppendBatch]
+    batches: list[PreparedBatch]
 
 
-def read_segment(path: Path) -> Segment:
-    """Parse a segment file; any damage is a ``SegmentError`` naming the file."""
+def read_segment(path: Path, schemas: SchemaRegistry) -> Segment:
+    """Parse and validate a segment file; any damage is a ``SegmentError`` naming it.
+
+    The writer validated the events already, but a file is a trust boundary: every
+    payload is checked again against its schema before it can be committed.
+    """
     try:
         data = path.read_bytes()
         table = pq.read_table(io.BytesIO(data))
@@ -125,42 +129,48 @@ def read_segment(path: Path) -> Segment:
     meta = table.schema.metadata or {}
     if meta.get(b"format") != SEGMENT_FORMAT:
         raise SegmentError(f"{path.name}: not an inbox segment (format {meta.get(b'format')!r})")
-    if not set(SEGMENT_SCHEMA.names) <= set(table.column_names):
-        raise SegmentError(f"{path.name}: missing columns")
-    rows = table.select(SEGMENT_SCHEMA.names).to_pylist()
-    batches: list[AppendBatch] = []
-    current: int | None = None
-    head: dict = {}
-    events: list[NewEvent] = []
     try:
-        for row in rows:
-            if row["batch"] != current:
-                if current is not None:
-                    batches.append(_batch(head, events))
-                current, head, events = row["batch"], row, []
-            if row["event_id"] is None:
-                continue
-            events.append(
-                NewEvent(
-                    event_type=row["event_type"],
-                    schema_version=row["schema_version"],
-                    payload=orjson.loads(row["payload"]),
-                    event_id=uuid.UUID(row["event_id"]),
-                    actor=row["actor"],
-                    correlation_id=row["correlation_id"],
-                    causation_id=row["causation_id"],
-                )
-            )
-        if current is not None:
-            batches.append(_batch(head, events))
-    except (ValueError, TypeError) as error:
+        table = table.select(SEGMENT_SCHEMA.names).cast(SEGMENT_SCHEMA)
+    except (KeyError, pa.ArrowException) as error:
+        raise SegmentError(f"{path.name}: wrong columns ({error})") from None
+    try:
+        batches = [_prepared(table.slice(start, stop - start), schemas)
+                   for start, stop in _runs(table.column("batch").to_pylist())]
+    except (ValueError, TypeError, orjson.JSONDecodeError) as error:
         raise SegmentError(f"{path.name}: malformed row ({error})") from None
+    except SchemaError as error:
+        raise SchemaError(f"{path.name}: {error}") from None
     return Segment(path.name, hashlib.sha256(data).hexdigest(), batches)
 
 
-def _batch(head: dict, events: list) -> AppendBatch:
-    return AppendBatch(
-        stream_id=head["stream_id"], events=events, expected_version=head["expected_version"]
+def _runs(batch_numbers: list[int]) -> list[tuple[int, int]]:
+    """``(start, stop)`` row ranges of consecutive equal batch numbers."""
+    runs, start = [], 0
+    for i in range(1, len(batch_numbers) + 1):
+        if i == len(batch_numbers) or batch_numbers[i] != batch_numbers[start]:
+            runs.append((start, i))
+            start = i
+    return runs
+
+
+def _prepared(rows: pa.Table, schemas: SchemaRegistry) -> PreparedBatch:
+    columns = {name: rows.column(name).to_pylist() for name in SEGMENT_SCHEMA.names}
+    stream_id = check_stream_id(columns["stream_id"][0])
+    expected = columns["expected_version"][0]
+    if columns["event_id"] == [None]:  # an empty batch: only its version check
+        return PreparedBatch(stream_id, expected, [], b"", [], [], [], [], [], [])
+    ids = [int(text.replace("-", ""), 16) for text in columns["event_id"]]
+    types, versions, payloads = (columns["event_type"], columns["schema_version"],
+                                 columns["payload"])
+    for kind in set(zip(types, versions, strict=True)):
+        is_valid = schemas.is_valid_function(*kind)
+        for t, v, payload in zip(types, versions, payloads, strict=True):
+            if (t, v) == kind and not is_valid(orjson.loads(payload)):
+                schemas.validate(t, v, orjson.loads(payload))  # raises with the reason
+    return PreparedBatch(
+        stream_id, expected, ids, b"".join(i.to_bytes(16, "big") for i in ids), types,
+        versions, payloads, columns["actor"], columns["correlation_id"],
+        columns["causation_id"],
     )
 
 

@@ -82,7 +82,7 @@ def test_conflicting_segment_is_set_aside_with_its_reason(store, registry):
     assert "expected 0" in (store.inbox / "rejected" / f"{stale.name}.reason").read_text()
     # Nothing of the rejected segment was committed, not even its first batch.
     assert store.stream_version("chat:b") == 0
-    assert read_segment(rejected).batches[1].expected_version == 0  # kept whole
+    assert read_segment(rejected, registry).batches[1].expected_version == 0  # kept whole
     assert store.stats()["inbox_rejected"] == 1
 
 
@@ -102,7 +102,7 @@ def test_corrupt_segment_is_set_aside(store, registry, damage):
 
         pq.write_table(pa.table({"x": [1]}), bad)
     with pytest.raises(SegmentError):
-        read_segment(bad)
+        read_segment(bad, registry)
     report = store.ingest_inbox()
     assert [name for name, _ in report.rejected] == [bad.name]
     assert [name for name, _ in report.ingested] == [good.name]
