@@ -14,7 +14,6 @@ import statistics
 import sys
 import tempfile
 import time
-import uuid
 from pathlib import Path
 
 import duckdb
@@ -27,7 +26,6 @@ sys.path.insert(0, str(ROOT))
 
 from store import AppendBatch, DuckDBRecorder, NewEvent, Store, write_segment  # noqa: E402
 from store.events import LOG_SCHEMA  # noqa: E402
-
 from wildlift.events import NoteAdded, video_stream  # noqa: E402
 from wildlift.registry import schema_registry  # noqa: E402
 from wildlift.views import projectors  # noqa: E402
@@ -55,24 +53,28 @@ def raw_insert(con: duckdb.DuckDBPyConnection, events: list[NewEvent], first: in
     t = time.perf_counter()
     n = len(events)
     ids = b"".join(e.event_id.bytes for e in events)
-    table = pa.table({
-        "global_position": pa.array(np.arange(first, first + n)),
-        "event_id": pa.ExtensionArray.from_storage(
-            pa.uuid(),
-            pa.FixedSizeBinaryArray.from_buffers(pa.binary(16), n, [None, pa.py_buffer(ids)]),
-        ),
-        "stream_id": pa.array(["video:v1"] * n),
-        "stream_version": pa.array(np.arange(first, first + n)),
-        "event_type": pa.array([e.event_type for e in events]),
-        "schema_version": pa.array([e.schema_version for e in events], pa.int32()),
-        "payload": pa.array([orjson.dumps(e.payload, option=orjson.OPT_SORT_KEYS).decode()
-                             for e in events]),
-        "actor": pa.array([e.actor for e in events]),
-        "recorded_at": pa.array(np.full(n, time.time_ns() // 1000), LOG_SCHEMA.field(
-            "recorded_at").type),
-        "correlation_id": pa.array([None] * n, pa.string()),
-        "causation_id": pa.array([None] * n, pa.string()),
-    })
+    table = pa.table(
+        {
+            "global_position": pa.array(np.arange(first, first + n)),
+            "event_id": pa.ExtensionArray.from_storage(
+                pa.uuid(),
+                pa.FixedSizeBinaryArray.from_buffers(pa.binary(16), n, [None, pa.py_buffer(ids)]),
+            ),
+            "stream_id": pa.array(["video:v1"] * n),
+            "stream_version": pa.array(np.arange(first, first + n)),
+            "event_type": pa.array([e.event_type for e in events]),
+            "schema_version": pa.array([e.schema_version for e in events], pa.int32()),
+            "payload": pa.array(
+                [orjson.dumps(e.payload, option=orjson.OPT_SORT_KEYS).decode() for e in events]
+            ),
+            "actor": pa.array([e.actor for e in events]),
+            "recorded_at": pa.array(
+                np.full(n, time.time_ns() // 1000), LOG_SCHEMA.field("recorded_at").type
+            ),
+            "correlation_id": pa.array([None] * n, pa.string()),
+            "causation_id": pa.array([None] * n, pa.string()),
+        }
+    )
     return time.perf_counter() - t + raw_prebuilt(con, table)
 
 
@@ -141,8 +143,11 @@ def bench_inbox(work: Path, segments: int, per_segment: int) -> dict[str, float]
     store = Store.init(work / "inbox-store", REGISTRY)
     start = time.perf_counter()
     for s in range(segments):
-        write_segment(store.inbox, [AppendBatch(stream_id=f"video:w{s % 8}",
-                                                events=notes(per_segment))], REGISTRY)
+        write_segment(
+            store.inbox,
+            [AppendBatch(stream_id=f"video:w{s % 8}", events=notes(per_segment))],
+            REGISTRY,
+        )
     written = time.perf_counter() - start
     start = time.perf_counter()
     report = store.ingest_inbox()
@@ -176,9 +181,11 @@ def machine() -> str:
     except OSError:
         pass
     mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} "
-            f"{platform.release()}; Python {platform.python_version()}, duckdb "
-            f"{duckdb.__version__}, pyarrow {pa.__version__}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} "
+        f"{platform.release()}; Python {platform.python_version()}, duckdb "
+        f"{duckdb.__version__}, pyarrow {pa.__version__}"
+    )
 
 
 def main() -> None:
@@ -209,19 +216,19 @@ interleaved batch by batch; figures are medians.
 
 | measure | ours | baseline | ratio (target >= 0.5) |
 |---|---|---|---|
-| append, empty log | {append0['ours']:,.0f} events/s | {append0['raw']:,.0f} events/s | **{append0['ratio']:.2f}** |
-| append, 1,000,000 events already stored | {append1m['ours']:,.0f} events/s | {append1m['raw']:,.0f} events/s | **{append1m['ratio']:.2f}** |
+| append, empty log | {append0["ours"]:,.0f} events/s | {append0["raw"]:,.0f} events/s | **{append0["ratio"]:.2f}** |
+| append, 1,000,000 events already stored | {append1m["ours"]:,.0f} events/s | {append1m["raw"]:,.0f} events/s | **{append1m["ratio"]:.2f}** |
 
 For reference, inserting an already built Arrow table (no serialisation at all) runs at
 {prebuilt:,.0f} events/s; against that bare insert our append's ratio is
-{append0['ours'] / prebuilt:.2f}.
+{append0["ours"] / prebuilt:.2f}.
 
 | measure | result |
 |---|---|
-| durable single-event append (fsync per commit), 500 appends | p50 {latency['p50']:.2f} ms, p95 {latency['p95']:.2f} ms |
-| inbox: write segments (1,000 events each) | {inbox['write']:,.0f} events/s |
-| inbox: ingest {inbox['n']:,} events from 100 segments | {inbox['ingest']:,.0f} events/s |
-| projection rebuild (`notes`) over 1,000,000 events | {rebuild['seconds']:.1f} s ({rebuild['rate']:,.0f} events/s) |
+| durable single-event append (fsync per commit), 500 appends | p50 {latency["p50"]:.2f} ms, p95 {latency["p95"]:.2f} ms |
+| inbox: write segments (1,000 events each) | {inbox["write"]:,.0f} events/s |
+| inbox: ingest {inbox["n"]:,} events from 100 segments | {inbox["ingest"]:,.0f} events/s |
+| projection rebuild (`notes`) over 1,000,000 events | {rebuild["seconds"]:.1f} s ({rebuild["rate"]:,.0f} events/s) |
 """
     (ROOT / "BENCHMARKS.md").write_text(text)
     print(text)
