@@ -140,7 +140,7 @@ def bench_latency(work: Path, n: int) -> dict[str, float]:
 
 
 def bench_inbox(work: Path, segments: int, per_segment: int) -> dict[str, float]:
-    store = Store.init(work / "inbox-store", REGISTRY)
+    store = Store.init(work, REGISTRY)
     start = time.perf_counter()
     for s in range(segments):
         write_segment(
@@ -195,7 +195,8 @@ def main() -> None:
         append1m = bench_append(work / "a1", batches=20, preload=1_000_000)
         prebuilt = bench_prebuilt(work, batches=20)
         latency = bench_latency(work, 500)
-        inbox = bench_inbox(work, segments=100, per_segment=1000)
+        inbox = bench_inbox(work / "i1", segments=100, per_segment=1000)
+        inbox10k = bench_inbox(work / "i10", segments=10, per_segment=10_000)
         rebuild = bench_rebuild(work, 1_000_000)
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -226,9 +227,16 @@ For reference, inserting an already built Arrow table (no serialisation at all) 
 | measure | result |
 |---|---|
 | durable single-event append (fsync per commit), 500 appends | p50 {latency["p50"]:.2f} ms, p95 {latency["p95"]:.2f} ms |
-| inbox: write segments (1,000 events each) | {inbox["write"]:,.0f} events/s |
-| inbox: ingest {inbox["n"]:,} events from 100 segments | {inbox["ingest"]:,.0f} events/s |
+| inbox: write 100 segments of 1,000 events | {inbox["write"]:,.0f} events/s |
+| inbox: ingest them | {inbox["ingest"]:,.0f} events/s |
+| inbox: write 10 segments of 10,000 events | {inbox10k["write"]:,.0f} events/s |
+| inbox: ingest them | {inbox10k["ingest"]:,.0f} events/s |
 | projection rebuild (`notes`) over 1,000,000 events | {rebuild["seconds"]:.1f} s ({rebuild["rate"]:,.0f} events/s) |
+
+Segments pay two fsyncs each when written (file and folder) and a commit plus a folder
+fsync when ingested, so small segments are bound by the disk's sync latency; batch
+workers should write a segment per few thousand events. The single-event latency is a
+full durable commit: about ten DuckDB statements and one fsync of the write-ahead log.
 """
     (ROOT / "BENCHMARKS.md").write_text(text)
     print(text)

@@ -59,8 +59,9 @@ def _npy_bytes(array: npt.NDArray[Any]) -> bytes:
         raise ArtifactError("object arrays cannot be stored as artifacts")
     buffer = io.BytesIO()
     # not ascontiguousarray: it turns 0-d arrays into 1-d ones
-    np.save(buffer, array if array.flags.c_contiguous else array.copy(order="C"),
-            allow_pickle=False)
+    np.save(
+        buffer, array if array.flags.c_contiguous else array.copy(order="C"), allow_pickle=False
+    )
     return buffer.getvalue()
 
 

@@ -25,7 +25,7 @@ import duckdb
 import pyarrow as pa
 
 from store.artifacts import ArtifactStore
-from store.base import UTC, Recorder
+from store.base import UTC, ReadFilter, Recorder
 from store.duckdb_backend import DuckDBRecorder
 from store.errors import (
     ConcurrencyError,
@@ -322,10 +322,31 @@ class Store:
     def head_position(self) -> int:
         return self.recorder.head_position()
 
-    def query(self, sql: str, params: Sequence[Any] | None = None) -> pa.Table:
-        """Run one read-only statement over the log, ``streams`` and the projections."""
-        self.catch_up()
-        cur = self.recorder.cursor()  # type: ignore[attr-defined]
+    def query(
+        self,
+        sql: str,
+        params: Sequence[Any] | None = None,
+        *,
+        until: int | None = None,
+        until_time: dt.datetime | None = None,
+    ) -> pa.Table:
+        """Run one read-only statement over the log, ``streams`` and the projections.
+
+        With ``until`` or ``until_time`` the statement sees all of them as they were at
+        that position or time (rebuilt in memory from the log).
+        """
+        if until is None and until_time is None:
+            self.catch_up()
+            cur = self.recorder.cursor()  # type: ignore[attr-defined]
+        else:
+            cur = self.project_as_of(until=until, until_time=until_time)
+            cur.register(
+                "events", self.recorder.read_raw(ReadFilter(until=until, until_time=until_time))
+            )
+            cur.execute(
+                "CREATE VIEW streams AS SELECT stream_id, max(stream_version) AS version, "
+                "max(global_position) AS last_position FROM events GROUP BY stream_id"
+            )
         try:
             return run_query(cur, sql, params)
         finally:

@@ -380,7 +380,8 @@ class DuckDBRecorder(Recorder):
             con.unregister("_wl_rows")
         heads = [(s, v, p) for s, (v, p) in plan.stream_heads.items()]
         con.execute(
-            "INSERT INTO streams VALUES " + ", ".join(["(?, ?, ?)"] * len(heads))
+            "INSERT INTO streams VALUES "
+            + ", ".join(["(?, ?, ?)"] * len(heads))
             + " ON CONFLICT (stream_id) DO UPDATE SET version = excluded.version, "
             "last_position = excluded.last_position",
             [value for head in heads for value in head],

@@ -134,8 +134,10 @@ def read_segment(path: Path, schemas: SchemaRegistry) -> Segment:
     except (KeyError, pa.ArrowException) as error:
         raise SegmentError(f"{path.name}: wrong columns ({error})") from None
     try:
-        batches = [_prepared(table.slice(start, stop - start), schemas)
-                   for start, stop in _runs(table.column("batch").to_pylist())]
+        batches = [
+            _prepared(table.slice(start, stop - start), schemas)
+            for start, stop in _runs(table.column("batch").to_pylist())
+        ]
     except (ValueError, TypeError, orjson.JSONDecodeError) as error:
         raise SegmentError(f"{path.name}: malformed row ({error})") from None
     except SchemaError as error:
@@ -160,16 +162,26 @@ def _prepared(rows: pa.Table, schemas: SchemaRegistry) -> PreparedBatch:
     if columns["event_id"] == [None]:  # an empty batch: only its version check
         return PreparedBatch(stream_id, expected, [], b"", [], [], [], [], [], [])
     ids = [int(text.replace("-", ""), 16) for text in columns["event_id"]]
-    types, versions, payloads = (columns["event_type"], columns["schema_version"],
-                                 columns["payload"])
+    types, versions, payloads = (
+        columns["event_type"],
+        columns["schema_version"],
+        columns["payload"],
+    )
     for kind in set(zip(types, versions, strict=True)):
         is_valid = schemas.is_valid_function(*kind)
         for t, v, payload in zip(types, versions, payloads, strict=True):
             if (t, v) == kind and not is_valid(orjson.loads(payload)):
                 schemas.validate(t, v, orjson.loads(payload))  # raises with the reason
     return PreparedBatch(
-        stream_id, expected, ids, b"".join(i.to_bytes(16, "big") for i in ids), types,
-        versions, payloads, columns["actor"], columns["correlation_id"],
+        stream_id,
+        expected,
+        ids,
+        b"".join(i.to_bytes(16, "big") for i in ids),
+        types,
+        versions,
+        payloads,
+        columns["actor"],
+        columns["correlation_id"],
         columns["causation_id"],
     )
 

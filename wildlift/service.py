@@ -220,9 +220,12 @@ def export_parquet(path: Path, out: Path) -> tuple[ExportReport, dt.timedelta | 
         return store.export_parquet(out, labels=("kind", "video")), store.snapshot_age
 
 
-def query(path: Path, sql: str) -> tuple[list[str], list[list[Any]], dt.timedelta | None]:
+def query(
+    path: Path, sql: str, as_of: str | None = None
+) -> tuple[list[str], list[list[Any]], dt.timedelta | None]:
     """Column names, rows and the snapshot age (None when the database was read)."""
+    where = parse_as_of(as_of)
     with open_for_reading(path) as store:
-        table = store.query(sql)
+        table = store.query(sql, **where)
         rows = [list(row) for row in zip(*(c.to_pylist() for c in table.columns), strict=True)]
         return table.column_names, rows, store.snapshot_age

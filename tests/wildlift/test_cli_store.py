@@ -423,3 +423,54 @@ def test_while_another_process_holds_the_store(store_path, tmp_path):
     finally:
         holder.communicate("\n", timeout=30)
     assert "FAULT" not in run("store", "verify", "--store", str(store_path)).output
+
+
+def test_query_as_of_sees_the_past(store_path, tmp_path):
+    run(
+        "store",
+        "append",
+        "--store",
+        str(store_path),
+        "--stream",
+        "video:v1",
+        str(jsonl(tmp_path, NOTE)),
+    )
+    run(
+        "store",
+        "append",
+        "--store",
+        str(store_path),
+        "--stream",
+        "video:v1",
+        str(
+            jsonl(
+                tmp_path, {**NOTE, "payload": {"video_id": "v1", "text": "later"}}, name="b.jsonl"
+            )
+        ),
+    )
+
+    def texts(*extra):
+        out = run(
+            "query",
+            "--store",
+            str(store_path),
+            "--format",
+            "json",
+            *extra,
+            "SELECT text FROM notes ORDER BY global_position",
+        ).output
+        return [r["text"] for r in json.loads(out)]
+
+    assert texts() == ["zebra limps", "later"]
+    assert texts("--as-of", "1") == ["zebra limps"]
+    out = run(
+        "query",
+        "--store",
+        str(store_path),
+        "--format",
+        "json",
+        "--as-of",
+        "1",
+        "SELECT count(*) AS n, max(version) AS v FROM events, streams",
+    ).output
+    assert json.loads(out) == [{"n": 1, "v": 1}]

@@ -262,7 +262,12 @@ def export_parquet(store_path: Path, out: Path) -> None:
     default="table",
     show_default=True,
 )
-def query(store_path: Path, sql: str, fmt: str) -> None:
+@click.option(
+    "--as-of",
+    default=None,
+    help="See the log and views as they were at a global position or an ISO time (UTC).",
+)
+def query(store_path: Path, sql: str, fmt: str, as_of: str | None) -> None:
     """Run one read-only SQL statement over the log and the views.
 
     Tables: events, streams, notes (and the views later stages add).
@@ -270,8 +275,10 @@ def query(store_path: Path, sql: str, fmt: str) -> None:
     Example:
 
         wildlift query --store ./survey "SELECT event_type, count(*) FROM events GROUP BY 1"
+
+        wildlift query --store ./survey --as-of 2026-12-01T12:00 "SELECT * FROM notes"
     """
-    columns, rows, age = service.query(store_path, sql)
+    columns, rows, age = service.query(store_path, sql, as_of)
     _note_snapshot(age)
     if fmt == "json":
         records = [dict(zip(columns, row, strict=True)) for row in rows]
