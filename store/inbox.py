@@ -38,7 +38,7 @@ SEGMENT_SCHEMA = pa.schema(
         ("batch", pa.int32()),
         ("stream_id", pa.string()),
         ("expected_version", pa.int64()),
-        ("event_id", pa.string()),
+        ("event_id", pa.binary(16)),
         ("event_type", pa.string()),
         ("schema_version", pa.int32()),
         ("payload", pa.string()),
@@ -49,6 +49,14 @@ SEGMENT_SCHEMA = pa.schema(
     metadata={b"format": SEGMENT_FORMAT},
 )
 
+_EVENT_COLUMNS = (
+    "event_type",
+    "schema_version",
+    "payload",
+    "actor",
+    "correlation_id",
+    "causation_id",
+)
 _name_lock = threading.Lock()
 _last_ns = 0
 
@@ -86,24 +94,35 @@ def write_segment(
 
 
 def prepared_to_table(prepared: Sequence[PreparedBatch]) -> pa.Table:
-    columns: dict[str, list] = {name: [] for name in SEGMENT_SCHEMA.names}
+    """Batches as segment rows; an empty batch is one all-null row carrying its check."""
+    columns: dict[str, list] = {name: [] for name in SEGMENT_SCHEMA.names if name != "event_id"}
+    ids: list[pa.Array] = []
     for index, batch in enumerate(prepared):
         n = len(batch)
         columns["batch"].extend([index] * max(n, 1))
         columns["stream_id"].extend([batch.stream_id] * max(n, 1))
         columns["expected_version"].extend([batch.expected_version] * max(n, 1))
-        if n == 0:  # an empty batch still carries its version check: one null row
-            for name in SEGMENT_SCHEMA.names[3:]:
+        if n == 0:
+            ids.append(pa.nulls(1, pa.binary(16)))
+            for name in _EVENT_COLUMNS:
                 columns[name].append(None)
             continue
-        columns["event_id"].extend(str(uuid.UUID(int=i)) for i in batch.event_ids)
+        ids.append(
+            pa.FixedSizeBinaryArray.from_buffers(
+                pa.binary(16), n, [None, pa.py_buffer(batch.event_id_bytes)]
+            )
+        )
         columns["event_type"].extend(batch.event_types)
         columns["schema_version"].extend(batch.schema_versions)
         columns["payload"].extend(batch.payloads)
         columns["actor"].extend(batch.actors)
         columns["correlation_id"].extend(batch.correlation_ids)
         columns["causation_id"].extend(batch.causation_ids)
-    return pa.Table.from_pydict(columns, schema=SEGMENT_SCHEMA)
+    arrays = {
+        name: pa.array(values, SEGMENT_SCHEMA.field(name).type) for name, values in columns.items()
+    }
+    arrays["event_id"] = pa.concat_arrays(ids)
+    return pa.table({name: arrays[name] for name in SEGMENT_SCHEMA.names}, schema=SEGMENT_SCHEMA)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -156,12 +175,20 @@ def _runs(batch_numbers: list[int]) -> list[tuple[int, int]]:
 
 
 def _prepared(rows: pa.Table, schemas: SchemaRegistry) -> PreparedBatch:
-    columns = {name: rows.column(name).to_pylist() for name in SEGMENT_SCHEMA.names}
-    stream_id = check_stream_id(columns["stream_id"][0])
-    expected = columns["expected_version"][0]
-    if columns["event_id"] == [None]:  # an empty batch: only its version check
+    streams = rows.column("stream_id").to_pylist()
+    stream_id = check_stream_id(streams[0])
+    if len(set(streams)) != 1:
+        raise ValueError("one batch names several streams")
+    expected = rows.column("expected_version")[0].as_py()
+    id_column = rows.column("event_id").combine_chunks()
+    if id_column.null_count == len(id_column) == 1:  # an empty batch: only its version check
         return PreparedBatch(stream_id, expected, [], b"", [], [], [], [], [], [])
-    ids = [int(text.replace("-", ""), 16) for text in columns["event_id"]]
+    if id_column.null_count:
+        raise ValueError("an event without an id")
+    start = id_column.offset * 16
+    packed = id_column.buffers()[1].to_pybytes()[start : start + 16 * len(id_column)]
+    ids = [int.from_bytes(packed[i : i + 16], "big") for i in range(0, len(packed), 16)]
+    columns = {name: rows.column(name).to_pylist() for name in _EVENT_COLUMNS}
     types, versions, payloads = (
         columns["event_type"],
         columns["schema_version"],

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-import textwrap
-
 import duckdb
 import pytest
 from support.events import messages
+from support.holder import holding
 
 from store import DuckDBRecorder, StoreError, StoreFormatError, StoreLockedError
 from store.duckdb_backend import MIGRATIONS
@@ -90,26 +87,12 @@ def test_one_writer_per_file_in_a_process(tmp_path, registry, duck):
 
 def test_a_database_held_by_another_process_is_a_clear_error(tmp_path, registry, duck):
     duck.close()
-    holder = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            textwrap.dedent(f"""
-            import duckdb, sys, time
-            con = duckdb.connect({str(tmp_path / "events.duckdb")!r})
-            print("held", flush=True)
-            sys.stdin.readline()
-        """),
-        ],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert holder.stdout.readline().strip() == "held"
+    setup = f"""
+        import duckdb
+        con = duckdb.connect({str(tmp_path / "events.duckdb")!r})
+    """
+    with holding(setup) as holder:
         with pytest.raises(StoreLockedError) as info:
             DuckDBRecorder(tmp_path / "events.duckdb", registry, wait_s=0.2)
         assert info.value.pid == holder.pid
         assert f"process {holder.pid}" in str(info.value)
-    finally:
-        holder.communicate("\n", timeout=10)

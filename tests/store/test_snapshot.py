@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import textwrap
 
 import pytest
 from support.events import counter, messages
+from support.holder import holding
 
 from store import Store, StoreLockedError
 from store.snapshot import Manifest, SnapshotReader
@@ -57,30 +54,14 @@ def test_upcasting_applies_to_snapshot_reads(store, registry):
 def test_readers_fall_back_to_the_snapshot_while_another_process_writes(store_dir, registry):
     with Store.init(store_dir, registry) as store:
         store.append("chat:a", messages(2))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    holder = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            textwrap.dedent(f"""
-            import sys
-            from support.events import make_registry, messages
-            from store import Store
-            store = Store.open({str(store_dir)!r}, make_registry())
-            store.append("chat:a", messages(1, "held"))
-            store.write_snapshot()
-            print("held", flush=True)
-            sys.stdin.readline()
-            store.close()
-        """),
-        ],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        assert holder.stdout.readline().strip() == "held"
+    setup = f"""
+        from support.events import make_registry, messages
+        from store import Store
+        store = Store.open({str(store_dir)!r}, make_registry())
+        store.append("chat:a", messages(1, "held"))
+        store.write_snapshot()
+    """
+    with holding(setup, "store.close()"):
         with pytest.raises(StoreLockedError):
             Store.open(store_dir, registry, read_only=True)
         with Store.open(store_dir, registry, read_only=True, snapshot_fallback=True) as reader:
@@ -88,7 +69,5 @@ def test_readers_fall_back_to_the_snapshot_while_another_process_writes(store_di
             assert [e.payload["text"] for e in reader.read()] == ["m0", "m1", "held0"]
             assert reader.query("SELECT count(*) AS n FROM events").to_pylist() == [{"n": 3}]
             assert reader.stats()["snapshot_age_s"] >= 0
-    finally:
-        holder.communicate("\n", timeout=30)
     manifest = json.loads((store_dir / "views" / "manifest.json").read_text())
     assert Manifest.load(store_dir / "views").position == manifest["position"] == 3

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import textwrap
 import time
 import uuid
 
@@ -14,6 +10,7 @@ import click
 import duckdb
 import pytest
 from click.testing import CliRunner
+from support.holder import holding
 
 from wildlift.cli import main
 
@@ -36,6 +33,21 @@ def store_path(tmp_path):
     path = tmp_path / "survey"
     assert "created" in run("store", "init", "--store", str(path)).output
     return path
+
+
+def append(store_path, file, *options, stream="video:v1", ok=True):
+    """``wildlift store append`` of a JSONL file."""
+    return run(
+        "store",
+        "append",
+        "--store",
+        str(store_path),
+        "--stream",
+        stream,
+        *options,
+        str(file),
+        ok=ok,
+    )
 
 
 def jsonl(tmp_path, *records, name="events.jsonl"):
@@ -66,29 +78,9 @@ def test_append_log_query_round_trip(store_path, tmp_path):
             "event_id": str(uuid.uuid4()),
         },
     )
-    out = run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        "--expected-version",
-        "0",
-        str(file),
-    ).output
+    out = append(store_path, file, "--expected-version", "0").output
     assert "appended 2 events to video:v1 (now version 2), positions 1..2" in out
-    again = run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        "--expected-version",
-        "0",
-        str(file),
-    ).output
+    again = append(store_path, file, "--expected-version", "0").output
     assert "already stored" in again
 
     lines = run("store", "log", "--store", str(store_path), "--format", "jsonl").output
@@ -135,15 +127,7 @@ def test_append_log_query_round_trip(store_path, tmp_path):
 
 
 def test_log_as_of_a_time(store_path, tmp_path):
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(jsonl(tmp_path, NOTE)),
-    )
+    append(store_path, jsonl(tmp_path, NOTE))
     time.sleep(0.05)
     cut = (
         time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
@@ -151,15 +135,7 @@ def test_log_as_of_a_time(store_path, tmp_path):
         + f"{int(time.time() * 1e6) % 1_000_000:06d}"
     )
     time.sleep(0.05)
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(jsonl(tmp_path, NOTE, name="more.jsonl")),
-    )
+    append(store_path, jsonl(tmp_path, NOTE, name="more.jsonl"))
     out = run("store", "log", "--store", str(store_path), "--as-of", cut, "--format", "jsonl")
     assert out.output.count("\n") == 1
 
@@ -191,9 +167,7 @@ def test_log_as_of_a_time(store_path, tmp_path):
 def test_bad_input_is_one_line_and_writes_nothing(store_path, tmp_path, lines, message):
     file = tmp_path / "events.jsonl"
     file.write_text("\n".join(lines) + "\n")
-    result = run(
-        "store", "append", "--store", str(store_path), "--stream", "video:v1", str(file), ok=False
-    )
+    result = append(store_path, file, ok=False)
     assert result.exit_code == 1
     assert result.output.startswith("Error: ") and result.output.count("\n") == 1
     assert message in result.output
@@ -202,18 +176,9 @@ def test_bad_input_is_one_line_and_writes_nothing(store_path, tmp_path, lines, m
 
 def test_stale_expected_version_is_a_clear_error(store_path, tmp_path):
     file = jsonl(tmp_path, NOTE)
-    run("store", "append", "--store", str(store_path), "--stream", "video:v1", str(file))
-    result = run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        "--expected-version",
-        "0",
-        str(jsonl(tmp_path, NOTE, name="b.jsonl")),
-        ok=False,
+    append(store_path, file)
+    result = append(
+        store_path, jsonl(tmp_path, NOTE, name="b.jsonl"), "--expected-version", "0", ok=False
     )
     assert result.output == (
         "Error: stream 'video:v1' is at version 1, not the expected 0; reload it and retry\n"
@@ -256,29 +221,15 @@ def test_store_defaults_to_the_environment(store_path, tmp_path, monkeypatch):
 
 
 def test_stats_verify_export_and_ingest(store_path, tmp_path):
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(jsonl(tmp_path, NOTE)),
-    )
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "track:v1:3",
-        str(
-            jsonl(
-                tmp_path,
-                {**NOTE, "payload": {"video_id": "v1", "track_id": 3, "text": "t"}},
-                name="t.jsonl",
-            )
+    append(store_path, jsonl(tmp_path, NOTE))
+    append(
+        store_path,
+        jsonl(
+            tmp_path,
+            {**NOTE, "payload": {"video_id": "v1", "track_id": 3, "text": "t"}},
+            name="t.jsonl",
         ),
+        stream="track:v1:3",
     )
     stats = json.loads(run("store", "stats", "--store", str(store_path)).output)
     assert stats["events"] == 2 and stats["streams_by_kind"] == {"track": 1, "video": 1}
@@ -300,15 +251,7 @@ def test_stats_verify_export_and_ingest(store_path, tmp_path):
 
 
 def test_verify_fails_loudly_on_damage(store_path, tmp_path):
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(jsonl(tmp_path, NOTE)),
-    )
+    append(store_path, jsonl(tmp_path, NOTE))
     con = duckdb.connect(str(store_path / "events.duckdb"))
     con.execute(
         "INSERT INTO events SELECT 7, uuid(), stream_id, 2, event_type, schema_version, "
@@ -339,114 +282,42 @@ def test_every_command_has_help_with_an_example():
 @pytest.mark.slow
 def test_while_another_process_holds_the_store(store_path, tmp_path):
     """Writes become inbox segments, reads use the snapshot; nothing fails on the lock."""
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(jsonl(tmp_path, NOTE)),
-    )
-    holder = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            textwrap.dedent(f"""
-            import sys
-            from wildlift import service
-            store = service.open_store(__import__("pathlib").Path({str(store_path)!r}))
-            store.write_snapshot()
-            store.start_background(interval_s=0.2)
-            print("held", flush=True)
-            sys.stdin.readline()
-            store.close()
-        """),
-        ],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-        env=dict(os.environ),
-    )
-    try:
-        assert holder.stdout.readline().strip() == "held"
+    append(store_path, jsonl(tmp_path, NOTE))
+    setup = f"""
+        from pathlib import Path
+        from wildlift import service
+        store = service.open_store(Path({str(store_path)!r}))
+        store.write_snapshot()
+        store.start_background(interval_s=0.2)
+    """
+    notes_sql = "SELECT text FROM notes ORDER BY global_position"
+    with holding(setup, "store.close()") as holder:
         file = jsonl(
             tmp_path,
             {**NOTE, "payload": {"video_id": "v1", "text": "while held"}},
             name="held.jsonl",
         )
-        out = run(
-            "store",
-            "append",
-            "--store",
-            str(store_path),
-            "--stream",
-            "video:v1",
-            "--expected-version",
-            "1",
-            str(file),
-        ).output
+        out = append(store_path, file, "--expected-version", "1").output
         assert f"held by process {holder.pid}: wrote inbox segment" in out
-        result = CliRunner().invoke(
-            main,
-            [
-                "query",
-                "--store",
-                str(store_path),
-                "--format",
-                "json",
-                "SELECT text FROM notes ORDER BY global_position",
-            ],
-        )
-        assert result.exit_code == 0
+        result = run("query", "--store", str(store_path), "--format", "json", notes_sql)
         assert "read its snapshot from" in result.stderr
         deadline = time.monotonic() + 20  # the holder ingests and refreshes its snapshot
         texts: list[str] = []
         while time.monotonic() < deadline and texts != ["zebra limps", "while held"]:
             time.sleep(0.2)
-            texts = [
-                r["text"]
-                for r in json.loads(
-                    run(
-                        "query",
-                        "--store",
-                        str(store_path),
-                        "--format",
-                        "json",
-                        "SELECT text FROM notes ORDER BY global_position",
-                    ).stdout
-                )
-            ]
+            out = run("query", "--store", str(store_path), "--format", "json", notes_sql).stdout
+            texts = [r["text"] for r in json.loads(out)]
         assert texts == ["zebra limps", "while held"]
         ingest = run("store", "ingest", "--store", str(store_path), ok=False)
         assert ingest.exit_code == 1 and f"held by process {holder.pid}" in ingest.output
-    finally:
-        holder.communicate("\n", timeout=30)
     assert "FAULT" not in run("store", "verify", "--store", str(store_path)).output
 
 
 def test_query_as_of_sees_the_past(store_path, tmp_path):
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(jsonl(tmp_path, NOTE)),
-    )
-    run(
-        "store",
-        "append",
-        "--store",
-        str(store_path),
-        "--stream",
-        "video:v1",
-        str(
-            jsonl(
-                tmp_path, {**NOTE, "payload": {"video_id": "v1", "text": "later"}}, name="b.jsonl"
-            )
-        ),
+    append(store_path, jsonl(tmp_path, NOTE))
+    append(
+        store_path,
+        jsonl(tmp_path, {**NOTE, "payload": {"video_id": "v1", "text": "later"}}, name="b.jsonl"),
     )
 
     def texts(*extra):
