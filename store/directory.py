@@ -119,6 +119,7 @@ class Store:
         self._snapshot_lock = threading.Lock()
         self._background: threading.Thread | None = None
         self._stop = threading.Event()
+        self._closed = False
 
     # -- opening ----------------------------------------------------------------
     @classmethod
@@ -464,6 +465,9 @@ class Store:
 
     def close(self) -> None:
         """Stop background work, refresh the snapshot if the log moved, release the file."""
+        if self._closed:
+            return
+        self._closed = True
         self.stop_background()
         try:
             if self._snapshot_stale():
