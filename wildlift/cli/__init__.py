@@ -33,6 +33,7 @@ def main() -> None:
 
     Example:
 
+    \b
         wildlift store init --store ./survey && wildlift query --store ./survey "SELECT 1"
     """
 

@@ -62,6 +62,7 @@ def store() -> None:
 
     Example:
 
+    \b
         wildlift store init --store ./survey
     """
 
@@ -73,6 +74,7 @@ def init(store_path: Path) -> None:
 
     Example:
 
+    \b
         wildlift store init --store ./survey
     """
     created = service.init_store(store_path)
@@ -98,10 +100,11 @@ def append(store_path: Path, stream_id: str, expected_version: int | None, file:
 
     Example:
 
-        echo '{"event_type": "NoteAdded", "schema_version": 1,
-        "payload": {"video_id": "v1", "text": "zebra limps"}}' > note.jsonl
-
+    \b
         wildlift store append --store ./survey --stream video:v1 note.jsonl
+
+    with note.jsonl holding lines like {"event_type": "NoteAdded", "schema_version": 1,
+    "payload": {"video_id": "v1", "text": "zebra limps"}}.
     """
     outcome = service.append_file(store_path, stream_id, file, expected_version)
     if outcome.result is not None:
@@ -156,6 +159,7 @@ def log(
 
     Example:
 
+    \b
         wildlift store log --store ./survey --stream video:v1 --as-of 120 --format jsonl
     """
     rows, age = service.read_log(
@@ -186,6 +190,7 @@ def stats(store_path: Path) -> None:
 
     Example:
 
+    \b
         wildlift store stats --store ./survey
     """
     click.echo(
@@ -200,6 +205,7 @@ def verify(store_path: Path) -> None:
 
     Example:
 
+    \b
         wildlift store verify --store ./survey
     """
     report = service.verify(store_path)
@@ -219,6 +225,7 @@ def ingest(store_path: Path) -> None:
 
     Example:
 
+    \b
         wildlift store ingest --store ./survey
     """
     report = service.ingest(store_path)
@@ -245,6 +252,7 @@ def export_parquet(store_path: Path, out: Path) -> None:
 
     Example:
 
+    \b
         wildlift store export-parquet --store ./survey ./survey-log
     """
     report, age = service.export_parquet(store_path, out)
@@ -274,6 +282,7 @@ def query(store_path: Path, sql: str, fmt: str, as_of: str | None) -> None:
 
     Example:
 
+    \b
         wildlift query --store ./survey "SELECT event_type, count(*) FROM events GROUP BY 1"
 
         wildlift query --store ./survey --as-of 2026-12-01T12:00 "SELECT * FROM notes"
