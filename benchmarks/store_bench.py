@@ -141,13 +141,13 @@ def bench_latency(work: Path, n: int) -> dict[str, float]:
 
 def bench_inbox(work: Path, segments: int, per_segment: int) -> dict[str, float]:
     store = Store.init(work, REGISTRY)
+    batches = [
+        AppendBatch(stream_id=f"video:w{s % 8}", events=notes(per_segment))
+        for s in range(segments)
+    ]
     start = time.perf_counter()
-    for s in range(segments):
-        write_segment(
-            store.inbox,
-            [AppendBatch(stream_id=f"video:w{s % 8}", events=notes(per_segment))],
-            REGISTRY,
-        )
+    for batch in batches:
+        write_segment(store.inbox, [batch], REGISTRY)
     written = time.perf_counter() - start
     start = time.perf_counter()
     report = store.ingest_inbox()

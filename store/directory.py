@@ -187,16 +187,19 @@ class Store:
             recorder: Recorder = DuckDBRecorder(
                 path, schemas, read_only=read_only, default_actor=default_actor, wait_s=wait_s
             )
-        except StoreLockedError:
+        except StoreLockedError as locked:
             if not (read_only and snapshot_fallback):
                 raise
             try:
                 recorder = SnapshotReader(root / "views", schemas)
             except StoreError:
-                raise StoreLockedError(str(path), None) from None
+                raise locked from None  # held, and no snapshot to read instead
         store = cls(root, recorder, projectors)
-        if store._runner is not None:
-            store._runner.catch_up()
+        try:
+            store.catch_up()
+        except BaseException:
+            recorder.close()
+            raise
         return store
 
     @property

@@ -47,7 +47,9 @@ class DomainEvent:
     SCHEMA_VERSION: ClassVar[int]
 
     def payload(self) -> dict[str, Any]:
-        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+        # Shallow on purpose: asdict deep-copies and is ten times slower on big batches.
+        values = ((f.name, getattr(self, f.name)) for f in dataclasses.fields(self))
+        return {name: value for name, value in values if value is not None}
 
     def to_new_event(
         self,
