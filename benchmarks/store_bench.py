@@ -233,10 +233,11 @@ For reference, inserting an already built Arrow table (no serialisation at all) 
 | inbox: ingest them | {inbox10k["ingest"]:,.0f} events/s |
 | projection rebuild (`notes`) over 1,000,000 events | {rebuild["seconds"]:.1f} s ({rebuild["rate"]:,.0f} events/s) |
 
-Segments pay two fsyncs each when written (file and folder) and a commit plus a folder
-fsync when ingested, so small segments are bound by the disk's sync latency; batch
-workers should write a segment per few thousand events. The single-event latency is a
-full durable commit: about ten DuckDB statements and one fsync of the write-ahead log.
+Ingest commits each segment in its own transaction (with its bookkeeping row), so small
+segments are bound by the fixed cost of a commit: about ten DuckDB statements (roughly
+0.6 ms each in DuckDB 2.0's Python client) and one fsync of the write-ahead log. Batch
+workers should write a segment per several thousand events. The single-event latency is
+that same fixed cost.
 """
     (ROOT / "BENCHMARKS.md").write_text(text)
     print(text)

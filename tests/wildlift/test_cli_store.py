@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import time
 import uuid
@@ -129,11 +130,7 @@ def test_append_log_query_round_trip(store_path, tmp_path):
 def test_log_as_of_a_time(store_path, tmp_path):
     append(store_path, jsonl(tmp_path, NOTE))
     time.sleep(0.05)
-    cut = (
-        time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
-        + "."
-        + f"{int(time.time() * 1e6) % 1_000_000:06d}"
-    )
+    cut = dt.datetime.now(dt.UTC).replace(tzinfo=None).isoformat()  # naive: read as UTC
     time.sleep(0.05)
     append(store_path, jsonl(tmp_path, NOTE, name="more.jsonl"))
     out = run("store", "log", "--store", str(store_path), "--as-of", cut, "--format", "jsonl")
