@@ -142,8 +142,7 @@ def bench_latency(work: Path, n: int) -> dict[str, float]:
 def bench_inbox(work: Path, segments: int, per_segment: int) -> dict[str, float]:
     store = Store.init(work, REGISTRY)
     batches = [
-        AppendBatch(stream_id=f"video:w{s % 8}", events=notes(per_segment))
-        for s in range(segments)
+        AppendBatch(stream_id=f"video:w{s % 8}", events=notes(per_segment)) for s in range(segments)
     ]
     start = time.perf_counter()
     for batch in batches:

@@ -40,7 +40,7 @@ from store.errors import (
 from store.events import AppendBatch, AppendResult, NewEvent, RecordedEvent
 from store.export import ExportReport, export_log
 from store.fsutil import atomic_writer, fsync_dir
-from store.inbox import pending_segments, read_segment, write_segment
+from store.inbox import pending_segments, read_segment
 from store.projections import ProjectionRunner, Projector, project_as_of
 from store.query import run_query
 from store.schemas import SchemaRegistry
@@ -289,12 +289,6 @@ class Store:
                 "INSERT INTO meta.rejected_segments VALUES (?, ?, ?)",
                 [path.name, reason, dt.datetime.now(UTC)],
             )
-
-    def enqueue(self, batches: Sequence[AppendBatch]) -> Path:
-        """Write batches as an inbox segment (for a process that is not the writer)."""
-        return write_segment(
-            self.inbox, batches, self.schemas, default_actor=self.recorder.default_actor
-        )
 
     # -- projections ------------------------------------------------------------
     def catch_up(self) -> dict[str, int]:

@@ -426,11 +426,6 @@ class DuckDBRecorder(Recorder):
         finally:
             cur.close()
 
-    def checkpoint(self) -> None:
-        """Fold the write-ahead log into the database file."""
-        with self._write_lock:
-            self._con.execute("CHECKPOINT")
-
     def close(self) -> None:
         if getattr(self, "_closed", True):
             return

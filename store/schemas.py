@@ -96,10 +96,6 @@ class SchemaRegistry:
                 f"unknown event type {event_type!r} (known: {', '.join(self.event_types)})"
             ) from None
 
-    def schema(self, event_type: str, version: int) -> Mapping[str, Any]:
-        self._check_version(event_type, version)
-        return self._schemas[event_type][version]
-
     def _check_version(self, event_type: str, version: int) -> None:
         latest = self.latest(event_type)
         if version > latest:
@@ -154,6 +150,3 @@ class SchemaRegistry:
             payload = self._upcasters[(event_type, version)](payload)
             version += 1
         return version, payload
-
-    def needs_upcast(self, event_type: str, version: int) -> bool:
-        return version < self.latest(event_type)

@@ -51,6 +51,12 @@ def append(store_path, file, *options, stream="video:v1", ok=True):
     )
 
 
+def query_json(store_path, sql, *options):
+    """``wildlift query --format json`` parsed."""
+    out = run("query", "--store", str(store_path), "--format", "json", *options, sql).stdout
+    return json.loads(out)
+
+
 def jsonl(tmp_path, *records, name="events.jsonl"):
     file = tmp_path / name
     file.write_text("".join(json.dumps(r) + "\n" for r in records))
@@ -104,17 +110,10 @@ def test_append_log_query_round_trip(store_path, tmp_path):
     table = run("store", "log", "--store", str(store_path)).output
     assert "NoteAdded" in table and "zebra limps" in table
 
-    as_json = run(
-        "query",
-        "--store",
-        str(store_path),
-        "--format",
-        "json",
-        "SELECT video_id, frame, text FROM notes ORDER BY global_position",
-    ).output
-    assert json.loads(as_json) == [
-        {"video_id": "v1", "frame": 12, "text": "zebra limps"},
+    notes = query_json(store_path, "SELECT video_id, frame, text FROM notes ORDER BY 1, text")
+    assert notes == [
         {"video_id": "v1", "frame": None, "text": "second"},
+        {"video_id": "v1", "frame": 12, "text": "zebra limps"},
     ]
     as_csv = run(
         "query",
@@ -302,8 +301,7 @@ def test_while_another_process_holds_the_store(store_path, tmp_path):
         texts: list[str] = []
         while time.monotonic() < deadline and texts != ["zebra limps", "while held"]:
             time.sleep(0.2)
-            out = run("query", "--store", str(store_path), "--format", "json", notes_sql).stdout
-            texts = [r["text"] for r in json.loads(out)]
+            texts = [r["text"] for r in query_json(store_path, notes_sql)]
         assert texts == ["zebra limps", "while held"]
         ingest = run("store", "ingest", "--store", str(store_path), ok=False)
         assert ingest.exit_code == 1 and f"held by process {holder.pid}" in ingest.output
@@ -317,28 +315,11 @@ def test_query_as_of_sees_the_past(store_path, tmp_path):
         jsonl(tmp_path, {**NOTE, "payload": {"video_id": "v1", "text": "later"}}, name="b.jsonl"),
     )
 
-    def texts(*extra):
-        out = run(
-            "query",
-            "--store",
-            str(store_path),
-            "--format",
-            "json",
-            *extra,
-            "SELECT text FROM notes ORDER BY global_position",
-        ).output
-        return [r["text"] for r in json.loads(out)]
+    def texts(*options):
+        rows = query_json(store_path, "SELECT text FROM notes ORDER BY global_position", *options)
+        return [r["text"] for r in rows]
 
     assert texts() == ["zebra limps", "later"]
     assert texts("--as-of", "1") == ["zebra limps"]
-    out = run(
-        "query",
-        "--store",
-        str(store_path),
-        "--format",
-        "json",
-        "--as-of",
-        "1",
-        "SELECT count(*) AS n, max(version) AS v FROM events, streams",
-    ).output
-    assert json.loads(out) == [{"n": 1, "v": 1}]
+    counts = "SELECT count(*) AS n, max(version) AS v FROM events, streams"
+    assert query_json(store_path, counts, "--as-of", "1") == [{"n": 1, "v": 1}]
