@@ -11,10 +11,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime as dt
 import json
+import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -46,6 +46,8 @@ from store.query import run_query
 from store.schemas import SchemaRegistry
 from store.snapshot import Manifest, SnapshotReader, write_snapshot
 from store.verify import VerifyReport, verify_store
+
+_log = logging.getLogger(__name__)
 
 MARKER = "store.json"
 STORE_FORMAT = "event-store"
@@ -438,18 +440,19 @@ class Store:
         def loop() -> None:
             last_head, stale_since = self.head_position(), None
             while not self._stop.wait(interval_s):
-                with contextlib.suppress(StoreError):
+                try:
                     self.ingest_inbox()
-                head = self.head_position()
-                if head != self._snapshot_position:
-                    stale_since = stale_since or time.monotonic()
-                    quiet = head == last_head
-                    overdue = time.monotonic() - stale_since > 10 * interval_s
-                    if quiet or overdue:
-                        with contextlib.suppress(StoreError, duckdb.Error, OSError):
+                    head = self.head_position()
+                    if head != self._snapshot_position:
+                        stale_since = stale_since or time.monotonic()
+                        quiet = head == last_head
+                        overdue = time.monotonic() - stale_since > 10 * interval_s
+                        if quiet or overdue:
                             self.write_snapshot()
                             stale_since = None
-                last_head = head
+                    last_head = head
+                except Exception:  # keep serving; the next pass retries
+                    _log.exception("background ingest or snapshot of %s failed", self.root)
 
         self._background = threading.Thread(target=loop, name="store-background", daemon=True)
         self._background.start()
