@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import duckdb
 import pytest
 from support.events import messages
@@ -96,3 +98,21 @@ def test_a_database_held_by_another_process_is_a_clear_error(tmp_path, registry,
             DuckDBRecorder(tmp_path / "events.duckdb", registry, wait_s=0.2)
         assert info.value.pid == holder.pid
         assert f"process {holder.pid}" in str(info.value)
+
+
+def test_two_transactions_assigning_positions_conflict_in_the_database(duck):
+    """Even bypassing this process's writer lock, DuckDB refuses a second order."""
+    first, second = duck.cursor(), duck.cursor()
+    try:
+        for con in (first, second):
+            con.execute("BEGIN TRANSACTION")
+        first.execute("UPDATE meta.log_head SET position = position + 1 WHERE id = 1")
+        with pytest.raises(duckdb.TransactionException, match="[Cc]onflict"):
+            second.execute("UPDATE meta.log_head SET position = position + 1 WHERE id = 1")
+            second.execute("COMMIT")
+    finally:
+        for con in (first, second):
+            with contextlib.suppress(duckdb.Error):
+                con.execute("ROLLBACK")
+            con.close()
+    assert duck.head_position() == 3
