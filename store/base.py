@@ -28,15 +28,15 @@ from store.schemas import SchemaRegistry
 UTC = dt.UTC
 
 
+_JSON_OPTIONS = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY
+
+
 def encode_payload(payload: Any) -> str:
     """Canonical JSON text of a payload: sorted keys, no spaces, numpy allowed."""
     try:
         return orjson.dumps(payload, option=_JSON_OPTIONS).decode()
     except TypeError as error:
         raise SchemaError(f"payload is not JSON-serialisable: {error}") from error
-
-
-_JSON_OPTIONS = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -58,6 +58,11 @@ class PreparedBatch:
 
     def __len__(self) -> int:
         return len(self.event_ids)
+
+    @classmethod
+    def empty(cls, stream_id: str, expected_version: int | None) -> PreparedBatch:
+        """A batch with no events: it only checks the stream's version."""
+        return cls(stream_id, expected_version, [], b"", [], [], [], [], [], [])
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -159,9 +164,7 @@ def packed_uuid_array(packed: bytes) -> pa.Array:
 def prepare_batch(batch: AppendBatch, schemas: SchemaRegistry, default_actor: str) -> PreparedBatch:
     """Validate every payload and encode it; raises before anything is written."""
     if not batch.events:
-        return PreparedBatch(
-            batch.stream_id, batch.expected_version, [], b"", [], [], [], [], [], []
-        )
+        return PreparedBatch.empty(batch.stream_id, batch.expected_version)
     # One comprehension per field keeps the per-event work small; this is the hot path.
     events = batch.events
     ids = [e.event_id for e in events]

@@ -25,8 +25,8 @@ import duckdb
 import pyarrow as pa
 
 from store.artifacts import ArtifactStore
-from store.base import UTC, ReadFilter, Recorder
-from store.duckdb_backend import DuckDBRecorder
+from store.base import UTC, ReadFilter
+from store.duckdb_backend import DuckDBRecorder, SqlRecorder
 from store.errors import (
     ConcurrencyError,
     DuplicateEventError,
@@ -102,7 +102,7 @@ class Store:
     def __init__(
         self,
         root: Path,
-        recorder: Recorder,
+        recorder: SqlRecorder,
         projectors: Sequence[Projector],
     ) -> None:
         self.root = root
@@ -186,7 +186,7 @@ class Store:
         if read_only and not path.exists():
             raise NotAStoreError(f"{root} has no events.duckdb")
         try:
-            recorder: Recorder = DuckDBRecorder(
+            recorder: SqlRecorder = DuckDBRecorder(
                 path, schemas, read_only=read_only, default_actor=default_actor, wait_s=wait_s
             )
         except StoreLockedError as locked:
@@ -238,13 +238,10 @@ class Store:
         rejected: list[tuple[str, str]] = []
         for path in pending_segments(self.inbox):
             with writer.write_lock:
-                cur = writer.cursor()
-                try:
+                with writer.reading() as cur:
                     done = cur.execute(
                         "SELECT count(*) FROM meta.ingested_segments WHERE name = ?", [path.name]
                     ).fetchall()[0][0]
-                finally:
-                    cur.close()
                 if done:
                     path.unlink()
                     skipped.append(path.name)
@@ -337,7 +334,7 @@ class Store:
         """
         if until is None and until_time is None:
             self.catch_up()
-            cur = self.recorder.cursor()  # type: ignore[attr-defined]
+            cur = self.recorder.cursor()
         else:
             cur = self.project_as_of(until=until, until_time=until_time)
             cur.register(
@@ -355,8 +352,7 @@ class Store:
     def stats(self) -> dict[str, Any]:
         """Counts a person wants to see first."""
         self.catch_up()
-        cur = self.recorder.cursor()  # type: ignore[attr-defined]
-        try:
+        with self.recorder.reading() as cur:
             n, streams, first, last = cur.execute(
                 "SELECT count(*), count(DISTINCT stream_id), min(recorded_at), max(recorded_at) "
                 "FROM events"
@@ -372,8 +368,6 @@ class Store:
                     "GROUP BY 1 ORDER BY 1"
                 ).fetchall()
             )
-        finally:
-            cur.close()
         n_artifacts, artifact_bytes = self.artifacts.stats()
         out: dict[str, Any] = {
             "store": str(self.root),
@@ -406,11 +400,8 @@ class Store:
         self, out: Path | str, *, labels: tuple[str, str] = ("kind", "key")
     ) -> ExportReport:
         """Write the whole log as a Parquet dataset partitioned by stream kind and key."""
-        cur = self.recorder.cursor()  # type: ignore[attr-defined]
-        try:
+        with self.recorder.reading() as cur:
             return export_log(cur, Path(out), labels=labels)
-        finally:
-            cur.close()
 
     # -- snapshots and background work ----------------------------------------
     def write_snapshot(self) -> Manifest:

@@ -17,6 +17,7 @@ of an append (BENCHMARKS.md), and the checks above already cover what it would c
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import datetime as dt
 import os
@@ -219,7 +220,43 @@ def fetch_log(con: duckdb.DuckDBPyConnection, sql: str, params: list[Any]) -> pa
     return table.cast(LOG_SCHEMA)
 
 
-class DuckDBRecorder(Recorder):
+class SqlRecorder(Recorder):
+    """A recorder whose log is the SQL table ``events``: the database, or its snapshot."""
+
+    @abc.abstractmethod
+    def cursor(self) -> duckdb.DuckDBPyConnection:
+        """A connection of its own for reading from any thread; close it after use."""
+
+    @contextlib.contextmanager
+    def reading(self) -> Iterator[duckdb.DuckDBPyConnection]:
+        """A cursor for the block, closed after it."""
+        cur = self.cursor()
+        try:
+            yield cur
+        finally:
+            cur.close()
+
+    def stream_version(self, stream_id: str) -> int:
+        with self.reading() as cur:
+            rows = cur.execute(
+                "SELECT version FROM streams WHERE stream_id = ?", [stream_id]
+            ).fetchall()
+        return rows[0][0] if rows else 0
+
+    def position_at(self, time: dt.datetime) -> int:
+        with self.reading() as cur:
+            return cur.execute(
+                "SELECT coalesce(max(global_position), 0) FROM events WHERE recorded_at <= ?",
+                [time],
+            ).fetchall()[0][0]
+
+    def read_raw(self, where: ReadFilter) -> pa.Table:
+        sql, params = read_sql(where)
+        with self.reading() as cur:
+            return fetch_log(cur, sql, params)
+
+
+class DuckDBRecorder(SqlRecorder):
     """The log in a DuckDB file, opened by one writer process (or read-only)."""
 
     def __init__(
@@ -303,11 +340,8 @@ class DuckDBRecorder(Recorder):
                 ) from error
 
     def cursor(self) -> duckdb.DuckDBPyConnection:
-        """A connection of its own for reading from any thread; close it after use.
-
-        Cursors come from a connection that never runs statements, so a reader never
-        waits for a commit in flight on the writer's connection.
-        """
+        # Cursors come from a connection that never runs statements, so a reader never
+        # waits for a commit in flight on the writer's connection.
         with self._cursor_lock:
             return self._cursor_root.cursor()
 
@@ -391,40 +425,9 @@ class DuckDBRecorder(Recorder):
             [plan.head_position, plan.recorded_at],
         )
 
-    def stream_version(self, stream_id: str) -> int:
-        cur = self.cursor()
-        try:
-            rows = cur.execute(
-                "SELECT version FROM streams WHERE stream_id = ?", [stream_id]
-            ).fetchall()
-        finally:
-            cur.close()
-        return rows[0][0] if rows else 0
-
     def head_position(self) -> int:
-        cur = self.cursor()
-        try:
+        with self.reading() as cur:
             return cur.execute("SELECT position FROM meta.log_head WHERE id = 1").fetchall()[0][0]
-        finally:
-            cur.close()
-
-    def position_at(self, time: dt.datetime) -> int:
-        cur = self.cursor()
-        try:
-            return cur.execute(
-                "SELECT coalesce(max(global_position), 0) FROM events WHERE recorded_at <= ?",
-                [time],
-            ).fetchall()[0][0]
-        finally:
-            cur.close()
-
-    def read_raw(self, where: ReadFilter) -> pa.Table:
-        sql, params = read_sql(where)
-        cur = self.cursor()
-        try:
-            return fetch_log(cur, sql, params)
-        finally:
-            cur.close()
 
     def close(self) -> None:
         if getattr(self, "_closed", True):

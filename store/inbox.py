@@ -182,7 +182,7 @@ def _prepared(rows: pa.Table, schemas: SchemaRegistry) -> PreparedBatch:
     expected = rows.column("expected_version")[0].as_py()
     id_column = rows.column("event_id").combine_chunks()
     if id_column.null_count == len(id_column) == 1:  # an empty batch: only its version check
-        return PreparedBatch(stream_id, expected, [], b"", [], [], [], [], [], [])
+        return PreparedBatch.empty(stream_id, expected)
     if id_column.null_count:
         raise ValueError("an event without an id")
     start = id_column.offset * 16

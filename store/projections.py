@@ -88,10 +88,8 @@ class ProjectionRunner:
     """Keeps projections of a DuckDB-backed log current (the writer's side)."""
 
     def __init__(
-        self, recorder: Recorder, projectors: Sequence[Projector], *, chunk: int = 200_000
+        self, recorder: DuckDBRecorder, projectors: Sequence[Projector], *, chunk: int = 200_000
     ) -> None:
-        if not isinstance(recorder, DuckDBRecorder):
-            raise StoreError("persistent projections need the DuckDB recorder")
         _check_unique(projectors)
         self.recorder = recorder
         self.projectors = {p.name: p for p in projectors}
@@ -99,11 +97,8 @@ class ProjectionRunner:
 
     def positions(self) -> dict[str, tuple[int, int]]:
         """``{name: (version, position)}`` as recorded."""
-        cur = self.recorder.cursor()
-        try:
+        with self.recorder.reading() as cur:
             rows = cur.execute("SELECT name, version, position FROM meta.projections").fetchall()
-        finally:
-            cur.close()
         return {name: (version, position) for name, version, position in rows}
 
     def catch_up(self) -> dict[str, int]:

@@ -17,10 +17,9 @@ from pathlib import Path
 from typing import Any
 
 import duckdb
-import pyarrow as pa
 
-from store.base import UTC, PreparedBatch, ReadFilter, Recorder
-from store.duckdb_backend import DuckDBRecorder, fetch_log, read_sql
+from store.base import UTC, PreparedBatch
+from store.duckdb_backend import DuckDBRecorder, SqlRecorder
 from store.errors import StoreError, StoreFormatError
 from store.events import AppendResult
 from store.fsutil import atomic_writer, fsync_dir
@@ -149,7 +148,7 @@ def _remove_unlisted(views: Path, manifest: Manifest) -> None:
         fsync_dir(folder)
 
 
-class SnapshotReader(Recorder):
+class SnapshotReader(SqlRecorder):
     """The log and views as of the last snapshot, read-only."""
 
     def __init__(self, views: Path, schemas: SchemaRegistry) -> None:
@@ -187,36 +186,8 @@ class SnapshotReader(Recorder):
     def commit(self, batches: list[PreparedBatch]) -> list[AppendResult]:  # type: ignore[override]
         raise StoreError("a snapshot is read-only")
 
-    def stream_version(self, stream_id: str) -> int:
-        cur = self.cursor()
-        try:
-            rows = cur.execute(
-                "SELECT version FROM streams WHERE stream_id = ?", [stream_id]
-            ).fetchall()
-        finally:
-            cur.close()
-        return rows[0][0] if rows else 0
-
     def head_position(self) -> int:
         return self.manifest.position
-
-    def position_at(self, time: dt.datetime) -> int:
-        cur = self.cursor()
-        try:
-            return cur.execute(
-                "SELECT coalesce(max(global_position), 0) FROM events WHERE recorded_at <= ?",
-                [time],
-            ).fetchall()[0][0]
-        finally:
-            cur.close()
-
-    def read_raw(self, where: ReadFilter) -> pa.Table:
-        sql, params = read_sql(where)
-        cur = self.cursor()
-        try:
-            return fetch_log(cur, sql, params)
-        finally:
-            cur.close()
 
     def close(self) -> None:
         self._con.close()
