@@ -39,6 +39,17 @@ def encode_payload(payload: Any) -> str:
         raise SchemaError(f"payload is not JSON-serialisable: {error}") from error
 
 
+EVENT_COLUMNS = (
+    "event_type",
+    "schema_version",
+    "payload",
+    "actor",
+    "correlation_id",
+    "causation_id",
+)
+"""Log columns that come one per event from the writer, besides the event id."""
+
+
 @dataclasses.dataclass(frozen=True, slots=True)
 class PreparedBatch:
     """A validated batch in columns, ready for ``plan_commit``."""
@@ -58,6 +69,23 @@ class PreparedBatch:
 
     def __len__(self) -> int:
         return len(self.event_ids)
+
+    def event_columns(self) -> dict[str, list[Any]]:
+        """The per-event columns other than ids, by their log column names."""
+        return dict(
+            zip(
+                EVENT_COLUMNS,
+                (
+                    self.event_types,
+                    self.schema_versions,
+                    self.payloads,
+                    self.actors,
+                    self.correlation_ids,
+                    self.causation_ids,
+                ),
+                strict=True,
+            )
+        )
 
     @classmethod
     def empty(cls, stream_id: str, expected_version: int | None) -> PreparedBatch:
@@ -105,14 +133,7 @@ class CommitPlan:
         streams: list[str] = []
         ids: list[int] = []
         id_bytes: list[bytes] = []
-        columns: dict[str, list[Any]] = {
-            "event_type": [],
-            "schema_version": [],
-            "payload": [],
-            "actor": [],
-            "correlation_id": [],
-            "causation_id": [],
-        }
+        columns: dict[str, list[Any]] = {name: [] for name in EVENT_COLUMNS}
         offset = 0
         for chunk in self.chunks:
             batch = chunk.batch
@@ -123,31 +144,24 @@ class CommitPlan:
             streams.extend([batch.stream_id] * k)
             ids.extend(batch.event_ids)
             id_bytes.append(batch.event_id_bytes)
-            columns["event_type"].extend(batch.event_types)
-            columns["schema_version"].extend(batch.schema_versions)
-            columns["payload"].extend(batch.payloads)
-            columns["actor"].extend(batch.actors)
-            columns["correlation_id"].extend(batch.correlation_ids)
-            columns["causation_id"].extend(batch.causation_ids)
+            for name, values in batch.event_columns().items():
+                columns[name].extend(values)
         micros = (self.recorded_at - _EPOCH) // dt.timedelta(microseconds=1)
         arrays = {
-            "global_position": pa.array(positions),
-            "event_id": packed_uuid_array(b"".join(id_bytes))
+            name: pa.array(columns[name], LOG_SCHEMA.field(name).type) for name in EVENT_COLUMNS
+        }
+        arrays.update(
+            global_position=pa.array(positions),
+            event_id=packed_uuid_array(b"".join(id_bytes))
             if uuid_ids
             else pa.array([str(uuid.UUID(int=i)) for i in ids], pa.string()),
-            "stream_id": pa.array(streams, pa.string()),
-            "stream_version": pa.array(versions),
-            "event_type": pa.array(columns["event_type"], pa.string()),
-            "schema_version": pa.array(columns["schema_version"], pa.int32()),
-            "payload": pa.array(columns["payload"], pa.string()),
-            "actor": pa.array(columns["actor"], pa.string()),
-            "recorded_at": pa.array(
+            stream_id=pa.array(streams, pa.string()),
+            stream_version=pa.array(versions),
+            recorded_at=pa.array(
                 np.full(n, micros, np.int64), LOG_SCHEMA.field("recorded_at").type
             ),
-            "correlation_id": pa.array(columns["correlation_id"], pa.string()),
-            "causation_id": pa.array(columns["causation_id"], pa.string()),
-        }
-        return pa.table(arrays)
+        )
+        return pa.table({name: arrays[name] for name in LOG_SCHEMA.names})
 
 
 _EPOCH = dt.datetime(1970, 1, 1, tzinfo=UTC)

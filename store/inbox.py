@@ -26,7 +26,7 @@ import orjson
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from store.base import PreparedBatch, prepare_batch
+from store.base import EVENT_COLUMNS, PreparedBatch, prepare_batch
 from store.errors import SchemaError, SegmentError
 from store.events import AppendBatch, check_stream_id
 from store.fsutil import atomic_writer
@@ -49,14 +49,6 @@ SEGMENT_SCHEMA = pa.schema(
     metadata={b"format": SEGMENT_FORMAT},
 )
 
-_EVENT_COLUMNS = (
-    "event_type",
-    "schema_version",
-    "payload",
-    "actor",
-    "correlation_id",
-    "causation_id",
-)
 _name_lock = threading.Lock()
 _last_ns = 0
 
@@ -104,7 +96,7 @@ def prepared_to_table(prepared: Sequence[PreparedBatch]) -> pa.Table:
         columns["expected_version"].extend([batch.expected_version] * max(n, 1))
         if n == 0:
             ids.append(pa.nulls(1, pa.binary(16)))
-            for name in _EVENT_COLUMNS:
+            for name in EVENT_COLUMNS:
                 columns[name].append(None)
             continue
         ids.append(
@@ -112,12 +104,8 @@ def prepared_to_table(prepared: Sequence[PreparedBatch]) -> pa.Table:
                 pa.binary(16), n, [None, pa.py_buffer(batch.event_id_bytes)]
             )
         )
-        columns["event_type"].extend(batch.event_types)
-        columns["schema_version"].extend(batch.schema_versions)
-        columns["payload"].extend(batch.payloads)
-        columns["actor"].extend(batch.actors)
-        columns["correlation_id"].extend(batch.correlation_ids)
-        columns["causation_id"].extend(batch.causation_ids)
+        for name, values in batch.event_columns().items():
+            columns[name].extend(values)
     arrays = {
         name: pa.array(values, SEGMENT_SCHEMA.field(name).type) for name, values in columns.items()
     }
@@ -188,7 +176,7 @@ def _prepared(rows: pa.Table, schemas: SchemaRegistry) -> PreparedBatch:
     start = id_column.offset * 16
     packed = id_column.buffers()[1].to_pybytes()[start : start + 16 * len(id_column)]
     ids = [int.from_bytes(packed[i : i + 16], "big") for i in range(0, len(packed), 16)]
-    columns = {name: rows.column(name).to_pylist() for name in _EVENT_COLUMNS}
+    columns = {name: rows.column(name).to_pylist() for name in EVENT_COLUMNS}
     types, versions, payloads = (
         columns["event_type"],
         columns["schema_version"],
