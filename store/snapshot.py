@@ -13,6 +13,8 @@ import dataclasses
 import datetime as dt
 import json
 import os
+import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,8 @@ from store.schemas import SchemaRegistry
 
 SNAPSHOT_FORMAT = "event-store-snapshot/1"
 _MAX_PARTS = 32
+SUPERSEDED_GRACE_S = 60.0
+"""How long files of a replaced snapshot stay for readers that still use them."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True, slots=True)
@@ -119,7 +123,8 @@ def write_snapshot(
             parts = [name]
         files = {}
         for table in ["streams", *tables]:
-            files[table] = f"tables/{table}-{head:012d}.parquet"
+            # A fresh name each time: a reader may still have the previous file open.
+            files[table] = f"tables/{table}-{head:012d}-{uuid.uuid4().hex[:8]}.parquet"
             _copy_to(cur, f"SELECT * FROM {table}", views / files[table])
         cur.execute("COMMIT")
     finally:
@@ -138,11 +143,16 @@ def write_snapshot(
 
 
 def _remove_unlisted(views: Path, manifest: Manifest) -> None:
+    """Delete files no manifest has named for ``SUPERSEDED_GRACE_S``.
+
+    A reader that loaded the previous manifest keeps finding its files for that long.
+    """
     keep = {views / p for p in manifest.log_parts} | {views / p for p in manifest.tables.values()}
+    cutoff = time.time() - SUPERSEDED_GRACE_S
     for folder in (views / "log", views / "tables"):
         folder.mkdir(parents=True, exist_ok=True)
         for path in folder.glob("*.parquet"):
-            if path not in keep:
+            if path not in keep and path.stat().st_mtime < cutoff:
                 with contextlib.suppress(FileNotFoundError):
                     path.unlink()
         fsync_dir(folder)
@@ -153,26 +163,37 @@ class SnapshotReader(SqlRecorder):
 
     def __init__(self, views: Path, schemas: SchemaRegistry) -> None:
         super().__init__(schemas)
-        manifest = Manifest.load(views)
-        if manifest is None:
-            raise StoreError(f"{views} holds no snapshot yet")
+        for attempt in range(3):
+            manifest = Manifest.load(views)
+            if manifest is None:
+                raise StoreError(f"{views} holds no snapshot yet")
+            try:
+                self._con = self._open(views, manifest)
+                break
+            except duckdb.IOException:  # a reader slower than the grace period: reload
+                if attempt == 2:
+                    raise StoreError(f"{views} keeps changing under this reader") from None
         self.manifest = manifest
-        self._con = duckdb.connect()
-        self._con.execute("SET TimeZone = 'UTC'")
+
+    @staticmethod
+    def _open(views: Path, manifest: Manifest) -> duckdb.DuckDBPyConnection:
+        con = duckdb.connect()
+        con.execute("SET TimeZone = 'UTC'")
         parts = ", ".join(sql_path(views / p) for p in manifest.log_parts)
         if parts:
-            self._con.execute(f"CREATE VIEW events AS SELECT * FROM read_parquet([{parts}])")
+            con.execute(f"CREATE VIEW events AS SELECT * FROM read_parquet([{parts}])")
         else:
-            self._con.execute(
+            con.execute(
                 "CREATE TABLE events (global_position BIGINT, event_id UUID, stream_id VARCHAR, "
                 "stream_version BIGINT, event_type VARCHAR, schema_version INTEGER, payload JSON, "
                 "actor VARCHAR, recorded_at TIMESTAMPTZ, correlation_id VARCHAR, "
                 "causation_id VARCHAR)"
             )
         for table, file in manifest.tables.items():
-            self._con.execute(
+            con.execute(
                 f"CREATE VIEW {table} AS SELECT * FROM read_parquet({sql_path(views / file)})"
             )
+        return con
 
     @property
     def age(self) -> dt.timedelta:

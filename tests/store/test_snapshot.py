@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
+import time
 
 import pytest
 from support.events import counter, messages
 from support.holder import holding
 
 from store import Store, StoreLockedError
-from store.snapshot import Manifest, SnapshotReader
+from store.snapshot import SUPERSEDED_GRACE_S, Manifest, SnapshotReader
 
 
 def test_snapshot_has_the_log_streams_and_its_age(store, registry):
@@ -37,8 +39,35 @@ def test_many_refreshes_are_compacted(store):
         store.append("chat:a", messages(1, f"{i}-"))
         manifest = store.write_snapshot()
     assert len(manifest.log_parts) <= 33
-    files = list((store.views / "log").glob("*.parquet"))
-    assert len(files) == len(manifest.log_parts)  # superseded parts are removed
+    files = set((store.views / "log").glob("*.parquet"))
+    listed = {store.views / p for p in manifest.log_parts}
+    assert listed <= files  # superseded parts stay a while for readers still using them
+    aged = files - listed
+    assert aged  # compaction superseded parts
+    old = time.time() - SUPERSEDED_GRACE_S - 1
+    for path in aged:
+        os.utime(path, (old, old))
+    store.append("chat:a", messages(1, "last-"))
+    manifest = store.write_snapshot()
+    remaining = set((store.views / "log").glob("*.parquet"))
+    assert not aged & remaining  # gone once past the grace period
+    assert {store.views / p for p in manifest.log_parts} <= remaining
+
+
+def test_a_reader_keeps_its_files_while_the_writer_refreshes(store, registry):
+    store.append("chat:a", messages(2))
+    store.write_snapshot()
+    reader = SnapshotReader(store.views, registry)
+    try:
+        for i in range(3):
+            store.append("chat:a", messages(1, f"{i}-"))
+            store.write_snapshot()  # new table files, new manifest
+        cur = reader.cursor()
+        assert cur.execute("SELECT count(*) FROM streams").fetchall() == [(1,)]
+        assert cur.execute("SELECT count(*) FROM events").fetchall() == [(2,)]
+        cur.close()
+    finally:
+        reader.close()
 
 
 def test_upcasting_applies_to_snapshot_reads(store, registry):
