@@ -1,0 +1,1 @@
+"""Readers and writers of the formats WildLIFT exchanges: mask RLE, model output folders."""
