@@ -150,16 +150,24 @@ def _ground_hits_full(terrain: Terrain, origin: np.ndarray, dirs: np.ndarray) ->
         p = origin + tt[..., None] * dd
         return p[..., 2] - terrain.height(p[..., 0], p[..., 1])
 
-    shallow = np.flatnonzero(-d[:, 2] <= 1.05 * terrain.max_slope * np.hypot(d[:, 0], d[:, 1]))
+    horizontal = np.hypot(d[:, 0], d[:, 1])
+    shallow = np.flatnonzero(-d[:, 2] <= 1.05 * terrain.max_slope * horizontal)
     if len(shallow):
-        samples = np.linspace(0, 1, 16)
-        ts = lo[shallow, None] + (hi[shallow] - lo[shallow])[:, None] * samples
-        below = g(ts, d[shallow, None, :]) <= 0
-        first = np.argmax(below, axis=1)
-        found = below[np.arange(len(shallow)), first] & (first > 0)
-        rows = np.arange(len(shallow))
-        lo[shallow] = np.where(found, ts[rows, np.maximum(first - 1, 0)], lo[shallow])
-        hi[shallow] = np.where(found, ts[rows, first], hi[shallow])
+        # March in steps of two grid cells of horizontal travel: the ground between two
+        # samples is then within millimetres of linear, so no rise in front is skipped.
+        step = 2.0 * terrain.cell / horizontal[shallow]
+        s_lo, s_hi, s_d = lo[shallow], hi[shallow], d[shallow]
+        prev = s_lo.copy()
+        active = np.arange(len(shallow))
+        while len(active):
+            cur = np.minimum(prev[active] + step[active], s_hi[active])
+            below = g(cur, s_d[active]) <= 0
+            found = active[below]
+            s_lo[found] = prev[found]
+            s_hi[found] = cur[below]
+            prev[active] = cur
+            active = active[~below & (cur < s_hi[active])]
+        lo[shallow], hi[shallow] = s_lo, s_hi
     # Rays cut short at FAR may not reach the ground: keep those whose bracket holds it.
     capped = np.flatnonzero(hi >= FAR)
     crossing = np.ones(len(hi), dtype=bool)

@@ -246,21 +246,21 @@ def _zebra_herd(ctx: Context):
 
 def _giraffe_trees(ctx: Context):
     d = ctx.duration
-    speed = 1.2
+    speed = 1.4
     specs = []
     for k in range(3):
-        start = (-14.0 - 9.0 * k, ctx.rng.normal(0, 0.3))
+        start = (-13.0 - 5.0 * k, ctx.rng.normal(0, 0.3))
         end = (start[0] + speed * (d + 4), start[1] + ctx.rng.normal(0, 0.5))
         specs.append(("giraffe", through([(0.0, *start), (d + 4, *end)]),
                       ctx.rng.uniform(0.95, 1.05)))
     animals = _animals(ctx, specs)
-    # A thicket between the camera (south) and the giraffes' path: umbrella canopies
-    # over dense bushes hide a giraffe for the few seconds it takes to pass.
+    # A thicket between the camera (south) and the giraffes' path: two umbrella canopies
+    # over dense bushes, wide enough to hide a walking giraffe for 30-80 frames.
     plants = []
-    for x in (-4.0, -1.0, 2.0, 5.0):
-        plants.append(("tree", x + ctx.rng.normal(0, 0.3), -6.5 + ctx.rng.normal(0, 0.3),
-                       ctx.rng.uniform(7.5, 8.5), ctx.rng.uniform(2.6, 3.0)))
-    for x in np.linspace(-5.5, 6.5, 6):
+    for x in (-3.5, 0.5):
+        plants.append(("tree", x + ctx.rng.normal(0, 0.2), -6.5 + ctx.rng.normal(0, 0.2),
+                       ctx.rng.uniform(7.5, 8.5), ctx.rng.uniform(2.6, 2.9)))
+    for x in np.linspace(-4.5, 1.5, 4):
         plants.append(("bush", x + ctx.rng.normal(0, 0.2), -6.0, ctx.rng.uniform(3.6, 4.2),
                        ctx.rng.uniform(1.6, 1.9)))
     plants += _scatter(ctx, 6, "tree", (0, 25), 30, [(0, 0, 10)])
