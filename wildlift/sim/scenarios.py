@@ -186,10 +186,10 @@ def _elephant_group(ctx: Context):
     side = np.array([-direction[1], direction[0]])
     speed = 0.9
     specs = []
-    # A column of two adults and a young one, with a calf walking beside its mother: seen
-    # from the side at low altitude they overlap in the image.
+    # Two adults in a column, each with a young one walking at its side towards the
+    # camera: seen from the side at low altitude they overlap in the image.
     for k, (back, lateral, scale) in enumerate(((0.0, 0.0, 1.0), (8.0, 0.8, 0.95),
-                                                (15.0, -0.5, 0.75), (8.5, -2.6, 0.55))):
+                                                (1.0, -2.9, 0.8), (8.5, -2.4, 0.55))):
         start = -direction * (back + 12.0) + side * lateral
         end = start + direction * speed * (d + 4)
         mid = (start + end) / 2 + side * ctx.rng.normal(0, 0.6)
@@ -275,21 +275,22 @@ def _zebra_crossing(ctx: Context):
     meet = 0.5 * d
     speed = 1.3
     specs = [
-        ("zebra", through([(0.0, -speed * meet, 0.6), (d + 2, speed * (d + 2 - meet), 0.6)]),
+        # Shoulder to shoulder: lanes 0.7 m apart, so the masks merge as they pass.
+        ("zebra", through([(0.0, -speed * meet, 0.35), (d + 2, speed * (d + 2 - meet), 0.35)]),
          1.0),
-        ("zebra", through([(0.0, speed * meet, -0.6), (d + 2, -speed * (d + 2 - meet), -0.6)]),
-         0.97),
+        ("zebra", through([(0.0, speed * meet, -0.35),
+                           (d + 2, -speed * (d + 2 - meet), -0.35)]), 0.97),
         ("zebra", wander(ctx.rng, (3.0, 6.0), ctx.rng.uniform(0, 2 * np.pi), 0.4, d,
                          stops=((0.2 * d, 0.5 * d),)), 1.03),
     ]
     animals = _animals(ctx, specs)
     plants = _scatter(ctx, 6, "bush", (0, 0), 35, [(0, 0, 10)])
     n = len(ctx.times)
-    # The drone flies north over the crossing with the gimbal fixed at -45 degrees.
-    eye = flyover(ctx.times, start=np.array([0.0, -30.0]), end=np.array([0.0, -6.0]),
-                  altitude=18.0)
+    # The drone flies north towards the crossing with the gimbal fixed at -30 degrees.
+    eye = flyover(ctx.times, start=np.array([0.0, -42.0]), end=np.array([0.0, -22.0]),
+                  altitude=15.0)
     eye[:, 2] += ctx.ground(eye[:, :2])
-    flight = Flight.build(eye=eye, yaw=np.zeros(n), pitch=np.full(n, -45.0), roll=np.zeros(n),
+    flight = Flight.build(eye=eye, yaw=np.zeros(n), pitch=np.full(n, -30.0), roll=np.zeros(n),
                           zoom=np.full(n, 1.5), times=ctx.times, width=ctx.width,
                           height=ctx.height)
     return animals, plants, flight
@@ -329,7 +330,7 @@ SCENARIOS: dict[str, Scenario] = {
                  200, 15.0, _zebra_herd),
         Scenario("giraffe-trees", "three giraffes walk behind a thicket, hover at 28 m", 200,
                  10.0, _giraffe_trees),
-        Scenario("zebra-crossing", "two zebras cross within one body length, fly-over at 18 m",
+        Scenario("zebra-crossing", "two zebras pass shoulder to shoulder, fly-over at 15 m",
                  90, 7.5, _zebra_crossing),
         Scenario("mixed", "seven animals of four species, zooming hover at 45 m with a look-away",
                  200, 10.0, _mixed),
