@@ -39,10 +39,11 @@ def main() -> None:
 
 
 def _register() -> None:
-    from wildlift.cli import store_commands
+    from wildlift.cli import sim_commands, store_commands
 
     main.add_command(store_commands.store)
     main.add_command(store_commands.query)
+    main.add_command(sim_commands.sim)
 
 
 _register()
