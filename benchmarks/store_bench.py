@@ -1,4 +1,4 @@
-"""Event-store benchmarks; writes BENCHMARKS.md. Run: .venv/bin/python benchmarks/store_bench.py
+"""Event-store benchmarks; writes its section of BENCHMARKS.md. Run: .venv/bin/python benchmarks/store_bench.py
 
 Every speed figure is a ratio against a baseline run side by side in the same process,
 interleaved batch by batch so both see the same machine.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 import platform
+import re
 import shutil
 import statistics
 import sys
@@ -170,18 +171,31 @@ def bench_rebuild(work: Path, n: int) -> dict[str, float]:
     return {"seconds": seconds, "rate": n / seconds}
 
 
-def machine() -> str:
-    cpu = "unknown CPU"
+def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return "unknown CPU"
+
+
+def write_section(name: str, text: str) -> None:
+    """Replace this bench's section of BENCHMARKS.md, keeping the other benches' sections."""
+    path = ROOT / "BENCHMARKS.md"
+    old = path.read_text() if path.exists() else "# Benchmarks\n"
+    begin, end = f"<!-- begin: {name} -->", f"<!-- end: {name} -->"
+    section = f"{begin}\n{text.strip()}\n{end}"
+    pattern = re.compile(f"{re.escape(begin)}.*?{re.escape(end)}", re.S)
+    new, found = pattern.subn(lambda _: section, old, count=1)
+    path.write_text(new if found else f"{old.rstrip()}\n\n{section}\n")
+
+
+def machine() -> str:
     mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     return (
-        f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} "
+        f"{cpu_model()}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} "
         f"{platform.release()}; Python {platform.python_version()}, duckdb "
         f"{duckdb.__version__}, pyarrow {pa.__version__}"
     )
@@ -200,12 +214,10 @@ def main() -> None:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
-    text = f"""# Benchmarks
+    text = f"""## Event store
 
 Run with `.venv/bin/python benchmarks/store_bench.py` (about three minutes); it rewrites
-this file. Machine: {machine()}. Date: {when}.
-
-## Event store
+this section. Machine: {machine()}. Date: {when}.
 
 Appends are batches of 10,000 `NoteAdded` events. The baseline is the least any writer
 must do with the same events: serialise the payloads (orjson), build the Arrow table and
@@ -238,7 +250,7 @@ segments are bound by the fixed cost of a commit: about ten DuckDB statements (r
 workers should write a segment per several thousand events. The single-event latency is
 that same fixed cost.
 """
-    (ROOT / "BENCHMARKS.md").write_text(text)
+    write_section("store", text)
     print(text)
 
 

@@ -83,12 +83,7 @@ Example:
     help="Image size in pixels.",
 )
 @click.option("--fps", type=float, default=None, help="Frame rate (default: the scenario's).")
-@click.option(
-    "--no-dense",
-    "no_dense",
-    is_flag=True,
-    help="Skip the ground-truth depth and instance maps.",
-)
+@click.option("--no-dense", is_flag=True, help="Skip the ground-truth depth and instance maps.")
 @click.option(
     "--list",
     is_flag=True,

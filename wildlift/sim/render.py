@@ -9,12 +9,13 @@ project to. Shading is Lambertian under one sun with a sky term and distance haz
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from wildlift.geometry import invert_pose, pixel_rays
+from wildlift.geometry import invert_pose
 from wildlift.sim.scene import Animal, Ellipsoids, Terrain, Vegetation
 
 LABEL_SKY = 0
@@ -53,9 +54,10 @@ def intersect_ellipsoids(origin: np.ndarray, dirs: np.ndarray, shapes: Ellipsoid
     inv_semi = 1.0 / shapes.semi_axes  # (P, 3)
     # World to each ellipsoid's unit sphere: x_l = diag(1/a) R^T (x - c).
     o_local = np.einsum("pji,pj->pi", shapes.rotations, origin - shapes.centers) * inv_semi
-    d_local = np.einsum("pji,mj->pmi", shapes.rotations, dirs) * inv_semi[:, None, :]
-    a = np.einsum("pmi,pmi->pm", d_local, d_local)
-    b = np.einsum("pmi,pi->pm", d_local, o_local)
+    # d @ R is R^T d for every row; matmul is far quicker than the equivalent einsum.
+    d_local = np.matmul(dirs, shapes.rotations) * inv_semi[:, None, :]
+    a = np.sum(d_local * d_local, axis=-1)
+    b = np.matmul(d_local, o_local[:, :, None])[..., 0]
     c = np.einsum("pi,pi->p", o_local, o_local) - 1.0
     disc = b * b - a * c[:, None]
     hit = disc >= 0
@@ -78,16 +80,24 @@ def segment_blocked(origin: np.ndarray, targets: np.ndarray, shapes: Ellipsoids,
 
 
 def ground_hits(terrain: Terrain, origin: np.ndarray, dirs: np.ndarray,
-                shape: tuple[int, int] | None = None, step: int = 4) -> np.ndarray:
+                shape: tuple[int, int] | None = None, step: int = 8,
+                slope_out: np.ndarray | None = None) -> np.ndarray:
     """Ray parameters (M,) of the first ground hit of ``origin (3,) + t * dirs (M, 3)``,
-    inf for rays that miss within FAR.
+    inf for rays that miss within FAR. With ``shape``, ``slope_out (M, 2)`` if given
+    receives the ground's dz/dx, dz/dy at each hit.
 
     With the image ``shape`` (H, W) of the rays, every ``step``-th ray is solved in full
     and the rest start from the interpolated solution: two Newton steps finish them where
     the coarse solution is smooth around them, the full solve takes the others.
     """
     if shape is None or min(shape) < 4 * step:
-        return _ground_hits_full(terrain, origin, dirs)
+        t = _ground_hits_full(terrain, origin, dirs)
+        if slope_out is not None:
+            hit = np.flatnonzero(np.isfinite(t))
+            p = origin + t[hit, None] * dirs[hit]
+            _, slope_out[hit, 0], slope_out[hit, 1] = terrain.height_and_gradient(p[:, 0],
+                                                                                 p[:, 1])
+        return t
     h, w = shape
     rows = np.unique(np.append(np.arange(0, h, step), h - 1))
     cols = np.unique(np.append(np.arange(0, w, step), w - 1))
@@ -109,20 +119,28 @@ def ground_hits(terrain: Terrain, origin: np.ndarray, dirs: np.ndarray,
     t = np.full(h * w, np.inf)
     fast = np.flatnonzero(smooth.ravel())
     x = guess.ravel()[fast]
-    d = dirs[fast]
+    dx, dy, dz = (np.ascontiguousarray(c) for c in dirs[fast].T)
     previous = x
+    hx = hy = x
     for _ in range(2):
-        p = origin + x[:, None] * d
-        height, hx, hy = terrain.height_and_gradient(p[:, 0], p[:, 1])
-        slope = d[:, 2] - hx * d[:, 0] - hy * d[:, 1]
+        height, hx, hy = terrain.height_and_gradient(origin[0] + x * dx, origin[1] + x * dy)
         previous = x
-        x = x - (p[:, 2] - height) / slope
+        x = x - (origin[2] + x * dz - height) / (dz - hx * dx - hy * dy)
     # Newton converges quadratically here: a last step under 0.1 mm leaves ~1e-8 m.
     converged = np.abs(x - previous) < 1e-4
-    t[fast[converged]] = x[converged]
-    rest = np.setdiff1d(np.arange(h * w), fast[converged], assume_unique=True)
+    done = fast[converged]
+    t[done] = x[converged]
+    if slope_out is not None:
+        # The slope where the last step began, within 0.1 mm of the hit: plenty for shading.
+        slope_out[done, 0], slope_out[done, 1] = hx[converged], hy[converged]
+    rest = np.setdiff1d(np.arange(h * w), done, assume_unique=True)
     if len(rest):
         t[rest] = _ground_hits_full(terrain, origin, dirs[rest])
+        if slope_out is not None:
+            hit = rest[np.isfinite(t[rest])]
+            p = origin + t[hit, None] * dirs[hit]
+            _, slope_out[hit, 0], slope_out[hit, 1] = terrain.height_and_gradient(p[:, 0],
+                                                                                 p[:, 1])
     return t
 
 
@@ -282,7 +300,7 @@ def _grass_tile(seed: int, size: int = 256) -> np.ndarray:
     tile = green * (1 - dry) + straw * dry
     bare = np.clip((coarse - 0.72) * 6, 0, 1)[..., None]
     tile = tile * (1 - bare) + soil * bare
-    return np.clip(tile * (0.85 + 0.3 * fine[..., None]), 0, 1)
+    return np.clip(tile * (0.85 + 0.3 * fine[..., None]), 0, 1).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -301,6 +319,14 @@ class Look:
                         np.sin(elevation)])
         seed = int(rng.integers(0, 2**31))
         return cls(sun, _grass_tile(seed), seed)
+
+
+
+
+@functools.cache
+def _noise_field() -> np.ndarray:
+    """Gaussian sensor noise (std 2 grey levels) large enough for 1280 x 720 frames."""
+    return np.random.default_rng(20231).normal(0.0, 2.0, (768, 1344, 3)).astype(np.float32)
 
 
 _SKY_HORIZON = np.array([0.80, 0.86, 0.92])
@@ -370,28 +396,32 @@ def render(
     noise_rng: np.random.Generator | None = None,
 ) -> RenderedFrame:
     """Render ``frame``; ``posed`` holds each animal's world ellipsoids at that frame."""
-    rays_cam = pixel_rays(K, width, height).reshape(-1, 3)  # z = 1
     rotation, eye = cam2world[:3, :3], cam2world[:3, 3]
-    dirs = rays_cam @ rotation.T  # world directions with camera z = 1
+    # World directions with camera z = 1: R @ [(u - cx)/fx, (v - cy)/fy, 1] splits into a
+    # per-column and a per-row term, so one broadcast add builds all of them.
+    along_u = ((np.arange(width) - K[0, 2]) / K[0, 0])[:, None] * rotation[:, 0]
+    along_v = ((np.arange(height) - K[1, 2]) / K[1, 1])[:, None] * rotation[:, 1] + rotation[:, 2]
+    dirs = (along_v[:, None, :] + along_u[None, :, :]).reshape(-1, 3)
+    # |dir| per pixel, for the haze: the rotation keeps lengths, so camera rays will do.
+    ray_length = np.sqrt(
+        (((np.arange(height) - K[1, 2]) / K[1, 1]) ** 2 + 1.0)[:, None]
+        + (((np.arange(width) - K[0, 2]) / K[0, 0]) ** 2)[None, :]).ravel()
     n_pix = width * height
 
-    depth = ground_hits(terrain, eye, dirs, (height, width))
+    ground_slope = np.zeros((n_pix, 2))
+    depth = ground_hits(terrain, eye, dirs, (height, width), slope_out=ground_slope)
     labels = np.where(np.isfinite(depth), LABEL_GROUND, LABEL_SKY).astype(np.int32)
     part = np.full(n_pix, -1, dtype=np.int32)
     normals = np.zeros((n_pix, 3))
-    ground = np.flatnonzero(labels == LABEL_GROUND)
-    gp = eye + depth[ground, None] * dirs[ground]
-    _, slope_x, slope_y = terrain.height_and_gradient(gp[:, 0], gp[:, 1])
-    n_ground = np.column_stack([-slope_x, -slope_y, np.ones_like(slope_x)])
-    normals[ground] = n_ground / np.linalg.norm(n_ground, axis=1, keepdims=True)
 
     world2cam = invert_pose(cam2world)
     depth2d = depth.reshape(height, width)
     labels2d = labels.reshape(height, width)
     amodal: dict[int, tuple[tuple[slice, slice], np.ndarray]] = {}
 
-    def draw(shapes: Ellipsoids, label: int, track_id: int | None) -> None:
-        low, high = shapes.bounds()
+    def draw(shapes: Ellipsoids, label: int, track_id: int | None,
+             bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        low, high = bounds if bounds is not None else shapes.bounds()
         rect = screen_rect(low, high, world2cam, K, width, height)
         if rect is None:
             return
@@ -418,21 +448,27 @@ def render(
         n_world = np.einsum("mij,mj->mi", shapes.rotations[k], n_local)
         normals[which] = n_world / np.linalg.norm(n_world, axis=1, keepdims=True)
 
-    for index in range(len(vegetation.kind)):
-        draw(vegetation.shapes.select(vegetation.shapes.owner == index), VEGETATION_BASE + index,
-             None)
+    for index, (shapes, low, high) in enumerate(vegetation.plants):
+        draw(shapes, VEGETATION_BASE + index, None, (low, high))
     for animal, shapes in zip(animals, posed, strict=True):
         draw(shapes, ANIMAL_BASE + animal.track_id, animal.track_id)
 
     points = eye + np.where(np.isfinite(depth), depth, 0.0)[:, None] * dirs
-    albedo = np.zeros((n_pix, 3))
+    albedo = np.zeros((n_pix, 3), dtype=np.float32)
     sky = labels == LABEL_SKY
     up = dirs[sky, 2] / np.linalg.norm(dirs[sky], axis=1)
     mix = np.clip(up * 3, 0, 1)[:, None]
     albedo[sky] = _SKY_HORIZON * (1 - mix) + _SKY_ZENITH * mix
-    tile = look.grass
-    texel = np.floor(points[ground, :2] / 0.06).astype(np.int64) % tile.shape[0]
-    albedo[ground] = tile[texel[:, 1], texel[:, 0]]
+    ground = np.flatnonzero(labels == LABEL_GROUND)
+    # Nearest texel of the repeating grass tile, 6 cm a texel; OpenCV wraps the tile.
+    # remap wants maps under 32767 a side, so the texel list is folded into rows of 1024.
+    n_ground = len(ground)
+    texel = np.zeros((-(-n_ground // 1024) * 1024, 2), dtype=np.float32)
+    texel[:n_ground] = points[ground, :2] / 0.06
+    texel = texel.reshape(-1, 1024, 2)
+    albedo[ground] = cv2.remap(look.grass, texel[..., 0], texel[..., 1], cv2.INTER_NEAREST,
+                               borderMode=cv2.BORDER_WRAP).reshape(-1, 3)[:n_ground]
+    slope_x, slope_y = ground_slope[ground, 0], ground_slope[ground, 1]
     for index, kind in enumerate(vegetation.kind):
         sel = np.flatnonzero(labels == VEGETATION_BASE + index)
         if len(sel):
@@ -443,14 +479,26 @@ def render(
             p_body = (points[sel] - animal.position[frame]) @ animal.body2world[frame]
             albedo[sel] = _animal_colour(animal, part[sel], p_body)
 
-    # Sky pixels have zero normals: give them shade 1 and no haze, without masking.
-    shade = np.where(sky, 1.0, 0.42 + 0.58 * np.clip(normals @ look.sun, 0, 1))
-    distance = np.where(np.isfinite(depth), depth, 0.0) * np.linalg.norm(dirs, axis=1)
+    lambert = normals @ look.sun
+    sun = look.sun
+    lambert[ground] = (sun[2] - slope_x * sun[0] - slope_y * sun[1]) / np.sqrt(
+        1 + slope_x * slope_x + slope_y * slope_y)
+    # Sky has shade 1 and no haze, without masking the whole image.
+    shade = np.where(sky, 1.0, 0.42 + 0.58 * np.clip(lambert, 0, 1))
+    distance = np.where(np.isfinite(depth), depth, 0.0) * ray_length
     haze = (1 - np.exp(-distance / 1500.0))[:, None]
     colour = albedo * shade[:, None] * (1 - haze) + _HAZE * haze
     rgb = colour.reshape(height, width, 3) * 255.0
     if noise_rng is not None:
-        rgb = rgb + noise_rng.normal(0.0, 2.0, rgb.shape)
+        # Sensor noise: a window of a fixed noise field at a random offset, far cheaper
+        # than fresh Gaussian samples and just as grainy to the eye.
+        field = _noise_field()
+        if height <= field.shape[0] and width <= field.shape[1]:
+            dy = int(noise_rng.integers(0, field.shape[0] - height + 1))
+            dx = int(noise_rng.integers(0, field.shape[1] - width + 1))
+            rgb = rgb + field[dy:dy + height, dx:dx + width]
+        else:
+            rgb = rgb + noise_rng.normal(0.0, 2.0, rgb.shape)
     rgb = np.clip(rgb + 0.5, 0, 255).astype(np.uint8)
     return RenderedFrame(
         depth=depth2d.astype(np.float32),

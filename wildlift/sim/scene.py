@@ -57,13 +57,14 @@ class Terrain:
 
     def _locate(self, x: np.ndarray, y: np.ndarray):
         n = self.heights.shape[0]
-        gx = np.clip((x - self.origin[0]) / self.cell, 0, n - 1.000001)
-        gy = np.clip((y - self.origin[1]) / self.cell, 0, n - 1.000001)
-        i = gx.astype(np.int64)
-        j = gy.astype(np.int64)
-        flat = self.heights.ravel()
+        gx = np.clip((x - self.origin[0]) * (1.0 / self.cell), 0, n - 1.000001)
+        gy = np.clip((y - self.origin[1]) * (1.0 / self.cell), 0, n - 1.000001)
+        i = gx.astype(np.intp)
+        j = gy.astype(np.intp)
         idx = j * n + i
-        return gx - i, gy - j, flat[idx], flat[idx + 1], flat[idx + n], flat[idx + n + 1]
+        flat = self.heights.ravel()
+        return (gx - i, gy - j, flat.take(idx), flat.take(idx + 1), flat.take(idx + n),
+                flat.take(idx + (n + 1)))
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         fx, fy, h00, h10, h01, h11 = self._locate(np.asarray(x), np.asarray(y))
@@ -133,6 +134,16 @@ class Vegetation:
     height: np.ndarray
     radius: np.ndarray
     shapes: Ellipsoids
+
+    @cached_property
+    def plants(self) -> list[tuple[Ellipsoids, np.ndarray, np.ndarray]]:
+        """Each plant's ellipsoids and world bounds (low (3,), high (3,)): plants stand still,
+        so the renderer reuses these every frame."""
+        out = []
+        for index in range(len(self.kind)):
+            shapes = self.shapes.select(self.shapes.owner == index)
+            out.append((shapes, *shapes.bounds()))
+        return out
 
     @classmethod
     def build(cls, terrain: Terrain, plants: list[tuple[str, float, float, float, float]]
