@@ -17,6 +17,7 @@ import numpy as np
 
 from wildlift.geometry import invert_pose
 from wildlift.sim.scene import Animal, Ellipsoids, Terrain, Vegetation
+from wildlift.sim.species import SPECIES_PLANS
 
 LABEL_SKY = 0
 LABEL_GROUND = 1
@@ -331,7 +332,17 @@ def _noise_field() -> np.ndarray:
 
 _SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 _SKY_ZENITH = np.array([0.45, 0.62, 0.86])
-_HAZE = np.array([0.78, 0.82, 0.86])
+_HAZE = np.array([0.78, 0.82, 0.86], dtype=np.float32)
+
+
+@functools.cache
+def _part_kinds(species: str) -> np.ndarray:
+    """Per part of the species' plan: 1 leg, 2 torso, 3 head, 0 anything else."""
+
+    def kind(name: str) -> int:
+        return 1 if name.endswith("_leg") else {"torso": 2, "head": 3}.get(name, 0)
+
+    return np.array([kind(part.name) for part in SPECIES_PLANS[species].parts])
 
 
 def _animal_colour(animal: Animal, part_index: np.ndarray, p_body: np.ndarray) -> np.ndarray:
@@ -339,8 +350,8 @@ def _animal_colour(animal: Animal, part_index: np.ndarray, p_body: np.ndarray) -
     plan = animal.plan
     base = np.asarray(plan.base_rgb) * animal.tint
     seed = animal.pattern_seed
-    names = np.array([part.name for part in plan.parts])[part_index]
-    is_leg = np.char.endswith(names, "_leg")
+    kinds = _part_kinds(plan.name)[part_index]
+    is_leg = kinds == 1
     scale = animal.scale
     if plan.pattern == "stripes":
         rng = np.random.default_rng(seed)
@@ -352,10 +363,10 @@ def _animal_colour(animal: Animal, part_index: np.ndarray, p_body: np.ndarray) -
             p_body[:, 0] + 0.09 * scale * np.sin(p_body[:, 2] * 8 / scale + phase[0]),
         )
         white = np.sin(2 * np.pi * u / wavelength + phase[1]) > -0.1
-        torso_low = (names == "torso") & (p_body[:, 2] < 0.9 * scale)
+        torso_low = (kinds == 2) & (p_body[:, 2] < 0.9 * scale)
         white |= torso_low
         colour = np.where(white[:, None], base, np.array([0.08, 0.08, 0.09]))
-        muzzle = (names == "head") & (p_body[:, 2] < 1.45 * scale) & (p_body[:, 0] > 1.0 * scale)
+        muzzle = (kinds == 3) & (p_body[:, 2] < 1.45 * scale) & (p_body[:, 0] > 1.0 * scale)
         colour[muzzle] = (0.12, 0.11, 0.11)
         return colour
     if plan.pattern == "patches":
@@ -484,9 +495,9 @@ def render(
     lambert[ground] = (sun[2] - slope_x * sun[0] - slope_y * sun[1]) / np.sqrt(
         1 + slope_x * slope_x + slope_y * slope_y)
     # Sky has shade 1 and no haze, without masking the whole image.
-    shade = np.where(sky, 1.0, 0.42 + 0.58 * np.clip(lambert, 0, 1))
+    shade = np.where(sky, 1.0, 0.42 + 0.58 * np.clip(lambert, 0, 1)).astype(np.float32)
     distance = np.where(np.isfinite(depth), depth, 0.0) * ray_length
-    haze = (1 - np.exp(-distance / 1500.0))[:, None]
+    haze = (1 - np.exp(-distance / 1500.0)).astype(np.float32)[:, None]
     colour = albedo * shade[:, None] * (1 - haze) + _HAZE * haze
     rgb = colour.reshape(height, width, 3) * 255.0
     if noise_rng is not None:

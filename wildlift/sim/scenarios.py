@@ -332,7 +332,7 @@ SCENARIOS: dict[str, Scenario] = {
                  10.0, _giraffe_trees),
         Scenario("zebra-crossing", "two zebras pass shoulder to shoulder, fly-over at 15 m",
                  90, 7.5, _zebra_crossing),
-        Scenario("mixed", "seven animals of four species, zooming hover at 45 m with a look-away",
+        Scenario("mixed", "seven animals of four species, zooming hover at 30 m with a look-away",
                  200, 10.0, _mixed),
     )
 }

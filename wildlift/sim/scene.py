@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from wildlift.geometry import matrix_to_quat
 from wildlift.sim.species import SPECIES_PLANS, Species, ellipsoid_extent, posed_parts
@@ -202,6 +201,9 @@ class Path:
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (F, 2) and velocities (F, 2) at times ``t (F,)``; held beyond the ends."""
+        # Imported here: scipy.interpolate costs half a second, and every CLI start would pay.
+        from scipy.interpolate import PchipInterpolator
+
         spline = PchipInterpolator(self.times, self.xy, axis=0, extrapolate=False)
         clipped = np.clip(t, self.times[0], self.times[-1])
         velocity = spline.derivative()(clipped)
