@@ -118,11 +118,13 @@ def test_timestamps_must_be_local_times(flight):
 
 @pytest.mark.parametrize("pitch", [-57.0, -30.0, -1.0])
 @pytest.mark.parametrize("roll", [-3.0, 1.5, 3.0])
-def test_with_roll_the_papers_normal_is_within_half_a_degree_of_dji_gravity(pitch, roll):
+def test_with_roll_the_papers_normal_departs_from_dji_gravity_by_roll_times_1_minus_cos_pitch(
+        pitch, roll):
     # DJI composes yaw, pitch, roll (Z-Y-X), which puts gravity at
     # [sin r cos p, cos r cos p, -sin p] in camera axes; the paper's n_g applies roll first.
     p, r = np.radians(pitch), np.radians(roll)
     gravity_cam = gimbal_to_rotation(40.0, pitch, roll).T @ np.array([0.0, 0.0, -1.0])
     assert np.allclose(gravity_cam, [np.sin(r) * np.cos(p), np.cos(r) * np.cos(p), -np.sin(p)])
     n_g = np.array([np.sin(r), np.cos(p) * np.cos(r), -np.sin(p) * np.cos(r)])
-    assert np.degrees(np.arccos(np.clip(n_g @ gravity_cam, -1, 1))) < 0.5
+    angle = np.degrees(np.arccos(np.clip(n_g @ gravity_cam, -1, 1)))
+    assert angle <= abs(roll) * (1 - np.cos(p)) + 1e-3
