@@ -127,4 +127,5 @@ def test_with_roll_the_papers_normal_departs_from_dji_gravity_by_roll_times_1_mi
     assert np.allclose(gravity_cam, [np.sin(r) * np.cos(p), np.cos(r) * np.cos(p), -np.sin(p)])
     n_g = np.array([np.sin(r), np.cos(p) * np.cos(r), -np.sin(p) * np.cos(r)])
     angle = np.degrees(np.arccos(np.clip(n_g @ gravity_cam, -1, 1)))
-    assert angle <= abs(roll) * (1 - np.cos(p)) + 1e-3
+    # To first order in the roll, which is how DJI's gimbals are held (gb_roll ~ 0).
+    assert np.isclose(angle, abs(roll) * (1 - np.cos(p)), rtol=0.02, atol=1e-3)
