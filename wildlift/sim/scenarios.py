@@ -19,6 +19,7 @@ from wildlift.errors import InputError
 from wildlift.sim.drone import Flight, aim, bump, flyover, focal_pixels, follow, orbit, smooth
 from wildlift.sim.render import Look
 from wildlift.sim.scene import Animal, Path, Terrain, Vegetation, body_length, move_animal
+from wildlift.sim.species import SPECIES
 
 DEFAULT_SIZE = (512, 288)
 HOME = (0.0295, 36.9040, 1780.0)  # lat, lon (degrees), ground MSL (m): the Ol Pejeta plains
@@ -188,14 +189,13 @@ def _elephant_group(ctx: Context):
     specs = []
     # Two adults in a column, each with a young one walking at its side towards the
     # camera: seen from the side at low altitude they overlap in the image.
-    for k, (back, lateral, scale) in enumerate(((0.0, 0.0, 1.0), (8.0, 0.8, 0.95),
-                                                (1.0, -2.9, 0.8), (8.5, -2.4, 0.55))):
+    for back, lateral, scale in ((0.0, 0.0, 1.0), (8.0, 0.8, 0.95), (1.0, -2.9, 0.8),
+                                 (8.5, -2.4, 0.55)):
         start = -direction * (back + 12.0) + side * lateral
         end = start + direction * speed * (d + 4)
         mid = (start + end) / 2 + side * ctx.rng.normal(0, 0.6)
         path = through([(0.0, *start), ((d + 4) / 2, *mid), (d + 4, *end)])
         specs.append(("elephant", path, scale * ctx.rng.uniform(0.97, 1.03)))
-        del k
     animals = _animals(ctx, specs)
     plants = _scatter(ctx, 6, "tree", tuple(side * 30), 25)
     plants += _scatter(ctx, 6, "bush", (0, 0), 40, [(0, 0, 14)])
@@ -387,4 +387,4 @@ def build_scene(scenario: str, seed: int = 0, *, frames: int | None = None,
 
 def body_lengths() -> dict[str, float]:
     """Nose-to-tail length (m) of each species at scale 1."""
-    return {name: body_length(name) for name in ("rhino", "elephant", "zebra", "giraffe")}
+    return {name: body_length(name) for name in SPECIES}

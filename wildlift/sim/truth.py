@@ -18,7 +18,6 @@ from wildlift.io.rle import encode_labels
 from wildlift.sim.render import (
     ANIMAL_BASE,
     LABEL_GROUND,
-    LABEL_SKY,
     VEGETATION_BASE,
     RenderedFrame,
     segment_blocked,
@@ -122,6 +121,12 @@ def tables_readme() -> str:
     return "\n".join(lines)
 
 
+def add_row(table: dict[str, list], **row: object) -> None:
+    """Append one row to a table kept as column lists."""
+    for key, value in row.items():
+        table.setdefault(key, []).append(value)
+
+
 @dataclass
 class TruthRows:
     """Column lists of the ground-truth tables, appended frame by frame."""
@@ -130,11 +135,6 @@ class TruthRows:
     masks: dict[str, list] = field(default_factory=dict)
     faces: dict[str, list] = field(default_factory=dict)
     occlusions: dict[str, list] = field(default_factory=dict)
-
-    @staticmethod
-    def _add(table: dict[str, list], **row: object) -> None:
-        for key, value in row.items():
-            table.setdefault(key, []).append(value)
 
 
 def scene_boxes(scene: Scene, frame: int) -> OrientedBoxes:
@@ -167,8 +167,9 @@ def _face_of_normals(normals_body: np.ndarray) -> np.ndarray:
 
 
 def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[Ellipsoids],
-                rows: TruthRows) -> None:
-    """Append the ground truth of ``frame`` to ``rows``."""
+                rows: TruthRows) -> dict[int, float]:
+    """Append the ground truth of ``frame`` to ``rows``; returns each animal's visible
+    fraction (track id -> share of its unoccluded pixels that are seen)."""
     flight = scene.flight
     width, height = flight.width, flight.height
     eye = flight.eye[frame]
@@ -183,6 +184,7 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
     centers = boxes.face_centers()
     normals = boxes.face_normals()
     plants = scene.vegetation.shapes
+    visible_fractions: dict[int, float] = {}
 
     for k, animal in enumerate(scene.animals):
         tid = animal.track_id
@@ -190,6 +192,7 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
         rect, amodal_mask = rendered.amodal.get(tid, (None, None))
         amodal = int(amodal_mask.sum()) if amodal_mask is not None else 0
         fraction = visible / amodal if amodal else 0.0
+        visible_fractions[tid] = fraction
 
         samples = grid[k].reshape(-1, 3)
         cam = samples @ world2cam[:3, :3].T + world2cam[:3, 3]
@@ -201,7 +204,7 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
 
         center, dims, quat = boxes.center[k], boxes.dims[k], boxes.quat_wxyz[k]
         speed = float(animal.speed[frame])
-        TruthRows._add(
+        add_row(
             rows.animals, frame=frame, track_id=tid, species=animal.species,
             cx=center[0], cy=center[1], cz=center[2], l=dims[0], w=dims[1], h=dims[2],
             qw=quat[0], qx=quat[1], qy=quat[2], qz=quat[3], speed=speed,
@@ -212,7 +215,7 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
         if visible:
             rle = rles[ANIMAL_BASE + tid]
             ys, xs = np.nonzero(labels == ANIMAL_BASE + tid)
-            TruthRows._add(
+            add_row(
                 rows.masks, frame=frame, track_id=tid, species=animal.species,
                 height=height, width=width, counts=rle["counts"], area=visible,
                 amodal_area=amodal, visible_fraction=fraction,
@@ -238,7 +241,7 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
             for (kind, other), n in ordered:
                 if kind == "sky":
                     continue
-                TruthRows._add(rows.occlusions, frame=frame, track_id=tid, occluder_kind=kind,
+                add_row(rows.occlusions, frame=frame, track_id=tid, occluder_kind=kind,
                                occluder_track_id=other, pixels=n, fraction=n / amodal)
 
         others = [shapes for j, shapes in enumerate(posed) if j != k]
@@ -258,15 +261,10 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
             by_animals = (segment_blocked(eye, points, other_shapes).mean()
                           if other_shapes is not None and len(points) else 0.0)
             by_plants = segment_blocked(eye, points, plants).mean() if len(points) else 0.0
-            TruthRows._add(
+            add_row(
                 rows.faces, frame=frame, track_id=tid, face=face, facing=facing,
                 cos_view=float(cos_view[f]), in_frame=float(in_frame[f].mean()),
                 occluded_by_animals=float(by_animals), occluded_by_vegetation=float(by_plants),
                 visible_pixels=int(per_face[f]),
             )
-
-
-def label_names() -> dict[str, int]:
-    """The label values of the instance maps."""
-    return {"sky": LABEL_SKY, "ground": LABEL_GROUND, "vegetation_base": VEGETATION_BASE,
-            "animal_base": ANIMAL_BASE}
+    return visible_fractions

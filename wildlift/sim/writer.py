@@ -41,8 +41,8 @@ from wildlift.sim.emulate import (
 )
 from wildlift.sim.render import render
 from wildlift.sim.scenarios import Scene, build_scene
-from wildlift.sim.telemetry import flight_telemetry, srt_text
-from wildlift.sim.truth import TruthRows, frame_truth, table_schema, tables_readme
+from wildlift.sim.telemetry import Telemetry, flight_telemetry, srt_text
+from wildlift.sim.truth import TruthRows, add_row, frame_truth, table_schema, tables_readme
 
 SIM_VERSION = 1
 FOURCC = "mp4v"  # MPEG-4 Part 2: in every OpenCV build's FFmpeg, decodable everywhere
@@ -91,11 +91,16 @@ def _write_table(path: Path, columns: dict[str, list], schema: pa.Schema) -> Non
     pq.write_table(pa.table(data, schema=schema), path)
 
 
-def _camera_rows(scene: Scene) -> dict[str, list]:
+def _telemetry(scene: Scene) -> Telemetry:
+    """The flight's telemetry; the drone takes off from the scene origin."""
     flight = scene.flight
     takeoff = float(scene.terrain.height(np.asarray(0.0), np.asarray(0.0)))
-    telemetry = flight_telemetry(flight.eye, flight.gimbal, flight.zoom, flight.times,
-                                 home=scene.home, takeoff_ground_z=takeoff)
+    return flight_telemetry(flight.eye, flight.gimbal, flight.zoom, flight.times,
+                            home=scene.home, takeoff_ground_z=takeoff)
+
+
+def _camera_rows(scene: Scene, telemetry: Telemetry) -> dict[str, list]:
+    flight = scene.flight
     return {
         "frame": list(range(flight.n_frames)),
         "t": flight.times.tolist(),
@@ -176,11 +181,7 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
                            animals=list(scene.animals), posed=posed, frame=f, look=scene.look,
                            noise_rng=noise)
             video.write(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
-            first_row = len(rows.animals.get("frame", []))
-            frame_truth(scene, f, frame, posed, rows)
-            visible = {tid: vf for tid, vf in zip(rows.animals["track_id"][first_row:],
-                                                  rows.animals["visible_fraction"][first_row:],
-                                                  strict=True)}
+            visible = frame_truth(scene, f, frame, posed, rows)
             frames_with_animals += any(v > 0 for v in visible.values())
             name = FRAME_NAME.format(f)
             if options.dense:
@@ -195,7 +196,7 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
                 gsam2.FrameResults(f"frames/{name}.jpg", width, height,
                                    tuple(e.detection for e in emulated)))
             for index, e in enumerate(emulated):
-                TruthRows._add(detections, frame=f, det_index=index, kind=e.kind,
+                add_row(detections, frame=f, det_index=index, kind=e.kind,
                                track_ids=list(e.track_ids), class_name=e.detection.class_name,
                                score=e.detection.score)
             n_detections += len(emulated)
@@ -204,7 +205,9 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
 
     for name in ("animals", "masks", "faces", "occlusions"):
         _write_table(truth_dir / f"{name}.parquet", getattr(rows, name), table_schema(name))
-    _write_table(truth_dir / "cameras.parquet", _camera_rows(scene), table_schema("cameras"))
+    telemetry = _telemetry(scene)
+    _write_table(truth_dir / "cameras.parquet", _camera_rows(scene, telemetry),
+                 table_schema("cameras"))
     _write_table(truth_dir / "detections.parquet", detections, pa.schema([
         ("frame", pa.int64()), ("det_index", pa.int64()), ("kind", pa.string()),
         ("track_ids", pa.list_(pa.int64())), ("class_name", pa.string()),
@@ -226,9 +229,6 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
                    ("recon_from_world", pa.list_(pa.float64(), 16))]))
     (truth_dir / "README.md").write_text(tables_readme() + _extra_readme(), encoding="utf-8")
 
-    takeoff = float(scene.terrain.height(np.asarray(0.0), np.asarray(0.0)))
-    telemetry = flight_telemetry(flight.eye, flight.gimbal, flight.zoom, flight.times,
-                                 home=scene.home, takeoff_ground_z=takeoff)
     (work / "video.SRT").write_text(srt_text(telemetry, scene.fps, options.start_time),
                                     encoding="utf-8")
     species: dict[str, int] = {}
