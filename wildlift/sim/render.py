@@ -117,24 +117,28 @@ def ground_hits(terrain: Terrain, origin: np.ndarray, dirs: np.ndarray,
     with np.errstate(invalid="ignore"):
         smooth &= corners.max(axis=0) <= 1.1 * corners.min(axis=0)
         guess = (c00 * (1 - fx) + c01 * fx) * (1 - fy) + (c10 * (1 - fx) + c11 * fx) * fy
-    t = np.full(h * w, np.inf)
-    fast = np.flatnonzero(smooth.ravel())
-    x = guess.ravel()[fast]
-    dx, dy, dz = (np.ascontiguousarray(c) for c in dirs[fast].T)
+    # Newton on every pixel at once (gathers cost more than the wasted work on the few
+    # that are not smooth); those start at 0 and are thrown away.
+    smooth = smooth.ravel()
+    x = np.where(smooth, guess.ravel(), 0.0)
+    dx, dy, dz = np.ascontiguousarray(dirs.T)
     previous = x
     hx = hy = x
-    for _ in range(2):
-        height, hx, hy = terrain.height_and_gradient(origin[0] + x * dx, origin[1] + x * dy)
-        previous = x
-        x = x - (origin[2] + x * dz - height) / (dz - hx * dx - hy * dy)
-    # Newton converges quadratically here: a last step under 0.1 mm leaves ~1e-8 m.
-    converged = np.abs(x - previous) < 1e-4
-    done = fast[converged]
-    t[done] = x[converged]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(2):
+            height, hx, hy = terrain.height_and_gradient(origin[0] + x * dx,
+                                                         origin[1] + x * dy)
+            previous = x
+            x = x - (origin[2] + x * dz - height) / (dz - hx * dx - hy * dy)
+            x[~np.isfinite(x)] = 0.0  # a flat, level ray: keep the grid lookup in range
+        # Newton converges quadratically here: a last step under 0.1 mm leaves ~1e-8 m.
+        converged = smooth & (x > 0) & (np.abs(x - previous) < 1e-4)
+    t = np.where(converged, x, np.inf)
+    done = np.flatnonzero(converged)
     if slope_out is not None:
         # The slope where the last step began, within 0.1 mm of the hit: plenty for shading.
-        slope_out[done, 0], slope_out[done, 1] = hx[converged], hy[converged]
-    rest = np.setdiff1d(np.arange(h * w), done, assume_unique=True)
+        slope_out[done, 0], slope_out[done, 1] = hx[done], hy[done]
+    rest = np.flatnonzero(~converged)
     if len(rest):
         t[rest] = _ground_hits_full(terrain, origin, dirs[rest])
         if slope_out is not None:
