@@ -46,12 +46,10 @@ class RenderedFrame:
 
 
 def intersect_ellipsoids(origin: np.ndarray, dirs: np.ndarray, shapes: Ellipsoids
-                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest hits of rays ``origin (3,) + t * dirs (M, 3)`` with each ellipsoid.
-
-    Returns ``t (P, M)`` (inf where a ray misses, or where the hit lies behind the
-    origin) and ``local (P, M, 3)``, the hit in each ellipsoid's unit-sphere coordinates.
-    """
+                         ) -> np.ndarray:
+    """Ray parameters ``t (P, M)`` of the nearest hit of rays ``origin (3,) + t * dirs
+    (M, 3)`` with each ellipsoid: inf where a ray misses, or where the hit lies behind
+    the origin."""
     inv_semi = 1.0 / shapes.semi_axes  # (P, 3)
     # World to each ellipsoid's unit sphere: x_l = diag(1/a) R^T (x - c).
     o_local = np.einsum("pji,pj->pi", shapes.rotations, origin - shapes.centers) * inv_semi
@@ -65,9 +63,16 @@ def intersect_ellipsoids(origin: np.ndarray, dirs: np.ndarray, shapes: Ellipsoid
     t = np.full(a.shape, np.inf)
     t[hit] = (-b[hit] - np.sqrt(disc[hit])) / a[hit]
     t[t < _NEAR] = np.inf
-    finite = np.where(np.isfinite(t), t, 0.0)
-    local = o_local[:, None, :] + finite[..., None] * d_local
-    return t, local
+    return t
+
+
+def ellipsoid_normals(points: np.ndarray, shapes: Ellipsoids, part: np.ndarray) -> np.ndarray:
+    """Outward unit normals (M, 3) at ``points (M, 3)`` on the surface of ellipsoid
+    ``part (M,)`` of ``shapes``: the gradient R diag(1/a^2) R^T (p - c)."""
+    rotation = shapes.rotations[part]
+    local = np.einsum("mji,mj->mi", rotation, points - shapes.centers[part])
+    n = np.einsum("mij,mj->mi", rotation, local / shapes.semi_axes[part] ** 2)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
 def segment_blocked(origin: np.ndarray, targets: np.ndarray, shapes: Ellipsoids,
@@ -76,7 +81,7 @@ def segment_blocked(origin: np.ndarray, targets: np.ndarray, shapes: Ellipsoids,
     through any of ``shapes`` before reaching the target: (M,) bool."""
     if len(shapes) == 0 or len(targets) == 0:
         return np.zeros(len(targets), dtype=bool)
-    t, _ = intersect_ellipsoids(origin, targets - origin, shapes)
+    t = intersect_ellipsoids(origin, targets - origin, shapes)
     return np.any(t < 1.0 - margin, axis=0)
 
 
@@ -443,7 +448,7 @@ def render(
         rows, cols = rect
         pix = (np.arange(rows.start, rows.stop)[:, None] * width
                + np.arange(cols.start, cols.stop)[None, :]).ravel()
-        t, local = intersect_ellipsoids(eye, dirs[pix], shapes)
+        t = intersect_ellipsoids(eye, dirs[pix], shapes)
         nearest = np.argmin(t, axis=0)
         t_min = t[nearest, np.arange(len(pix))]
         hit = np.isfinite(t_min)
@@ -458,10 +463,7 @@ def render(
         labels[which] = label
         # Animals: the index of the body part; plants: 0 trunk, 1 canopy (trees).
         part[which] = k
-        # The unit-sphere normal maps back with diag(1/a), then the part's rotation.
-        n_local = local[k, np.flatnonzero(front)] / shapes.semi_axes[k]
-        n_world = np.einsum("mij,mj->mi", shapes.rotations[k], n_local)
-        normals[which] = n_world / np.linalg.norm(n_world, axis=1, keepdims=True)
+        normals[which] = ellipsoid_normals(eye + t_min[front, None] * dirs[which], shapes, k)
 
     for index, (shapes, low, high) in enumerate(vegetation.plants):
         draw(shapes, VEGETATION_BASE + index, None, (low, high))

@@ -13,6 +13,7 @@ from wildlift.sim.render import (
     LABEL_SKY,
     VEGETATION_BASE,
     _ground_hits_full,
+    ellipsoid_normals,
     ground_hits,
     intersect_ellipsoids,
     segment_blocked,
@@ -40,13 +41,17 @@ def test_ray_ellipsoid_hits_lie_on_the_surface_and_misses_never_enter(axis, angl
     origin *= 10.0 / np.linalg.norm(origin)
     targets = rng.uniform(-3, 3, (200, 3))
     dirs = targets - origin
-    t, local = intersect_ellipsoids(origin, dirs, shapes)
+    t = intersect_ellipsoids(origin, dirs, shapes)
     hit = np.isfinite(t[0])
-    assert np.allclose(np.linalg.norm(local[0, hit], axis=1), 1.0, atol=1e-9)
-    # The world hit point maps to the same unit-sphere point.
     world = origin + t[0, hit, None] * dirs[hit]
-    back = (world - shapes.centers[0]) @ shapes.rotations[0] / shapes.semi_axes[0]
-    assert np.allclose(back, local[0, hit], atol=1e-9)
+    local = (world - shapes.centers[0]) @ shapes.rotations[0] / shapes.semi_axes[0]
+    assert np.allclose(np.linalg.norm(local, axis=1), 1.0, atol=1e-9)
+    # The normal is the gradient of the implicit surface: it faces back along the ray
+    # (the near hit) and is perpendicular to the surface's tangent directions.
+    normals = ellipsoid_normals(world, shapes, np.zeros(len(world), dtype=int))
+    assert np.all(np.sum(normals * dirs[hit], axis=1) <= 1e-9)
+    gradient = shapes.rotations[0] @ (local / shapes.semi_axes[0]).T
+    assert np.allclose(normals, (gradient / np.linalg.norm(gradient, axis=0)).T, atol=1e-9)
     # A missing ray never comes inside: sample it densely.
     samples = origin + np.linspace(0, 2, 400)[:, None, None] * dirs[~hit][None]
     inside = np.linalg.norm((samples - shapes.centers[0]) @ shapes.rotations[0]
