@@ -324,7 +324,8 @@ SCENARIOS: dict[str, Scenario] = {
     for s in (
         Scenario("rhino-solo", "one rhino walking and grazing, drone orbiting at 22 m", 120, 7.5,
                  _rhino_solo),
-        Scenario("elephant-group", "four elephants (one calf) in a slow column, low hover at 6 m",
+        Scenario("elephant-group",
+                 "four elephants, two young at their mothers' sides, slow; low hover at 6 m",
                  150, 10.0, _elephant_group),
         Scenario("zebra-herd", "seven zebras, two swap sides; the camera looks away and back",
                  200, 15.0, _zebra_herd),
