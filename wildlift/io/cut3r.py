@@ -81,6 +81,17 @@ class Cut3rLayout:
         out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5 - self.crop[1]
         return out
 
+    def source_pixels(self) -> np.ndarray:
+        """For each model pixel (row-major, H' * W'), the flat index (row * width + col) of
+        the original pixel nearest its centre: a mask at video resolution indexed by this
+        gives the mask at model resolution."""
+        w, h = self.model
+        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 2)
+        uv = np.rint(self.model_to_original(grid)).astype(np.int64)
+        u = np.clip(uv[:, 0], 0, self.width - 1)
+        v = np.clip(uv[:, 1], 0, self.height - 1)
+        return v * self.width + u
+
     def to_model_image(self, rgb: np.ndarray) -> np.ndarray:
         """The model input (H', W', 3) of a frame (H, W, 3): resize (Lanczos when
         shrinking, cubic when enlarging, as CUT3R does) and centre-crop."""

@@ -121,6 +121,7 @@ class ReconstructionEmulator:
         self.recon_from_world = drift @ similarity
         self.depth_scale = scale * np.exp(log_scale)
         self.K_model_true = np.array([self.layout.model_intrinsics(k) for k in K])
+        self._sources = self.layout.source_pixels()
         self.cam2world = cam2world
 
     def truth(self) -> ReconstructionTruth:
@@ -131,11 +132,7 @@ class ReconstructionEmulator:
         """True depth (H', W') at model pixels: the original pixel nearest each model pixel's
         centre (no blending, so edges stay sharp until the emulator blurs them)."""
         w, h = self.layout.model
-        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 2)
-        uv = np.rint(self.layout.model_to_original(grid)).astype(int)
-        uv[:, 0] = np.clip(uv[:, 0], 0, self.layout.width - 1)
-        uv[:, 1] = np.clip(uv[:, 1], 0, self.layout.height - 1)
-        return depth_original[uv[:, 1], uv[:, 0]].reshape(h, w)
+        return depth_original.ravel()[self._sources].reshape(h, w)
 
     def frame(self, index: int, depth_original: np.ndarray) -> tuple[Cut3rFrame, dict]:
         """The emulated view of frame ``index`` from its true depth (H, W) (inf = sky).

@@ -1,0 +1,1 @@
+"""WildLIFT-RT: frames in; reconstruction, instance masks, lifted 3D clusters and tracks out."""
