@@ -95,3 +95,160 @@ class NoteAdded(DomainEvent):
     """The track, if the note is about one."""
     frame: int | None = None
     """The frame, if the note is about one."""
+
+
+# --- WildLIFT-RT: ingest, reconstruction, segmentation, lifting and tracking -------------
+# Payloads are JSON-ready: lists of numbers for matrices (row-major), lists of dicts for
+# per-detection rows. Every pipeline run has a ``run_id`` (also its correlation id); views
+# show a video's latest run of each stage.
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class VideoRegistered(DomainEvent):
+    """A video was ingested: its identity, its format and the frames sampled from it."""
+
+    EVENT_TYPE: ClassVar[str] = "VideoRegistered"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    path: str
+    sha256: str
+    fps: float
+    n_frames: int
+    width: int
+    height: int
+    duration_s: float
+    sample_fps: float
+    species_prompt: list[str]
+    frames: list[dict[str, Any]]
+    """``[{frame, source_frame, t}]``: sampled frame number, index in the file, seconds."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TelemetryMatched(DomainEvent):
+    """Flight telemetry was matched to the sampled frames by time."""
+
+    EVENT_TYPE: ClassVar[str] = "TelemetryMatched"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    source: str
+    sha256: str
+    family: str
+    n_cues: int
+    n_skipped: int
+    frames: list[dict[str, Any]]
+    """``[{frame, cue_index, lat, lon, rel_alt, abs_alt, focal_len, dzoom_ratio,
+    gimbal_pitch, gimbal_roll, gimbal_yaw, drone_pitch, drone_roll, drone_yaw}]``, null
+    where the cue has no such value or no cue matched."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FrameReconstructed(DomainEvent):
+    """One frame of a reconstruction run: camera, intrinsics and the depth artifact."""
+
+    EVENT_TYPE: ClassVar[str] = "FrameReconstructed"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    frame: int
+    cam2world: list[float]
+    """16 numbers, row-major, OpenCV camera to the reconstruction's world."""
+    K: list[float]
+    """9 numbers, row-major, at model resolution."""
+    model_size: list[int]
+    """[width, height] of the model's image."""
+    resized: list[int]
+    """[width, height] the frame was resized to before the crop."""
+    crop: list[int]
+    """[x0, y0] of the crop in the resized frame."""
+    artifact: dict[str, Any]
+    """The npz artifact holding ``depth`` and ``conf`` (H', W') float32."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ReconstructionRan(DomainEvent):
+    """A reconstruction run finished; its frames precede it in the same batch."""
+
+    EVENT_TYPE: ClassVar[str] = "ReconstructionRan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    backend: str
+    settings: dict[str, Any]
+    n_frames: int
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DetectionsRecorded(DomainEvent):
+    """The instance masks a segmentation run found in one frame."""
+
+    EVENT_TYPE: ClassVar[str] = "DetectionsRecorded"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    frame: int
+    detections: list[dict[str, Any]]
+    """``[{det_id, class_name, score, bbox [x1, y1, x2, y2], rle {size, counts}}]``."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SegmentationRan(DomainEvent):
+    """A segmentation run finished; its frames precede it in the same batch."""
+
+    EVENT_TYPE: ClassVar[str] = "SegmentationRan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    backend: str
+    prompt: list[str]
+    settings: dict[str, Any]
+    n_frames: int
+    n_detections: int
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FrameTracked(DomainEvent):
+    """One frame of a tracking run: each detection's lifted cluster and its track."""
+
+    EVENT_TYPE: ClassVar[str] = "FrameTracked"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    seg_run_id: str
+    recon_run_id: str
+    frame: int
+    detections: list[dict[str, Any]]
+    """``[{det_id, n_raw, n_points, centroid, extent, dropped, track_id, reidentified}]``;
+    centroid/extent are [x, y, z] in reconstruction units or null when dropped."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrackingRan(DomainEvent):
+    """A lifting and tracking run finished, with the configuration it used."""
+
+    EVENT_TYPE: ClassVar[str] = "TrackingRan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    seg_run_id: str
+    recon_run_id: str
+    lift: dict[str, Any]
+    tracker: dict[str, Any]
+    n_tracks: int
+    n_assigned: int
+    n_dropped: int

@@ -8,10 +8,46 @@ import json
 import pytest
 
 from store import MemoryRecorder
+from wildlift import events as ev
 from wildlift.events import EVENT_CLASSES, NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_dir, schema_registry
 
-EXAMPLES = {"NoteAdded": NoteAdded(video_id="v1", text="left flank scar", track_id=3, frame=40)}
+RUN = "0190a8b2-6c5e-7d3a-9f00-1234567890ab"
+EYE = [1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0]
+EXAMPLES = {
+    "NoteAdded": NoteAdded(video_id="v1", text="left flank scar", track_id=3, frame=40),
+    "VideoRegistered": ev.VideoRegistered(
+        video_id="v1", path="/data/DJI_0068.MP4", sha256="ab" * 32, fps=29.97, n_frames=300,
+        width=1280, height=720, duration_s=10.01, sample_fps=10.0, species_prompt=["zebra"],
+        frames=[{"frame": 0, "source_frame": 0, "t": 0.0}, {"frame": 1, "source_frame": 3,
+                                                            "t": 0.1001}]),
+    "TelemetryMatched": ev.TelemetryMatched(
+        video_id="v1", source="DJI_0068.SRT", sha256="cd" * 32, family="dji-srt-brackets",
+        n_cues=300, n_skipped=0, frames=[{"frame": 0, "cue_index": 0, "lat": 0.3, "lon": 36.9,
+                                          "gimbal_pitch": -30.0, "gimbal_roll": None}]),
+    "FrameReconstructed": ev.FrameReconstructed(
+        video_id="v1", run_id=RUN, frame=0, cam2world=EYE,
+        K=[300.0, 0, 256, 0, 300.0, 144, 0, 0, 1], model_size=[512, 288], resized=[512, 288],
+        crop=[0, 0], artifact={"artifact": "ab" * 32 + ".npz", "kind": "npz", "nbytes": 10}),
+    "ReconstructionRan": ev.ReconstructionRan(video_id="v1", run_id=RUN, backend="precomputed",
+                                              settings={"input": "/data/cut3r"}, n_frames=2),
+    "DetectionsRecorded": ev.DetectionsRecorded(
+        video_id="v1", run_id=RUN, frame=0,
+        detections=[{"det_id": 0, "class_name": "zebra", "score": 0.9,
+                     "bbox": [1.0, 2.0, 30.0, 20.0], "rle": {"size": [720, 1280],
+                                                           "counts": "PPYo1"}}]),
+    "SegmentationRan": ev.SegmentationRan(video_id="v1", run_id=RUN, backend="synthetic",
+                                          prompt=["zebra"], settings={}, n_frames=2,
+                                          n_detections=1),
+    "FrameTracked": ev.FrameTracked(
+        video_id="v1", run_id=RUN, seg_run_id=RUN, recon_run_id=RUN, frame=0,
+        detections=[{"det_id": 0, "n_raw": 120, "n_points": 110, "centroid": [0.1, 0.2, 3.0],
+                     "extent": [0.5, 0.2, 0.3], "dropped": None, "track_id": 1,
+                     "reidentified": False}]),
+    "TrackingRan": ev.TrackingRan(video_id="v1", run_id=RUN, seg_run_id=RUN, recon_run_id=RUN,
+                                  lift={"iqr_factor": 1.5}, tracker={"delta_max": 8.0},
+                                  n_tracks=1, n_assigned=1, n_dropped=0),
+}
 
 
 def test_every_event_class_has_its_schema_and_every_schema_a_class():

@@ -2,8 +2,9 @@
 
 from store import Projector
 from wildlift.views.notes import NotesProjector as NotesProjector
+from wildlift.views.rt import RtProjector as RtProjector
 
 
 def projectors() -> list[Projector]:
     """Every WildLIFT projection, in the order they are brought up to date."""
-    return [NotesProjector()]
+    return [NotesProjector(), RtProjector()]

@@ -1,0 +1,140 @@
+"""WildLIFT-RT commands: ``ingest``, ``reconstruct``, ``segment``, ``track``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from wildlift.cli.store_commands import store_option
+
+
+def _say(result, what: str) -> None:
+    counts = ", ".join(f"{n} {k}" for k, n in result.counts.items())
+    where = (f"; the store is held by process {result.held_by}, so the events wait in "
+             f"{result.segment}" if result.segment else "")
+    click.echo(f"{result.video_id}: {what} run {result.run_id}: {counts}{where}")
+
+
+def _prompt(value: str | None) -> list[str]:
+    return [p.strip() for p in (value or "").replace(".", ",").split(",") if p.strip()]
+
+
+@click.command()
+@store_option
+@click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--telemetry", type=click.Path(dir_okay=False, path_type=Path),
+              help="DJI SRT or AirData CSV flight log, matched to frames by time.")
+@click.option("--prompt", help="Species to look for, comma-separated (e.g. 'zebra, giraffe').")
+@click.option("--fps", type=float, help="Frames per second to sample (default: every frame).")
+@click.option("--video-id", help="Name of the video in the store (default: the file name).")
+def ingest(store_path: Path, video: Path, telemetry: Path | None, prompt: str | None,
+           fps: float | None, video_id: str | None) -> None:
+    """Register VIDEO: its hash, frame rate, size and frames; sample frames and match
+    the telemetry to them by timestamp (never by frame counter).
+
+    Example:
+
+    \b
+        wildlift ingest --store ./survey DJI_0068.MP4 --telemetry DJI_0068.SRT \\
+            --prompt zebra --fps 10
+    """
+    from wildlift.rt import service
+
+    _say(service.ingest(store_path, video, telemetry=telemetry, prompt=_prompt(prompt), fps=fps,
+                        video_id=video_id), "ingest")
+
+
+@click.command()
+@store_option
+@click.argument("video_id")
+@click.option("--backend", type=click.Choice(["precomputed", "synthetic", "cut3r"]),
+              required=True, help="Where the reconstruction comes from.")
+@click.option("--input", "input_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="precomputed: a CUT3R demo output folder; synthetic: a `wildlift sim` folder.")
+@click.option("--index", type=click.Choice(["frame", "source_frame"]), default="frame",
+              show_default=True,
+              help="precomputed: whether view numbers count sampled frames or video frames.")
+@click.option("--cut3r-src", type=click.Path(file_okay=False, path_type=Path),
+              help="cut3r: the user's CUT3R checkout.")
+@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path),
+              help="cut3r: the model checkpoint (.pth).")
+@click.option("--seed", type=int, default=0, show_default=True, help="synthetic: emulator seed.")
+def reconstruct(store_path: Path, video_id: str, backend: str, input_dir: Path | None, index: str,
+                cut3r_src: Path | None, checkpoint: Path | None, seed: int) -> None:
+    """Reconstruct VIDEO_ID: per frame a camera pose, intrinsics and a depth map (stored
+    as artifacts, from which the pointmap follows).
+
+    Example:
+
+    \b
+        wildlift reconstruct --store ./survey DJI_0068 --backend precomputed --input ./cut3r_out
+    """
+    from wildlift.rt import backends, service
+
+    chosen = backends.reconstruction_backend(backend, input_dir=input_dir, index=index,
+                                             cut3r_src=cut3r_src, checkpoint=checkpoint,
+                                             seed=seed)
+    _say(service.reconstruct(store_path, video_id, chosen), "reconstruct")
+
+
+@click.command()
+@store_option
+@click.argument("video_id")
+@click.option("--backend", type=click.Choice(["precomputed", "synthetic", "grounded-sam2"]),
+              required=True, help="Where the instance masks come from.")
+@click.option("--input", "input_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="precomputed: a folder of Grounded-SAM-2 *_results.json; synthetic: a "
+                   "`wildlift sim` folder.")
+@click.option("--prompt", help="Species to look for (default: the ingest's prompt).")
+@click.option("--index", type=click.Choice(["frame", "source_frame"]), default="frame",
+              show_default=True,
+              help="precomputed: whether file numbers count sampled frames or video frames.")
+@click.option("--models", type=click.Path(file_okay=False, path_type=Path),
+              help="grounded-sam2: folder with grounding-dino/ and sam2/ model folders.")
+@click.option("--tile", type=int, help="grounded-sam2: tile size in pixels for small animals.")
+@click.option("--seed", type=int, default=0, show_default=True, help="synthetic: emulator seed.")
+def segment(store_path: Path, video_id: str, backend: str, input_dir: Path | None,
+            prompt: str | None, index: str, models: Path | None, tile: int | None,
+            seed: int) -> None:
+    """Segment VIDEO_ID: instance masks (COCO RLE) with class, box and score per frame.
+
+    Example:
+
+    \b
+        wildlift segment --store ./survey DJI_0068 --backend precomputed --input ./gsam2_out
+    """
+    from wildlift.rt import backends, service
+
+    chosen = backends.segmentation_backend(backend, input_dir=input_dir, index=index,
+                                           models=models, tile=tile, seed=seed)
+    _say(service.segment(store_path, video_id, chosen, _prompt(prompt) or None), "segment")
+
+
+@click.command()
+@store_option
+@click.argument("video_id")
+@click.option("--scale-mode", type=click.Choice(["absolute", "normalised"]), default="absolute",
+              show_default=True,
+              help="absolute: the paper's gates in reconstruction units; normalised: gates in "
+                   "units of the median animal size, for reconstructions of unknown scale.")
+@click.option("--delta-max", type=float, help="Association distance (default: the paper's 8.0).")
+def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | None) -> None:
+    """Lift every mask of VIDEO_ID to a 3D cluster and track the clusters (Kalman filter,
+    Hungarian assignment, dormant pool for re-identification).
+
+    Example:
+
+    \b
+        wildlift track --store ./survey DJI_0068
+        wildlift query --store ./survey "SELECT * FROM tracklets"
+    """
+    from wildlift.rt import service
+    from wildlift.rt.track import TrackerConfig
+
+    config = TrackerConfig(scale_mode=scale_mode)
+    if delta_max is not None:
+        import dataclasses
+
+        config = dataclasses.replace(config, delta_max=delta_max)
+    _say(service.track_video(store_path, video_id, tracker_config=config), "track")

@@ -1,0 +1,301 @@
+"""The I/O shell of WildLIFT-RT: each stage reads the views, runs its pure core or a
+backend, writes artifacts, and appends its events as one atomic batch.
+
+A stage holds the database only to read what it needs and to append at the end; while
+another process holds it, the stage reads the snapshot and writes an inbox segment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from store import AppendBatch, ArtifactRef, ArtifactStore, StoreLockedError, uuid7, write_segment
+from wildlift import __version__
+from wildlift.errors import InputError
+from wildlift.events import (
+    DetectionsRecorded,
+    DomainEvent,
+    FrameReconstructed,
+    FrameTracked,
+    ReconstructionRan,
+    SegmentationRan,
+    TelemetryMatched,
+    TrackingRan,
+    VideoRegistered,
+    video_stream,
+)
+from wildlift.io.cut3r import Cut3rLayout
+from wildlift.io.telemetry import match_frames, read_telemetry
+from wildlift.registry import schema_registry
+from wildlift.rt.lift import LiftConfig, lift
+from wildlift.rt.track import Observation, TrackerConfig, track
+from wildlift.rt.types import Reconstruction, ReconstructionBackend, SegmentationBackend
+from wildlift.rt.video import SampledFrame, default_video_id, probe, read_frames, sample, sha256_of
+from wildlift.service import default_actor, open_for_reading, open_store
+
+_TELEMETRY_FIELDS = ("lat", "lon", "rel_alt", "abs_alt", "focal_len", "dzoom_ratio",
+                     "gimbal_pitch", "gimbal_roll", "gimbal_yaw", "drone_pitch", "drone_roll",
+                     "drone_yaw")
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """What a stage did: its run, counts for the summary line, and where the events went."""
+
+    video_id: str
+    run_id: str
+    counts: dict[str, int]
+    segment: Path | None = None
+    held_by: int | None = None
+
+
+def _actor(stage: str) -> str:
+    return f"pipeline:{stage}@{__version__}"
+
+
+def _append(store_path: Path, video_id: str, events: list[DomainEvent], stage: str,
+            run_id: str) -> tuple[Path | None, int | None]:
+    """Append the stage's events in one batch, or to the inbox while the store is held."""
+    batch = AppendBatch(
+        stream_id=video_stream(video_id),
+        events=[e.to_new_event(actor=_actor(stage), correlation_id=run_id) for e in events])
+    try:
+        store = open_store(store_path)
+    except StoreLockedError as locked:
+        segment = write_segment(store_path / "inbox", [batch], schema_registry(),
+                                default_actor=default_actor())
+        return segment, locked.pid
+    with store:
+        store.append_batches([batch])
+    return None, None
+
+
+def _read(store_path: Path, sql: str, params: Sequence[Any]) -> pa.Table:
+    store = open_for_reading(store_path)
+    try:
+        return store.query(sql, list(params))
+    finally:
+        store.close()
+
+
+@dataclass(frozen=True)
+class VideoRecord:
+    video_id: str
+    path: Path
+    width: int
+    height: int
+    species_prompt: tuple[str, ...]
+    frames: list[SampledFrame]
+
+
+def load_video(store_path: Path, video_id: str) -> VideoRecord:
+    """The registered video and its sampled frames; a video not in the store, or whose
+    file has moved, is an `InputError`."""
+    videos = _read(store_path, "SELECT path, width, height, species_prompt FROM videos "
+                   "WHERE video_id = ?", [video_id]).to_pylist()
+    if not videos:
+        raise InputError(f"video {video_id!r} is not in the store; run `wildlift ingest` first")
+    v = videos[0]
+    path = Path(v["path"])
+    if not path.is_file():
+        raise InputError(f"{path}: the video of {video_id!r} has moved; ingest it again")
+    frames = _read(store_path, "SELECT frame, source_frame, t FROM frames WHERE video_id = ? "
+                   "ORDER BY frame", [video_id]).to_pylist()
+    prompt = tuple(s.strip() for s in (v["species_prompt"] or "").split(",") if s.strip())
+    return VideoRecord(video_id, path, v["width"], v["height"], prompt,
+                       [SampledFrame(f["frame"], f["source_frame"], f["t"]) for f in frames])
+
+
+# --- ingest ------------------------------------------------------------------------------
+
+
+def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
+           prompt: Sequence[str] = (), fps: float | None = None,
+           video_id: str | None = None) -> StageResult:
+    """Register ``video``, sample its frames and match ``telemetry`` to them by time."""
+    info = probe(video)
+    frames = sample(info, fps)
+    vid = video_id or default_video_id(video)
+    events: list[DomainEvent] = [VideoRegistered(
+        video_id=vid, path=str(info.path), sha256=info.sha256, fps=info.fps,
+        n_frames=info.n_frames, width=info.width, height=info.height,
+        duration_s=info.duration_s, sample_fps=fps if fps and fps < info.fps else info.fps,
+        species_prompt=[p.strip() for p in prompt if p.strip()],
+        frames=[{"frame": f.frame, "source_frame": f.source_frame, "t": f.t} for f in frames])]
+    counts = {"frames": len(frames)}
+    if telemetry is not None:
+        parsed = read_telemetry(telemetry)
+        cues = match_frames(parsed, np.array([f.t for f in frames]))
+        rows = []
+        for f, cue in zip(frames, cues, strict=True):
+            row: dict[str, Any] = {"frame": f.frame,
+                                   "cue_index": None if cue is None else cue.index}
+            for field in _TELEMETRY_FIELDS:
+                row[field] = None if cue is None else getattr(cue, field)
+            rows.append(row)
+        matched = sum(c is not None for c in cues)
+        events.append(TelemetryMatched(
+            video_id=vid, source=str(Path(telemetry).resolve()), sha256=sha256_of(telemetry),
+            family=parsed.family, n_cues=len(parsed.cues), n_skipped=len(parsed.skipped),
+            frames=rows))
+        counts.update(cues=len(parsed.cues), matched=matched, skipped=len(parsed.skipped))
+    run_id = str(uuid7())
+    segment, held = _append(store_path, vid, events, "ingest", run_id)
+    return StageResult(vid, run_id, counts, segment, held)
+
+
+# --- reconstruction ----------------------------------------------------------------------
+
+
+def reconstruct(store_path: Path, video_id: str, backend: ReconstructionBackend
+                ) -> StageResult:
+    """Run ``backend`` over the video's sampled frames; depth and confidence of each frame
+    become one artifact, its camera an event."""
+    record = load_video(store_path, video_id)
+    artifacts = ArtifactStore(store_path / "artifacts")
+    run_id = str(uuid7())
+    events: list[DomainEvent] = []
+    for recon in backend.reconstruct(read_frames(record.path, record.frames)):
+        ref = artifacts.put_arrays({"depth": recon.depth.astype(np.float32),
+                                    "conf": recon.conf.astype(np.float32)})
+        layout = recon.layout
+        events.append(FrameReconstructed(
+            video_id=video_id, run_id=run_id, frame=recon.frame,
+            cam2world=[float(v) for v in recon.cam2world.ravel()],
+            K=[float(v) for v in recon.K.ravel()], model_size=list(layout.model),
+            resized=list(layout.resized), crop=list(layout.crop), artifact=ref.to_json()))
+    if len(events) != len(record.frames):
+        raise InputError(f"the {backend.name} backend returned {len(events)} of "
+                         f"{len(record.frames)} frames; nothing was recorded")
+    events.append(ReconstructionRan(video_id=video_id, run_id=run_id, backend=backend.name,
+                                    settings=backend.describe(), n_frames=len(record.frames)))
+    segment, held = _append(store_path, video_id, events, "reconstruct", run_id)
+    return StageResult(video_id, run_id, {"frames": len(record.frames)}, segment, held)
+
+
+# --- segmentation ------------------------------------------------------------------------
+
+
+def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
+            prompt: Sequence[str] | None = None) -> StageResult:
+    """Run ``backend`` over the video's sampled frames with the text prompt (default: the
+    species given at ingest)."""
+    record = load_video(store_path, video_id)
+    classes = tuple(prompt) if prompt else record.species_prompt
+    if not classes:
+        raise InputError(f"video {video_id!r} has no species prompt; pass --prompt")
+    run_id = str(uuid7())
+    events: list[DomainEvent] = []
+    n_detections = 0
+    for found in backend.segment(read_frames(record.path, record.frames), classes):
+        rows = []
+        for det_id, d in enumerate(found.detections):
+            if list(d.rle["size"]) != [record.height, record.width]:
+                raise InputError(f"frame {found.frame}: a mask of size {d.rle['size']} in a "
+                                 f"{record.width}x{record.height} video")
+            rows.append({"det_id": det_id, "class_name": d.class_name,
+                         "score": min(max(float(d.score), 0.0), 1.0),
+                         "bbox": [float(v) for v in d.bbox],
+                         "rle": {"size": list(d.rle["size"]), "counts": d.rle["counts"]}})
+        n_detections += len(rows)
+        events.append(DetectionsRecorded(video_id=video_id, run_id=run_id, frame=found.frame,
+                                         detections=rows))
+    if len(events) != len(record.frames):
+        raise InputError(f"the {backend.name} backend returned {len(events)} of "
+                         f"{len(record.frames)} frames; nothing was recorded")
+    events.append(SegmentationRan(video_id=video_id, run_id=run_id, backend=backend.name,
+                                  prompt=list(classes), settings=backend.describe(),
+                                  n_frames=len(record.frames), n_detections=n_detections))
+    segment_path, held = _append(store_path, video_id, events, "segment", run_id)
+    return StageResult(video_id, run_id, {"frames": len(record.frames),
+                                          "detections": n_detections}, segment_path, held)
+
+
+# --- lifting and tracking ----------------------------------------------------------------
+
+
+def _reconstructions(store_path: Path, video_id: str, record: VideoRecord
+                     ) -> tuple[str, dict[int, Reconstruction]]:
+    rows = _read(store_path, "SELECT frame, cam2world, K, model_width, model_height, "
+                 "depth_artifact, recon_run_id FROM frames WHERE video_id = ? ORDER BY frame",
+                 [video_id]).to_pylist()
+    if not rows or any(r["recon_run_id"] is None for r in rows):
+        raise InputError(f"video {video_id!r} has no reconstruction; run "
+                         "`wildlift reconstruct` first")
+    artifacts = ArtifactStore(store_path / "artifacts")
+    layout = Cut3rLayout.for_frame(record.width, record.height,
+                                   max(rows[0]["model_width"], rows[0]["model_height"]))
+    out = {}
+    for r in rows:
+        arrays = artifacts.get_arrays(ArtifactRef(sha256=r["depth_artifact"], kind="npz", nbytes=0))
+        out[r["frame"]] = Reconstruction(
+            r["frame"], arrays["depth"], arrays["conf"],
+            np.asarray(r["cam2world"], dtype=float).reshape(4, 4),
+            np.asarray(r["K"], dtype=float).reshape(3, 3), layout)
+    return rows[0]["recon_run_id"], out
+
+
+def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | None = None,
+                tracker_config: TrackerConfig | None = None) -> StageResult:
+    """Lift every detection to a 3D cluster and track the clusters with the Kalman tracker."""
+    lift_config = lift_config or LiftConfig()
+    tracker_config = tracker_config or TrackerConfig()
+    record = load_video(store_path, video_id)
+    recon_run, recons = _reconstructions(store_path, video_id, record)
+    detections = _read(store_path, "SELECT frame, det_id, class, rle, seg_run_id FROM "
+                       "detections WHERE video_id = ? ORDER BY frame, det_id",
+                       [video_id]).to_pylist()
+    seg_runs = _read(store_path, "SELECT run_id FROM rt_runs WHERE video_id = ? AND stage = "
+                     "'segment' ORDER BY global_position DESC LIMIT 1", [video_id]).to_pylist()
+    if not seg_runs:
+        raise InputError(f"video {video_id!r} has no segmentation; run `wildlift segment` first")
+    seg_run = seg_runs[0]["run_id"]
+    by_frame: dict[int, list[dict[str, Any]]] = {f.frame: [] for f in record.frames}
+    for d in detections:
+        by_frame[d["frame"]].append(d)
+    size = [record.height, record.width]
+    clusters: dict[int, list[Any]] = {}
+    observations: list[list[Observation]] = []
+    for f in record.frames:
+        dets = by_frame[f.frame]
+        masks = [{"size": size, "counts": d["rle"]} for d in dets]
+        lifted = lift(recons[f.frame], masks, lift_config) if dets else []
+        clusters[f.frame] = lifted
+        observations.append([
+            Observation(frame=f.frame, det_index=d["det_id"], class_name=d["class"],
+                        centroid=c.centroid, mask=m, size=float(np.max(c.extent)))
+            for d, c, m in zip(dets, lifted, masks, strict=True) if c.dropped is None])
+    assignments = {(a.frame, a.det_index): a for a in track(observations, tracker_config)}
+    run_id = str(uuid7())
+    events: list[DomainEvent] = []
+    n_dropped = 0
+    for f in record.frames:
+        rows = []
+        for d, c in zip(by_frame[f.frame], clusters[f.frame], strict=True):
+            a = assignments.get((f.frame, d["det_id"]))
+            n_dropped += c.dropped is not None
+            rows.append({
+                "det_id": d["det_id"], "n_raw": int(c.n_raw), "n_points": int(c.n_points),
+                "centroid": None if c.centroid is None else [float(v) for v in c.centroid],
+                "extent": None if c.extent is None else [float(v) for v in c.extent],
+                "dropped": c.dropped, "track_id": None if a is None else int(a.track_id),
+                "reidentified": bool(a is not None and a.reidentified)})
+        events.append(FrameTracked(video_id=video_id, run_id=run_id, seg_run_id=seg_run,
+                                   recon_run_id=recon_run, frame=f.frame, detections=rows))
+    n_tracks = len({a.track_id for a in assignments.values()})
+    events.append(TrackingRan(video_id=video_id, run_id=run_id, seg_run_id=seg_run,
+                              recon_run_id=recon_run, lift=dataclasses.asdict(lift_config),
+                              tracker=tracker_config.to_dict(), n_tracks=n_tracks,
+                              n_assigned=len(assignments), n_dropped=n_dropped))
+    segment_path, held = _append(store_path, video_id, events, "track", run_id)
+    return StageResult(video_id, run_id, {"tracks": n_tracks, "assigned": len(assignments),
+                                          "dropped": n_dropped}, segment_path, held)
+
+
