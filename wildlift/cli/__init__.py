@@ -39,11 +39,15 @@ def main() -> None:
 
 
 def _register() -> None:
-    from wildlift.cli import sim_commands, store_commands
+    from wildlift.cli import rt_commands, sim_commands, store_commands, telemetry_commands
 
     main.add_command(store_commands.store)
     main.add_command(store_commands.query)
     main.add_command(sim_commands.sim)
+    main.add_command(telemetry_commands.telemetry)
+    for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
+                    rt_commands.track):
+        main.add_command(command)
 
 
 _register()
