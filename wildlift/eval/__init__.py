@@ -1,0 +1,1 @@
+"""Evaluation against ground truth, with trusted implementations of the metrics."""

@@ -1,0 +1,100 @@
+"""2D tracking metrics (MOTA, IDF1, HOTA, ...) computed by TrackEval, not by us.
+
+Tracks are compared as MOTChallenge boxes: each detection's mask box and track id
+against each true animal's visible-mask box and identity. TrackEval is installed without
+its dependencies (`pip install --no-deps trackeval`), because it asks for the GUI build
+of OpenCV that would displace the headless one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from wildlift.errors import InputError
+
+Row = tuple[int, int, float, float, float, float]  # frame (from 0), id, x1, y1, x2, y2
+
+
+def truth_rows(flight: Path) -> list[Row]:
+    """The true visible boxes of a simulated flight (ground_truth/masks.parquet)."""
+    t = pq.read_table(Path(flight) / "ground_truth" / "masks.parquet",
+                      columns=["frame", "track_id", "x1", "y1", "x2", "y2"]).to_pydict()
+    return list(zip(t["frame"], t["track_id"], t["x1"], t["y1"], t["x2"], t["y2"], strict=True))
+
+
+def _write(path: Path, rows: Sequence[Row], *, truth: bool) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = []
+    for frame, ident, x1, y1, x2, y2 in sorted(rows):
+        # MOTChallenge: 1-based frames; GT rows are "consider, pedestrian, visible".
+        tail = "1,1,1" if truth else "1,-1,-1,-1"
+        lines.append(f"{frame + 1},{ident},{x1:.2f},{y1:.2f},{x2 - x1:.2f},{y2 - y1:.2f},{tail}")
+    path.write_text("\n".join(lines) + ("\n" if lines else ""))
+
+
+def evaluate(truth: Mapping[str, Sequence[Row]], predicted: Mapping[str, Sequence[Row]],
+             lengths: Mapping[str, int]) -> dict[str, dict[str, float]]:
+    """TrackEval's CLEAR, Identity and HOTA for each sequence and for all of them
+    ("COMBINED"): ``{sequence: {"MOTA", "IDF1", "HOTA", "IDSW", "Frag", "Recall",
+    "Precision", "GT_IDs", "IDs"}}``."""
+    try:
+        import trackeval
+    except ImportError:
+        raise InputError("tracking metrics need TrackEval: pip install --no-deps "
+                         "trackeval==1.3.0 tabulate") from None
+    if set(truth) != set(predicted) or set(truth) != set(lengths):
+        raise InputError("truth, predictions and lengths must name the same sequences")
+    with tempfile.TemporaryDirectory(prefix="wildlift-trackeval-") as tmp:
+        root = Path(tmp)
+        for seq in truth:
+            _write(root / "gt" / seq / "gt" / "gt.txt", truth[seq], truth=True)
+            _write(root / "trackers" / "wildlift" / "data" / f"{seq}.txt", predicted[seq],
+                   truth=False)
+        config = trackeval.Evaluator.get_default_eval_config()
+        config.update(PRINT_RESULTS=False, PRINT_CONFIG=False, TIME_PROGRESS=False,
+                      OUTPUT_SUMMARY=False, OUTPUT_DETAILED=False, PLOT_CURVES=False,
+                      OUTPUT_EMPTY_CLASSES=False, USE_PARALLEL=False, DISPLAY_LESS_PROGRESS=True)
+        dataset_config = trackeval.datasets.MotChallenge2DBox.get_default_dataset_config()
+        dataset_config.update(GT_FOLDER=str(root / "gt"), TRACKERS_FOLDER=str(root / "trackers"),
+                              OUTPUT_FOLDER=str(root / "out"), TRACKERS_TO_EVAL=["wildlift"],
+                              SEQ_INFO=dict(lengths), SKIP_SPLIT_FOL=True, DO_PREPROC=False,
+                              PRINT_CONFIG=False)
+        quiet = {"PRINT_CONFIG": False}
+        # TrackEval prints its progress whatever it is told; keep our stdout clean.
+        with contextlib.redirect_stdout(io.StringIO()):
+            evaluator = trackeval.Evaluator(config)
+            metrics = [trackeval.metrics.HOTA(quiet), trackeval.metrics.CLEAR(quiet),
+                       trackeval.metrics.Identity(quiet)]
+            dataset = trackeval.datasets.MotChallenge2DBox(dataset_config)
+            results, _ = evaluator.evaluate([dataset], metrics)
+    per_seq = results["MotChallenge2DBox"]["wildlift"]
+    out = {}
+    for seq, by_class in per_seq.items():
+        r = by_class["pedestrian"]
+        out[seq] = {
+            "MOTA": float(r["CLEAR"]["MOTA"]), "IDF1": float(r["Identity"]["IDF1"]),
+            "HOTA": float(np.mean(r["HOTA"]["HOTA"])), "IDSW": float(r["CLEAR"]["IDSW"]),
+            "Frag": float(r["CLEAR"]["Frag"]), "Recall": float(r["CLEAR"]["CLR_Re"]),
+            "Precision": float(r["CLEAR"]["CLR_Pr"]),
+            "GT_IDs": float(r["Count"]["GT_IDs"]) if "Count" in r else float("nan"),
+            "IDs": float(r["Count"]["IDs"]) if "Count" in r else float("nan"),
+        }
+    return out
+
+
+def predicted_rows(store: Path, video_id: str) -> list[Row]:
+    """The tracked detections of a video in the store: mask box and track id per frame
+    (detections without a track are left out, as a tracker would not report them)."""
+    from wildlift.service import open_for_reading
+
+    with open_for_reading(Path(store)) as opened:
+        t = opened.query("SELECT frame, track_id, x1, y1, x2, y2 FROM detections WHERE "
+                         "video_id = ? AND track_id IS NOT NULL", [video_id]).to_pydict()
+    return list(zip(t["frame"], t["track_id"], t["x1"], t["y1"], t["x2"], t["y2"], strict=True))
