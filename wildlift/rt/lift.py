@@ -1,0 +1,181 @@
+"""Mask lifting: each 2D instance mask's 3D point cluster in the reconstruction's world.
+
+The cluster of mask M is the pointmap's points whose model pixel maps into M (the paper's
+Q = {p in P_t : pi(p) in M}, with the pixel correspondence of `Cut3rLayout`). Flying
+pixels at the animal's silhouette then fall to the paper's statistical filter: a point is
+kept when its distance to the cluster's centroid lies within [Q1 - k IQR, Q3 + k IQR],
+and the centroid is recomputed from the kept points.
+
+The model-to-video pixel map is separable (a model row's pixels share one video row, a
+column's one video column), so each mask is sampled only on the model pixels under its
+bounding box, an RLE being expanded only over the columns it spans: the work per mask
+is proportional to the mask's box, not to the frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from wildlift.errors import InputError
+from wildlift.io import rle
+from wildlift.io.cut3r import Cut3rLayout
+from wildlift.rt.types import Reconstruction
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    """Settings of the lifting.
+
+    ``iqr_factor`` is k of the IQR filter (the paper's 1.5); a cluster with fewer than
+    ``min_points`` points under its mask or after the filter is dropped (a prior
+    implementation used 5, the least a box fit is worth); pixels whose confidence is
+    below ``min_confidence`` are ignored (CUT3R's confidence is >= 1, so 1.0 keeps all).
+    """
+
+    iqr_factor: float = 1.5
+    min_points: int = 5
+    min_confidence: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.iqr_factor >= 0:
+            raise InputError(f"iqr_factor must be >= 0, got {self.iqr_factor}")
+        if self.min_points < 1:
+            raise InputError(f"min_points must be >= 1, got {self.min_points}")
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """The lifted cluster of detection ``det_index`` of a frame.
+
+    ``points_world (N, 3)`` float32 are the points kept by the filter, ``n_points`` = N
+    of the ``n_raw`` finite, confident points under the mask; ``centroid (3,)`` is their
+    mean and ``extent (3,)`` their axis-aligned size (zeros when none is kept). A dropped
+    cluster has ``centroid`` None and ``dropped`` says why.
+    """
+
+    det_index: int
+    points_world: np.ndarray
+    centroid: np.ndarray | None
+    n_raw: int
+    n_points: int
+    extent: np.ndarray
+    dropped: str | None
+
+
+@lru_cache(maxsize=8)
+def _source_grid(layout: Cut3rLayout) -> tuple[np.ndarray, np.ndarray]:
+    """The video row of each model row (H',) and the video column of each model column
+    (W',): `source_pixels` is their outer combination, and both are non-decreasing."""
+    w, h = layout.model
+    source = layout.source_pixels().reshape(h, w)
+    return source[:, 0] // layout.width, source[0, :] % layout.width
+
+
+Box = tuple[int, int, int, int]  # (y0, y1, x0, x1) pixels, ends exclusive
+
+
+def mask_shape(mask: np.ndarray | Mapping) -> tuple[int, ...]:
+    """(H, W) of a bool mask or a COCO RLE (its ``size``)."""
+    if isinstance(mask, Mapping):
+        return tuple(int(s) for s in mask.get("size", ()))
+    return np.shape(mask)
+
+
+def mask_crop(mask: np.ndarray | Mapping) -> tuple[Box, np.ndarray] | None:
+    """The foreground's box (y0, y1, x0, x1), ends exclusive, and the mask inside it, bool
+    (y1 - y0, x1 - x0); None when the mask is empty. An RLE is expanded only over the
+    columns its foreground spans, never over the whole image."""
+    if isinstance(mask, Mapping):
+        (height, _), runs = rle._parse(mask)  # the checked runs; rle has no public accessor
+        ends = np.cumsum(runs)  # (R,) one past each run's last flat (column-major) index
+        foreground = np.flatnonzero(runs[1::2]) * 2 + 1  # runs alternate, background first
+        if not len(foreground):
+            return None
+        x0 = int((ends[foreground[0]] - runs[foreground[0]]) // height)
+        x1 = int((ends[foreground[-1]] - 1) // height) + 1
+        # Each run clipped to the flat range of columns x0..x1.
+        lengths = np.clip(np.minimum(ends, x1 * height) - np.maximum(ends - runs, x0 * height),
+                          0, None)
+        values = np.arange(len(runs)) % 2 == 1
+        slab = np.repeat(values, lengths).reshape(x1 - x0, height).T
+    else:
+        mask = np.asarray(mask, dtype=bool)
+        cols = np.flatnonzero(mask.any(axis=0))
+        if not len(cols):
+            return None
+        x0, x1 = int(cols[0]), int(cols[-1]) + 1
+        slab = mask[:, x0:x1]
+    rows = np.flatnonzero(slab.any(axis=1))
+    y0, y1 = int(rows[0]), int(rows[-1]) + 1
+    return (y0, y1, x0, x1), slab[y0:y1]
+
+
+def _checked(mask: np.ndarray | Mapping, shape: tuple[int, int], index: int
+             ) -> np.ndarray | Mapping:
+    """Mask ``index`` as an RLE or a bool array, checked against the video's size."""
+    if not isinstance(mask, Mapping):
+        mask = np.asarray(mask)
+        mask = mask if mask.dtype == np.bool_ else mask != 0
+    if mask_shape(mask) != shape:
+        raise InputError(f"mask {index} is {mask_shape(mask)}, the video frame is {shape}")
+    return mask
+
+
+def _filter(points: np.ndarray, iqr_factor: float) -> np.ndarray:
+    """The (N,) bool of points (N, 3) whose distance to their mean is inside the IQR fence."""
+    distance = np.linalg.norm(points - points.mean(axis=0), axis=1)
+    q1, q3 = np.percentile(distance, [25.0, 75.0])
+    fence = iqr_factor * (q3 - q1)
+    return (distance >= q1 - fence) & (distance <= q3 + fence)
+
+
+def _cluster(det_index: int, points: np.ndarray, config: LiftConfig) -> Cluster:
+    n_raw = len(points)
+    if n_raw == 0:
+        return Cluster(det_index, np.empty((0, 3), np.float32), None, 0, 0, np.zeros(3),
+                       "no points under the mask")
+    if n_raw < config.min_points:
+        return Cluster(det_index, points.astype(np.float32), None, n_raw, n_raw,
+                       np.ptp(points, axis=0),
+                       f"{n_raw} points under the mask (< {config.min_points})")
+    kept = points[_filter(points, config.iqr_factor)]
+    n_points = len(kept)
+    extent = np.ptp(kept, axis=0) if n_points else np.zeros(3)
+    if n_points < config.min_points:
+        return Cluster(det_index, kept.astype(np.float32), None, n_raw, n_points, extent,
+                       f"{n_points} points after the IQR filter (< {config.min_points})")
+    return Cluster(det_index, kept.astype(np.float32), kept.mean(axis=0), n_raw, n_points,
+                   extent, None)
+
+
+def lift(recon: Reconstruction, masks: Sequence[np.ndarray | Mapping],
+         config: LiftConfig = LiftConfig()) -> list[Cluster]:
+    """One `Cluster` per mask, in order; masks are bool (H, W) at the video's resolution
+    or COCO RLE dicts of that size."""
+    layout = recon.layout
+    video_shape = (layout.height, layout.width)
+    rows_src, cols_src = _source_grid(layout)
+    with np.errstate(invalid="ignore"):  # depth without geometry (inf, nan): ignored below
+        points_world = recon.points_world()  # (H', W', 3), once for all masks
+    clusters = []
+    for det_index, mask in enumerate(masks):
+        mask = _checked(mask, video_shape, det_index)
+        read = mask_crop(mask)
+        if read is None:
+            clusters.append(_cluster(det_index, np.empty((0, 3)), config))
+            continue
+        (y0, y1, x0, x1), crop = read
+        # The model rows and columns that sample the mask's box: contiguous, as both maps
+        # are non-decreasing.
+        r0, r1 = np.searchsorted(rows_src, [y0, y1])
+        c0, c1 = np.searchsorted(cols_src, [x0, x1])
+        in_box = points_world[r0:r1, c0:c1]
+        under = (crop[rows_src[r0:r1] - y0][:, cols_src[c0:c1] - x0]
+                 & (recon.conf[r0:r1, c0:c1] >= config.min_confidence)
+                 & np.isfinite(in_box).all(axis=-1))
+        clusters.append(_cluster(det_index, in_box[under], config))
+    return clusters
