@@ -162,6 +162,12 @@ def _decompress(counts: bytes) -> np.ndarray:
     return values
 
 
+def runs(rle: Mapping[str, Any]) -> tuple[tuple[int, int], np.ndarray]:
+    """The (H, W) and the validated (R,) int64 run lengths of an RLE: background first,
+    then alternating, over the column-major flattening."""
+    return _parse(rle)
+
+
 def _parse(rle: Mapping[str, Any]) -> tuple[tuple[int, int], np.ndarray]:
     """The checked (H, W) and (R,) int64 runs of an RLE."""
     if not isinstance(rle, Mapping) or "size" not in rle or "counts" not in rle:

@@ -90,7 +90,7 @@ def mask_crop(mask: np.ndarray | Mapping) -> tuple[Box, np.ndarray] | None:
     (y1 - y0, x1 - x0); None when the mask is empty. An RLE is expanded only over the
     columns its foreground spans, never over the whole image."""
     if isinstance(mask, Mapping):
-        (height, _), runs = rle._parse(mask)  # the checked runs; rle has no public accessor
+        (height, _), runs = rle.runs(mask)
         ends = np.cumsum(runs)  # (R,) one past each run's last flat (column-major) index
         foreground = np.flatnonzero(runs[1::2]) * 2 + 1  # runs alternate, background first
         if not len(foreground):
