@@ -6,5 +6,8 @@ python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet torch==2.13.0
 .venv/bin/python -m pip install --quiet -e '.[dev,models]'
+# TrackEval scores the tracking; without its dependencies, because it asks for the GUI build
+# of OpenCV, which would displace the headless one.
+.venv/bin/python -m pip install --quiet --no-deps trackeval==1.3.0
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest -n 2 "$@"
