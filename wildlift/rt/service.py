@@ -222,24 +222,27 @@ def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
 
 
 def _reconstructions(store_path: Path, video_id: str, record: VideoRecord
-                     ) -> tuple[str, dict[int, Reconstruction]]:
+                     ) -> tuple[str, dict[int, dict[str, Any]], Cut3rLayout]:
+    """The latest reconstruction run, its frames' rows, and the model layout."""
     rows = _read(store_path, "SELECT frame, cam2world, K, model_width, model_height, "
                  "depth_artifact, recon_run_id FROM frames WHERE video_id = ? ORDER BY frame",
                  [video_id]).to_pylist()
     if not rows or any(r["recon_run_id"] is None for r in rows):
         raise InputError(f"video {video_id!r} has no reconstruction; run "
                          "`wildlift reconstruct` first")
-    artifacts = ArtifactStore(store_path / "artifacts")
     layout = Cut3rLayout.for_frame(record.width, record.height,
                                    max(rows[0]["model_width"], rows[0]["model_height"]))
-    out = {}
-    for r in rows:
-        arrays = artifacts.get_arrays(ArtifactRef(sha256=r["depth_artifact"], kind="npz", nbytes=0))
-        out[r["frame"]] = Reconstruction(
-            r["frame"], arrays["depth"], arrays["conf"],
-            np.asarray(r["cam2world"], dtype=float).reshape(4, 4),
-            np.asarray(r["K"], dtype=float).reshape(3, 3), layout)
-    return rows[0]["recon_run_id"], out
+    return rows[0]["recon_run_id"], {r["frame"]: r for r in rows}, layout
+
+
+def _load(artifacts: ArtifactStore, row: dict[str, Any], layout: Cut3rLayout) -> Reconstruction:
+    """One frame's reconstruction, read when it is needed: a video's depth maps together
+    would not fit in memory."""
+    arrays = artifacts.get_arrays(ArtifactRef(sha256=row["depth_artifact"], kind="npz",
+                                              nbytes=0))
+    return Reconstruction(row["frame"], arrays["depth"], arrays["conf"],
+                          np.asarray(row["cam2world"], dtype=float).reshape(4, 4),
+                          np.asarray(row["K"], dtype=float).reshape(3, 3), layout)
 
 
 def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | None = None,
@@ -248,7 +251,8 @@ def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | No
     lift_config = lift_config or LiftConfig()
     tracker_config = tracker_config or TrackerConfig()
     record = load_video(store_path, video_id)
-    recon_run, recons = _reconstructions(store_path, video_id, record)
+    recon_run, recon_rows, layout = _reconstructions(store_path, video_id, record)
+    artifacts = ArtifactStore(store_path / "artifacts")
     detections = _read(store_path, "SELECT frame, det_id, class, rle, seg_run_id FROM "
                        "detections WHERE video_id = ? ORDER BY frame, det_id",
                        [video_id]).to_pylist()
@@ -266,7 +270,8 @@ def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | No
     for f in record.frames:
         dets = by_frame[f.frame]
         masks = [{"size": size, "counts": d["rle"]} for d in dets]
-        lifted = lift(recons[f.frame], masks, lift_config) if dets else []
+        lifted = lift(_load(artifacts, recon_rows[f.frame], layout), masks,
+                      lift_config) if dets else []
         clusters[f.frame] = lifted
         observations.append([
             Observation(frame=f.frame, det_index=d["det_id"], class_name=d["class"],
