@@ -252,3 +252,107 @@ class TrackingRan(DomainEvent):
     n_tracks: int
     n_assigned: int
     n_dropped: int
+
+
+# --- WildLIFT-A: fitted boxes and every human refinement --------------------------------
+# Fits go on the video's stream; edits on the track's stream (track:<video>:<track>), each
+# appended with the version the editor saw.
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BoxesFitted(DomainEvent):
+    """The automatic oriented boxes of one track, from one fitting run."""
+
+    EVENT_TYPE: ClassVar[str] = "BoxesFitted"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    track_run_id: str
+    track_id: int
+    up: str
+    """"gimbal" (vertical from telemetry) or "none" (unconstrained PCA)."""
+    boxes: list[dict[str, Any]]
+    """``[{frame, center [3], dims [3], quat [4] wxyz, heading_confidence, n_points}]``."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FittingRan(DomainEvent):
+    """A fitting run finished; tracks it did not fit are no longer shown."""
+
+    EVENT_TYPE: ClassVar[str] = "FittingRan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    track_run_id: str
+    settings: dict[str, Any]
+    n_tracks: int
+    n_boxes: int
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BoxSet(DomainEvent):
+    """A person (or a tool acting for one) set a track's box at a frame."""
+
+    EVENT_TYPE: ClassVar[str] = "BoxSet"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    frame: int
+    center: list[float]
+    dims: list[float]
+    quat: list[float]
+    """wxyz, box-local to world."""
+    source: str
+    """edited, copied, snapped, proportions or propagated."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class KeyframeSet(DomainEvent):
+    """A frame of a track became a keyframe (full or semantic) or stopped being one."""
+
+    EVENT_TYPE: ClassVar[str] = "KeyframeSet"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    frame: int
+    mode: str
+    """full, semantic or none."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FacesLabelled(DomainEvent):
+    """A person said which faces of a frame's box are the front, top and left."""
+
+    EVENT_TYPE: ClassVar[str] = "FacesLabelled"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    frame: int
+    front: str
+    top: str
+    left: str
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BoxReviewed(DomainEvent):
+    """A person accepted a box as it is, or rejected it (not an animal)."""
+
+    EVENT_TYPE: ClassVar[str] = "BoxReviewed"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    frame: int
+    verdict: str
+    """accepted or rejected."""

@@ -39,14 +39,21 @@ def main() -> None:
 
 
 def _register() -> None:
-    from wildlift.cli import rt_commands, sim_commands, store_commands, telemetry_commands
+    from wildlift.cli import (
+        annotate_commands,
+        rt_commands,
+        sim_commands,
+        store_commands,
+        telemetry_commands,
+    )
 
     main.add_command(store_commands.store)
     main.add_command(store_commands.query)
     main.add_command(sim_commands.sim)
     main.add_command(telemetry_commands.telemetry)
     for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
-                    rt_commands.track):
+                    rt_commands.track, annotate_commands.fit, annotate_commands.edit,
+                    annotate_commands.history):
         main.add_command(command)
 
 

@@ -1,10 +1,11 @@
 """The views users query: projections of the event log into DuckDB tables."""
 
 from store import Projector
+from wildlift.views.annotate import AnnotateProjector as AnnotateProjector
 from wildlift.views.notes import NotesProjector as NotesProjector
 from wildlift.views.rt import RtProjector as RtProjector
 
 
 def projectors() -> list[Projector]:
     """Every WildLIFT projection, in the order they are brought up to date."""
-    return [NotesProjector(), RtProjector()]
+    return [NotesProjector(), RtProjector(), AnnotateProjector()]

@@ -1,0 +1,173 @@
+"""The boxes, face_labels and history views follow DESIGN §5's one rule, whatever order
+the edits arrive in, and an incremental update equals a rebuild."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from wildlift import service as store_service
+from wildlift.annotate import service
+from wildlift.annotate.interpolate import interpolate_boxes
+from wildlift.errors import ConcurrencyError, InputError
+from wildlift.events import BoxesFitted, video_stream
+from wildlift.geometry import axis_angle_to_matrix, matrix_to_quat
+
+VIDEO, TRACK, N = "v1", 1, 40
+
+
+def _fit_quat(frame: int) -> list[float]:
+    # Heading turns slowly; past frame 30 the fit's axes are swapped (x and y, PCA-style).
+    R = axis_angle_to_matrix(np.array([0, 0, 1.0]), 0.02 * frame)
+    if frame > 30:
+        R = R @ np.array([[0, -1.0, 0], [1, 0, 0], [0, 0, 1]])
+    return matrix_to_quat(R).tolist()
+
+
+def _fitted(track: int = TRACK) -> BoxesFitted:
+    return BoxesFitted(video_id=VIDEO, run_id="fit-1", track_run_id="track-1", track_id=track,
+                       up="gimbal", boxes=[{
+                           "frame": f, "center": [0.1 * f, 0.0, 1.0], "dims": [2.5, 0.7, 1.4],
+                           "quat": _fit_quat(f), "heading_confidence": 0.9, "n_points": 100}
+                           for f in range(N)])
+
+
+@pytest.fixture
+def store(tmp_path):
+    path = tmp_path / "s"
+    store_service.init_store(path)
+    with store_service.open_store(path) as opened:
+        opened.append(video_stream(VIDEO), [_fitted().to_new_event(actor="pipeline:fit@0")])
+        opened.append(video_stream(VIDEO), [_fitted(2).to_new_event(actor="pipeline:fit@0")])
+    # Frames exist for set-box in gaps: register them the way ingest does.
+    return path
+
+
+def _rows(path, table: str, track: int = TRACK) -> list[dict]:
+    with store_service.open_for_reading(path) as opened:
+        return opened.query(f"SELECT * EXCLUDE (last_position) FROM {table} WHERE track_id = ? "
+                            "ORDER BY frame", [track]).to_pylist()
+
+
+def _faces(path, track: int = TRACK) -> list[dict]:
+    with store_service.open_for_reading(path) as opened:
+        return opened.query("SELECT * FROM face_labels WHERE track_id = ? ORDER BY frame",
+                            [track]).to_pylist()
+
+
+def test_fitted_boxes_are_the_boxes_with_automatic_labels(store):
+    boxes = _rows(store, "boxes")
+    assert [b["frame"] for b in boxes] == list(range(N))
+    assert {b["source"] for b in boxes} == {"auto"} and {b["keyframe"] for b in boxes} == {"none"}
+    labels = _faces(store)
+    assert {(r["front"], r["top"], r["left"], r["source"]) for r in labels} == {
+        ("+x", "+z", "+y", "auto")}
+
+
+def test_frames_between_full_keyframes_follow_lerp_and_slerp(store):
+    service.set_box(store, VIDEO, TRACK, 10, center=[1.0, 2.0, 1.0], dims=[3.0, 1.0, 1.5])
+    service.set_box(store, VIDEO, TRACK, 20, center=[3.0, 0.0, 1.0], quat=_fit_quat(20))
+    service.set_box(store, VIDEO, TRACK, 15, center=[9.0, 9.0, 9.0])  # explicit: kept
+    for f in (10, 20):
+        service.keyframe(store, VIDEO, TRACK, f, "full")
+    boxes = {b["frame"]: b for b in _rows(store, "boxes")}
+    k0, k1 = boxes[10], boxes[20]
+    for f in range(11, 20):
+        b = boxes[f]
+        if f == 15:
+            assert (b["source"], b["cx"]) == ("edited", 9.0)
+            continue
+        c, d, q = interpolate_boxes(
+            [k0["cx"], k0["cy"], k0["cz"]], [k0["l"], k0["w"], k0["h"]],
+            [k0["qw"], k0["qx"], k0["qy"], k0["qz"]], [k1["cx"], k1["cy"], k1["cz"]],
+            [k1["l"], k1["w"], k1["h"]], [k1["qw"], k1["qx"], k1["qy"], k1["qz"]],
+            (f - 10) / 10)
+        assert b["source"] == "interpolated"
+        assert np.allclose([b["cx"], b["cy"], b["cz"], b["l"], b["w"], b["h"]],
+                           [*c, *d], atol=1e-12)
+        assert np.allclose(abs(np.dot([b["qw"], b["qx"], b["qy"], b["qz"]], q)), 1.0)
+    assert boxes[9]["source"] == "auto" and boxes[21]["source"] == "auto"
+    assert boxes[10]["keyframe"] == "full"
+    service.keyframe(store, VIDEO, TRACK, 20, "none")
+    after = {b["frame"]: b for b in _rows(store, "boxes")}
+    assert after[12]["source"] == "auto" and after[15]["source"] == "edited"
+
+
+def test_the_order_of_edits_does_not_matter(tmp_path, store):
+    other = tmp_path / "other"
+    shutil.copytree(store, other)
+    service.keyframe(store, VIDEO, TRACK, 5, "full")
+    service.set_box(store, VIDEO, TRACK, 5, dims=[2.0, 0.5, 1.0])
+    service.keyframe(store, VIDEO, TRACK, 25, "full")
+    service.set_box(store, VIDEO, TRACK, 25, center=[0.0, 4.0, 1.0])
+    service.set_box(other, VIDEO, TRACK, 25, center=[0.0, 4.0, 1.0])
+    service.keyframe(other, VIDEO, TRACK, 25, "full")
+    service.set_box(other, VIDEO, TRACK, 5, dims=[2.0, 0.5, 1.0])
+    service.keyframe(other, VIDEO, TRACK, 5, "full")
+    assert _rows(store, "boxes") == _rows(other, "boxes")
+    assert _faces(store) == _faces(other)
+
+
+def test_labels_come_from_the_nearest_labelled_frame_through_the_box_axes(store):
+    service.label_faces(store, VIDEO, TRACK, 5, front="-x", top="+z", left="-y")
+    service.label_faces(store, VIDEO, TRACK, 35, front="-y", top="+z", left="+x")
+    labels = {r["frame"]: r for r in _faces(store)}
+    assert labels[5]["source"] == "keyframe" and labels[6]["source"] == "transferred"
+    assert (labels[19]["front"], labels[19]["left"]) == ("-x", "-y")  # nearer 5
+    # Past frame 30 the fit's axes are swapped: the heading the person gave at 35 (-y)
+    # is the world direction that -x was before the swap.
+    assert (labels[31]["front"], labels[31]["left"]) == ("-y", "+x")
+    assert labels[20]["front"] == "-x" or labels[21]["front"] == "-y"
+    assert labels[5]["back"] == "+x" and labels[5]["bottom"] == "-z"
+
+
+def test_an_incremental_update_equals_a_rebuild(store):
+    service.keyframe(store, VIDEO, TRACK, 8, "full")
+    service.keyframe(store, VIDEO, TRACK, 16, "full")
+    service.set_box(store, VIDEO, TRACK, 12, quat=_fit_quat(30))
+    service.label_faces(store, VIDEO, TRACK, 16, front="-x", top="+z", left="-y")
+    service.review(store, VIDEO, TRACK, 3, "rejected")
+    service.set_box(store, VIDEO, TRACK, 16, center=[5.0, 5.0, 1.0])
+    before = {t: _rows(store, t) for t in ("boxes",)} | {"faces": _faces(store)}
+    with store_service.open_store(store) as opened:
+        opened.rebuild("annotate")
+    after = {t: _rows(store, t) for t in ("boxes",)} | {"faces": _faces(store)}
+    assert before == after
+    assert _rows(store, "boxes")[3]["reviewed"] == "rejected"
+
+
+def test_history_records_who_changed_what_and_the_state_before(store):
+    service.set_box(store, VIDEO, TRACK, 7, dims=[2.0, 0.6, 1.2])
+    service.set_box(store, VIDEO, TRACK, 7, dims=[2.2, 0.6, 1.2])
+    rows = service.history(store, video_id=VIDEO, track_id=TRACK, frame=7)
+    assert [r["event_type"] for r in rows] == ["BoxSet", "BoxSet"]
+    assert rows[0]["actor"].startswith("user:")
+    assert '"source":"auto"' in rows[0]["before"] and '2.0' in rows[0]["after"]
+    earlier = service.history(store, track_id=TRACK, as_of=str(rows[0]["global_position"]))
+    assert len(earlier) == 1
+
+
+def test_refused_edits_write_nothing(store):
+    version = service.set_box(store, VIDEO, TRACK, 1, dims=[2.0, 0.6, 1.2]).version
+    with pytest.raises(ConcurrencyError):
+        service.set_box(store, VIDEO, TRACK, 1, dims=[9.0, 0.6, 1.2],
+                        expected_version=version - 1)
+    assert _rows(store, "boxes")[1]["l"] == 2.0
+    with pytest.raises(InputError, match="no boxes for track 9"):
+        service.keyframe(store, VIDEO, 9, 1, "full")
+    with pytest.raises(InputError, match="no box at frame 99"):
+        service.review(store, VIDEO, TRACK, 99, "accepted")
+    with pytest.raises(InputError):
+        service.label_faces(store, VIDEO, TRACK, 1, front="+x", top="+x", left="+y")
+    with pytest.raises(InputError, match="positive"):
+        service.set_box(store, VIDEO, TRACK, 1, dims=[0.0, 1.0, 1.0])
+    assert len(service.history(store, track_id=TRACK)) == 1
+
+
+def test_another_track_is_untouched(store):
+    before = _rows(store, "boxes", track=2)
+    service.keyframe(store, VIDEO, TRACK, 4, "full")
+    service.set_box(store, VIDEO, TRACK, 4, center=[0.0, 0.0, 0.0])
+    assert _rows(store, "boxes", track=2) == before

@@ -1,0 +1,1 @@
+"""WildLIFT-A's geometry core: box fitting, heading, keyframe interpolation, faces, ground."""

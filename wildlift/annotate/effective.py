@@ -1,0 +1,136 @@
+"""The one rule for a track's effective boxes and face labels (DESIGN §5), as pure code.
+
+A frame's base box is its latest explicit edit, else the automatic fit. Frames strictly
+between two consecutive full keyframes that carry no explicit edit of their own take the
+LERP/SLERP of the two keyframes' base boxes. Face labels at a frame come from the nearest
+labelled frame, carried through the box axes (so a PCA axis swap or flip between the two
+frames does not swap the labels); a track nobody labelled gets the automatic labels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wildlift.annotate.faces import auto_labels, nearest_keyframe, transfer_labels
+from wildlift.annotate.interpolate import keyframe_fill
+from wildlift.geometry import quat_to_matrix
+
+BoxValue = tuple[np.ndarray, np.ndarray, np.ndarray]  # center (3,), dims (3,), quat wxyz (4,)
+
+
+@dataclass
+class TrackState:
+    """What is known of one track: automatic fits, explicit edits (with their source),
+    keyframes (frame -> "full" | "semantic") and labelled frames (frame -> 6 labels on
+    that frame's box axes)."""
+
+    fits: dict[int, BoxValue] = field(default_factory=dict)
+    edits: dict[int, tuple[BoxValue, str]] = field(default_factory=dict)
+    keyframes: dict[int, str] = field(default_factory=dict)
+    labels: dict[int, dict[str, str]] = field(default_factory=dict)
+
+    def base(self, frame: int) -> tuple[BoxValue, str] | None:
+        if frame in self.edits:
+            return self.edits[frame]
+        if frame in self.fits:
+            return self.fits[frame], "auto"
+        return None
+
+    def full_keyframes(self) -> list[int]:
+        """Full keyframes that have a base box to interpolate from, in order."""
+        return sorted(f for f, mode in self.keyframes.items()
+                      if mode == "full" and self.base(f) is not None)
+
+    def frames(self) -> list[int]:
+        """Every frame with a box: fitted, edited, or between two full keyframes."""
+        keys = self.full_keyframes()
+        span = set(range(keys[0], keys[-1] + 1)) if len(keys) >= 2 else set()
+        return sorted(set(self.fits) | set(self.edits) | span)
+
+
+@dataclass(frozen=True)
+class EffectiveBox:
+    frame: int
+    center: np.ndarray
+    dims: np.ndarray
+    quat_wxyz: np.ndarray
+    source: str  # auto, edited (or the edit's own source), interpolated
+    keyframe: str  # none, full, semantic
+
+
+def effective_boxes(state: TrackState, frames: Iterable[int] | None = None
+                    ) -> list[EffectiveBox]:
+    """The effective box of each of ``frames`` (default: all of the track's), in order."""
+    wanted = sorted(set(state.frames()) if frames is None else set(frames) & set(state.frames()))
+    keys = state.full_keyframes()
+    free = np.array([f for f in wanted if f not in state.edits], dtype=np.int64)
+    fill = keyframe_fill(free, [(k, *state.base(k)[0]) for k in keys])
+    filled = {int(f): (c, d, q) for f, c, d, q in zip(fill.frames, fill.center, fill.dims,
+                                                      fill.quat_wxyz, strict=True)}
+    out = []
+    for f in wanted:
+        mode = state.keyframes.get(f, "none")
+        if f in filled:
+            c, d, q = filled[f]
+            out.append(EffectiveBox(f, c, d, q, "interpolated", mode))
+            continue
+        base = state.base(f)
+        if base is None:
+            continue
+        (c, d, q), source = base
+        out.append(EffectiveBox(f, np.asarray(c, float), np.asarray(d, float),
+                                np.asarray(q, float), source, mode))
+    return out
+
+
+def effective_labels(state: TrackState, boxes: Iterable[EffectiveBox]
+                     ) -> list[tuple[int, dict[str, str], str]]:
+    """``(frame, labels, source)`` for each box: source "auto" (nobody labelled the
+    track), "keyframe" (labelled at this frame) or "transferred"."""
+    boxes = list(boxes)
+    labelled = sorted(f for f in state.labels if state.base(f) is not None or f in state.fits)
+    if not labelled:
+        return [(b.frame, auto_labels(), "auto") for b in boxes]
+    keys = np.array(labelled)
+    nearest = keys[nearest_keyframe(np.array([b.frame for b in boxes]), keys)] if boxes else []
+    rotations: dict[int, np.ndarray] = {}
+    for k in labelled:
+        base = state.base(k)
+        rotations[k] = quat_to_matrix(base[0][2]) if base is not None else None
+    out = []
+    for b, k in zip(boxes, nearest, strict=True):
+        k = int(k)
+        if b.frame == k:
+            out.append((b.frame, dict(state.labels[k]), "keyframe"))
+        else:
+            moved = transfer_labels(state.labels[k], rotations[k], quat_to_matrix(b.quat_wxyz))
+            out.append((b.frame, moved, "transferred"))
+    return out
+
+
+def affected_frames(state_before: TrackState, state_after: TrackState, frame: int
+                    ) -> tuple[int, int]:
+    """The inclusive frame range whose boxes an event at ``frame`` can change: the frame
+    itself, or, when it is (or was) a full keyframe, the span to its neighbouring full
+    keyframes, which interpolate from it."""
+    lo = hi = frame
+    for state in (state_before, state_after):
+        keys = state.full_keyframes()
+        if frame in keys:
+            i = keys.index(frame)
+            lo = min(lo, keys[i - 1] if i > 0 else frame)
+            hi = max(hi, keys[i + 1] if i + 1 < len(keys) else frame)
+    return lo, hi
+
+
+def affected_label_frames(state: TrackState, frame: int, first: int, last: int
+                          ) -> tuple[int, int]:
+    """The inclusive range whose labels a change of the labels at ``frame`` can change:
+    to the neighbouring labelled frames (the whole track, ``first``..``last``, if none)."""
+    others = sorted(f for f in state.labels if f != frame)
+    before = [f for f in others if f < frame]
+    after = [f for f in others if f > frame]
+    return (before[-1] if before else first, after[0] if after else last)

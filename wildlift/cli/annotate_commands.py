@@ -1,0 +1,204 @@
+"""WildLIFT-A commands: ``fit``, ``edit ...`` and ``history``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from wildlift.cli import CONTEXT_SETTINGS
+from wildlift.cli.store_commands import store_option
+
+
+def _numbers(count: int):
+    def convert(_ctx: click.Context, param: click.Parameter, value: str | None):
+        if value is None:
+            return None
+        try:
+            numbers = [float(v) for v in value.split(",")]
+        except ValueError:
+            raise click.BadParameter(f"{value!r} is not {count} comma-separated numbers",
+                                     param=param) from None
+        if len(numbers) != count:
+            raise click.BadParameter(f"{value!r} has {len(numbers)} numbers, not {count}",
+                                     param=param)
+        return numbers
+    return convert
+
+
+_version = click.option("--expected-version", type=int,
+                        help="The track stream's version you saw; a newer one refuses the "
+                             "edit (default: whatever it is now).")
+
+
+def _done(result) -> None:
+    click.echo(f"{result.stream_id}: now at version {result.version}")
+
+
+@click.command()
+@store_option
+@click.argument("video_id")
+@click.option("--trim", type=float, default=0.02, show_default=True,
+              help="Share of points ignored at each end of each axis when measuring extents.")
+def fit(store_path: Path, video_id: str, trim: float) -> None:
+    """Fit an oriented 3D box to every tracked cluster of VIDEO_ID: PCA, the vertical from
+    the gimbal telemetry when there is some, the heading proposed from the track's motion.
+
+    Example:
+
+    \b
+        wildlift fit --store ./survey DJI_0068
+        wildlift query --store ./survey "SELECT track_id, count(*) FROM boxes GROUP BY 1"
+    """
+    from wildlift.annotate import service
+
+    r = service.fit_video(store_path, video_id, trim=trim)
+    click.echo(f"{r.video_id}: fit run {r.run_id}: {r.n_boxes} boxes on {r.n_tracks} tracks, "
+               f"{r.n_skipped} clusters skipped, vertical from {r.up}")
+
+
+@click.group(context_settings=CONTEXT_SETTINGS)
+def edit() -> None:
+    """Refine boxes: every edit is an event on the track's stream.
+
+    Example:
+
+    \b
+        wildlift edit set-box --store ./survey DJI_0068 3 120 --center 1.2,0.4,-8.1
+        wildlift edit keyframe --store ./survey DJI_0068 3 120 --mode full
+    """
+
+
+@edit.command("set-box")
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@click.option("--center", callback=_numbers(3), help="x,y,z in reconstruction units.")
+@click.option("--dims", callback=_numbers(3), help="l,w,h along the box's x, y, z.")
+@click.option("--quat", callback=_numbers(4), help="w,x,y,z rotation, box to world.")
+@_version
+def set_box(store_path: Path, video_id: str, track_id: int, frame: int, center, dims, quat,
+            expected_version: int | None) -> None:
+    """Set the box of TRACK_ID at FRAME (any of centre, dims, rotation).
+
+    Example:
+
+    \b
+        wildlift edit set-box --store ./survey DJI_0068 3 120 --dims 2.4,0.6,1.4
+    """
+    from wildlift.annotate import service
+
+    _done(service.set_box(store_path, video_id, track_id, frame, center=center, dims=dims,
+                          quat=quat, expected_version=expected_version))
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@click.option("--mode", type=click.Choice(["full", "semantic"]), default="full",
+              show_default=True, help="full: geometry and labels; semantic: labels only.")
+@click.option("--unset", is_flag=True, help="Make FRAME an ordinary frame again.")
+@_version
+def keyframe(store_path: Path, video_id: str, track_id: int, frame: int, mode: str,
+             unset: bool, expected_version: int | None) -> None:
+    """Mark FRAME of TRACK_ID as a keyframe (frames between two full keyframes follow them).
+
+    Example:
+
+    \b
+        wildlift edit keyframe --store ./survey DJI_0068 3 120 --mode full
+    """
+    from wildlift.annotate import service
+
+    _done(service.keyframe(store_path, video_id, track_id, frame, "none" if unset else mode,
+                           expected_version=expected_version))
+
+
+_axis = click.Choice(["+x", "-x", "+y", "-y", "+z", "-z"])
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@click.option("--front", type=_axis, required=True, help="The box axis the animal faces.")
+@click.option("--top", type=_axis, required=True, help="The box axis out of its back.")
+@click.option("--left", type=_axis, required=True, help="The box axis out of its left flank.")
+@_version
+def faces(store_path: Path, video_id: str, track_id: int, frame: int, front: str, top: str,
+          left: str, expected_version: int | None) -> None:
+    """Label the front, top and left faces of FRAME's box (back, bottom, right follow).
+
+    Example:
+
+    \b
+        wildlift edit faces --store ./survey DJI_0068 3 120 --front -x --top +z --left -y
+    """
+    from wildlift.annotate import service
+
+    _done(service.label_faces(store_path, video_id, track_id, frame, front=front, top=top,
+                              left=left, expected_version=expected_version))
+
+
+def _review_command(verdict: str, help_text: str):
+    @store_option
+    @click.argument("video_id")
+    @click.argument("track_id", type=int)
+    @click.argument("frame", type=int)
+    @_version
+    def command(store_path: Path, video_id: str, track_id: int, frame: int,
+                expected_version: int | None) -> None:
+        from wildlift.annotate import service
+
+        _done(service.review(store_path, video_id, track_id, frame, verdict,
+                             expected_version=expected_version))
+
+    command.__doc__ = help_text
+    return command
+
+
+edit.command("accept")(_review_command("accepted", """Accept the box of TRACK_ID at FRAME
+    as it is (reviewed, unchanged).
+
+    Example:
+
+    \b
+        wildlift edit accept --store ./survey DJI_0068 3 120
+    """))
+edit.command("reject")(_review_command("rejected", """Reject the box of TRACK_ID at FRAME:
+    it is not an animal.
+
+    Example:
+
+    \b
+        wildlift edit reject --store ./survey DJI_0068 3 120
+    """))
+
+
+@click.command()
+@store_option
+@click.option("--video", "video_id", help="Only this video.")
+@click.option("--track", "track_id", type=int, help="Only this track.")
+@click.option("--frame", type=int, help="Only this frame.")
+@click.option("--as-of", help="A global position or an ISO time: the history up to then.")
+def history(store_path: Path, video_id: str | None, track_id: int | None, frame: int | None,
+            as_of: str | None) -> None:
+    """Print every event that touched a box: who, when, before and after (JSON lines).
+
+    Example:
+
+    \b
+        wildlift history --store ./survey --video DJI_0068 --track 3
+    """
+    import orjson
+
+    from wildlift.annotate import service
+
+    for row in service.history(store_path, video_id=video_id, track_id=track_id, frame=frame,
+                               as_of=as_of):
+        row["recorded_at"] = row["recorded_at"].isoformat()
+        click.echo(orjson.dumps(row).decode())

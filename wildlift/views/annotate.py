@@ -1,0 +1,285 @@
+"""The A views: ``boxes``, ``face_labels`` and ``history``.
+
+Inputs are kept in their own tables (``box_fits``, ``box_edits``, ``keyframes``,
+``face_keys``, ``reviews``); the effective rows follow `wildlift.annotate.effective`.
+An event only recomputes the frames it can change: an edit its own frame, a keyframe the
+span to its neighbouring keyframes, a face label the span to its neighbouring labelled
+frames. So one edit on a 10,000-frame track touches one row, not the track.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import duckdb
+import numpy as np
+import orjson
+import pyarrow as pa
+
+from store import Projector, registered
+from wildlift.annotate.effective import (
+    EffectiveBox,
+    TrackState,
+    affected_frames,
+    affected_label_frames,
+    effective_boxes,
+    effective_labels,
+)
+from wildlift.annotate.faces import complete_labels
+
+_LIST = pa.list_(pa.float64())
+_FACE_COLUMNS = ("front", "back", "left", "right", "top", "bottom")
+# LEFT and RIGHT are SQL keywords: face columns are always quoted.
+_FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
+
+
+class AnnotateProjector(Projector):
+    name = "annotate"
+    version = 1
+    tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
+              "face_labels", "history")
+    event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
+                   "BoxReviewed")
+
+    def create(self, con: duckdb.DuckDBPyConnection) -> None:
+        key = "video_id VARCHAR NOT NULL, track_id BIGINT NOT NULL, frame BIGINT NOT NULL"
+        faces = ", ".join(f'"{c}" VARCHAR' for c in _FACE_COLUMNS)
+        con.execute(f"CREATE TABLE box_fits ({key}, center DOUBLE[], dims DOUBLE[], "
+                    "quat DOUBLE[], heading_confidence DOUBLE, n_points BIGINT, "
+                    "fit_run_id VARCHAR)")
+        con.execute(f"CREATE TABLE box_edits ({key}, center DOUBLE[], dims DOUBLE[], "
+                    "quat DOUBLE[], source VARCHAR, global_position BIGINT)")
+        con.execute(f"CREATE TABLE keyframes ({key}, mode VARCHAR)")
+        con.execute(f"CREATE TABLE face_keys ({key}, {faces})")
+        con.execute(f"CREATE TABLE reviews ({key}, verdict VARCHAR)")
+        con.execute(f"""CREATE TABLE boxes ({key}, cx DOUBLE, cy DOUBLE, cz DOUBLE,
+            l DOUBLE, w DOUBLE, h DOUBLE, qw DOUBLE, qx DOUBLE, qy DOUBLE, qz DOUBLE,
+            source VARCHAR, keyframe VARCHAR, reviewed VARCHAR, last_position BIGINT)""")
+        con.execute(f"CREATE TABLE face_labels ({key}, {faces}, source VARCHAR)")
+        con.execute("""CREATE TABLE history (video_id VARCHAR NOT NULL, track_id BIGINT,
+            frame BIGINT, global_position BIGINT, actor VARCHAR, event_type VARCHAR,
+            before VARCHAR, after VARCHAR, recorded_at TIMESTAMPTZ)""")
+
+    def apply(self, con: duckdb.DuckDBPyConnection, events: pa.Table) -> None:
+        columns = {name: events.column(name).to_pylist()
+                   for name in ("event_type", "global_position", "actor", "recorded_at",
+                                "payload")}
+        for i, event_type in enumerate(columns["event_type"]):
+            payload = orjson.loads(columns["payload"][i])
+            meta = (columns["global_position"][i], columns["actor"][i],
+                    columns["recorded_at"][i])
+            _HANDLERS[event_type](con, payload, meta)
+
+
+# --- reading a track's state -------------------------------------------------------------
+
+
+def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
+           fit_frames: tuple[int, int] | None) -> TrackState:
+    """The track's inputs; fits only within ``fit_frames`` (inclusive), plus those at its
+    keyframes and labelled frames, which interpolation and label transfer read."""
+    state = TrackState()
+    args = [video, track]
+    for frame, mode in con.execute("SELECT frame, mode FROM keyframes WHERE video_id = ? AND "
+                                   "track_id = ?", args).fetchall():
+        state.keyframes[frame] = mode
+    for row in con.execute(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE "
+                           "video_id = ? AND track_id = ?", args).fetchall():
+        state.labels[row[0]] = dict(zip(_FACE_COLUMNS, row[1:], strict=True))
+    for frame, c, d, q, source in con.execute(
+            "SELECT frame, center, dims, quat, source FROM box_edits WHERE video_id = ? AND "
+            "track_id = ?", args).fetchall():
+        state.edits[frame] = ((np.array(c), np.array(d), np.array(q)), source)
+    anchors = sorted(set(state.keyframes) | set(state.labels))
+    where = "frame IN (SELECT unnest(?::BIGINT[]))"
+    params: list[Any] = [video, track, anchors]
+    if fit_frames is None:
+        where = "TRUE"
+        params = [video, track]
+    else:
+        where = f"({where} OR frame BETWEEN ? AND ?)"
+        params += list(fit_frames)
+    for frame, c, d, q in con.execute(
+            f"SELECT frame, center, dims, quat FROM box_fits WHERE video_id = ? AND "
+            f"track_id = ? AND {where}", params).fetchall():
+        state.fits[frame] = (np.array(c), np.array(d), np.array(q))
+    return state
+
+
+def _rewrite(con: duckdb.DuckDBPyConnection, video: str, track: int, state: TrackState,
+             boxes_range: tuple[int, int] | None, labels_range: tuple[int, int] | None,
+             position: int) -> None:
+    """Recompute the effective boxes and labels of the track in the given frame ranges
+    (None: the whole track)."""
+    if boxes_range is None or labels_range is None:
+        frames = None
+    else:
+        lo = min(boxes_range[0], labels_range[0])
+        hi = max(boxes_range[1], labels_range[1])
+        frames = range(lo, hi + 1)
+    boxes = effective_boxes(state, frames)
+    in_boxes = [b for b in boxes if boxes_range is None
+                or boxes_range[0] <= b.frame <= boxes_range[1]]
+    _replace(con, "boxes", video, track, boxes_range, _box_rows(con, video, track, in_boxes,
+                                                                position))
+    labels = effective_labels(state, [b for b in boxes if labels_range is None
+                                      or labels_range[0] <= b.frame <= labels_range[1]])
+    _replace(con, "face_labels", video, track, labels_range, pa.table({
+        "video_id": [video] * len(labels), "track_id": [track] * len(labels),
+        "frame": [f for f, _, _ in labels],
+        **{c: [lab[c] for _, lab, _ in labels] for c in _FACE_COLUMNS},
+        "source": [s for _, _, s in labels]}))
+
+
+def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
+              boxes: list[EffectiveBox], position: int) -> pa.Table:
+    reviews = dict(con.execute("SELECT frame, verdict FROM reviews WHERE video_id = ? AND "
+                               "track_id = ?", [video, track]).fetchall())
+    c = np.array([b.center for b in boxes]).reshape(-1, 3)
+    d = np.array([b.dims for b in boxes]).reshape(-1, 3)
+    q = np.array([b.quat_wxyz for b in boxes]).reshape(-1, 4)
+    n = len(boxes)
+    return pa.table({
+        "video_id": [video] * n, "track_id": [track] * n, "frame": [b.frame for b in boxes],
+        "cx": c[:, 0], "cy": c[:, 1], "cz": c[:, 2], "l": d[:, 0], "w": d[:, 1], "h": d[:, 2],
+        "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+        "source": [b.source for b in boxes], "keyframe": [b.keyframe for b in boxes],
+        "reviewed": pa.array([reviews.get(b.frame) for b in boxes], pa.string()),
+        "last_position": [position] * n})
+
+
+def _replace(con: duckdb.DuckDBPyConnection, table: str, video: str, track: int,
+             frames: tuple[int, int] | None, rows: pa.Table) -> None:
+    if frames is None:
+        con.execute(f"DELETE FROM {table} WHERE video_id = ? AND track_id = ?", [video, track])
+    else:
+        con.execute(f"DELETE FROM {table} WHERE video_id = ? AND track_id = ? AND frame "
+                    "BETWEEN ? AND ?", [video, track, *frames])
+    if rows.num_rows:
+        with registered(con, "_annotate_batch", rows):
+            names = ", ".join(f'"{c}"' for c in rows.column_names)
+            con.execute(f"INSERT INTO {table} ({names}) SELECT {names} FROM _annotate_batch")
+
+
+def _history(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple, event_type: str,
+             before: Any, after: Any) -> None:
+    position, actor, recorded_at = meta
+    con.execute("INSERT INTO history VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", [
+        p["video_id"], p.get("track_id"), p.get("frame"), position, actor, event_type,
+        None if before is None else orjson.dumps(before).decode(),
+        None if after is None else orjson.dumps(after).decode(), recorded_at])
+
+
+def _box_json(con: duckdb.DuckDBPyConnection, video: str, track: int, frame: int
+              ) -> dict[str, Any] | None:
+    row = con.execute("SELECT cx, cy, cz, l, w, h, qw, qx, qy, qz, source FROM boxes WHERE "
+                      "video_id = ? AND track_id = ? AND frame = ?",
+                      [video, track, frame]).fetchall()
+    if not row:
+        return None
+    r = row[0]
+    return {"center": list(r[0:3]), "dims": list(r[3:6]), "quat": list(r[6:10]),
+            "source": r[10]}
+
+
+def _track_bounds(con: duckdb.DuckDBPyConnection, video: str, track: int) -> tuple[int, int]:
+    row = con.execute("SELECT min(frame), max(frame) FROM box_fits WHERE video_id = ? AND "
+                      "track_id = ?", [video, track]).fetchall()[0]
+    return (row[0] or 0, row[1] or 0)
+
+
+# --- handlers ----------------------------------------------------------------------------
+
+
+def _fitted(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track = p["video_id"], p["track_id"]
+    con.execute("DELETE FROM box_fits WHERE video_id = ? AND track_id = ?", [video, track])
+    boxes = p["boxes"]
+    n = len(boxes)
+    rows = pa.table({
+        "video_id": [video] * n, "track_id": [track] * n, "frame": [b["frame"] for b in boxes],
+        "center": pa.array([b["center"] for b in boxes], _LIST),
+        "dims": pa.array([b["dims"] for b in boxes], _LIST),
+        "quat": pa.array([b["quat"] for b in boxes], _LIST),
+        "heading_confidence": [float(b["heading_confidence"]) for b in boxes],
+        "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n})
+    with registered(con, "_annotate_batch", rows):
+        con.execute("INSERT INTO box_fits SELECT * FROM _annotate_batch")
+    _rewrite(con, video, track, _state(con, video, track, None), None, None, meta[0])
+
+
+def _fitting_ran(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    # Tracks of an earlier run that this run did not fit are gone from the views.
+    stale = [r[0] for r in con.execute(
+        "SELECT DISTINCT track_id FROM box_fits WHERE video_id = ? AND fit_run_id <> ?",
+        [p["video_id"], p["run_id"]]).fetchall()]
+    for table in ("box_fits", "boxes", "face_labels"):
+        con.execute(f"DELETE FROM {table} WHERE video_id = ? AND track_id IN "
+                    "(SELECT unnest(?::BIGINT[]))", [p["video_id"], stale])
+
+
+def _box_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track, frame = p["video_id"], p["track_id"], p["frame"]
+    before_box = _box_json(con, video, track, frame)
+    before = _state(con, video, track, (frame, frame))
+    con.execute("DELETE FROM box_edits WHERE video_id = ? AND track_id = ? AND frame = ?",
+                [video, track, frame])
+    con.execute("INSERT INTO box_edits VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                [video, track, frame, p["center"], p["dims"], p["quat"], p["source"], meta[0]])
+    after = _state(con, video, track, (frame, frame))
+    span = affected_frames(before, after, frame)
+    # A labelled frame's new rotation changes the labels carried from it to its neighbours.
+    first, last = _track_bounds(con, video, track)
+    near = affected_label_frames(after, frame, first, last) if frame in after.labels else span
+    labels = (min(span[0], near[0]), max(span[1], near[1]))
+    _rewrite(con, video, track, _state(con, video, track, labels), span, labels, meta[0])
+    _history(con, p, meta, "BoxSet", before_box, _box_json(con, video, track, frame))
+
+
+def _keyframe_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track, frame, mode = p["video_id"], p["track_id"], p["frame"], p["mode"]
+    before = _state(con, video, track, (frame, frame))
+    old = before.keyframes.get(frame, "none")
+    con.execute("DELETE FROM keyframes WHERE video_id = ? AND track_id = ? AND frame = ?",
+                [video, track, frame])
+    if mode != "none":
+        con.execute("INSERT INTO keyframes VALUES (?, ?, ?, ?)", [video, track, frame, mode])
+    after = _state(con, video, track, (frame, frame))
+    span = affected_frames(before, after, frame)
+    _rewrite(con, video, track, _state(con, video, track, span), span, span, meta[0])
+    _history(con, p, meta, "KeyframeSet", {"mode": old}, {"mode": mode})
+
+
+def _faces(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track, frame = p["video_id"], p["track_id"], p["frame"]
+    labels = complete_labels(p["front"], p["top"], p["left"])
+    old = con.execute(f"SELECT {_FACES_SQL} FROM face_labels WHERE video_id = ? "
+                      "AND track_id = ? AND frame = ?", [video, track, frame]).fetchall()
+    con.execute("DELETE FROM face_keys WHERE video_id = ? AND track_id = ? AND frame = ?",
+                [video, track, frame])
+    con.execute(f"INSERT INTO face_keys VALUES (?, ?, ?, {', '.join('?' * 6)})",
+                [video, track, frame, *(labels[c] for c in _FACE_COLUMNS)])
+    first, last = _track_bounds(con, video, track)
+    state = _state(con, video, track, (frame, frame))
+    span = affected_label_frames(state, frame, first, last)
+    _rewrite(con, video, track, _state(con, video, track, span), (frame, frame), span,
+             meta[0])
+    _history(con, p, meta, "FacesLabelled",
+             dict(zip(_FACE_COLUMNS, old[0], strict=True)) if old else None, labels)
+
+
+def _reviewed(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track, frame = p["video_id"], p["track_id"], p["frame"]
+    old = con.execute("SELECT verdict FROM reviews WHERE video_id = ? AND track_id = ? AND "
+                      "frame = ?", [video, track, frame]).fetchall()
+    con.execute("DELETE FROM reviews WHERE video_id = ? AND track_id = ? AND frame = ?",
+                [video, track, frame])
+    con.execute("INSERT INTO reviews VALUES (?, ?, ?, ?)", [video, track, frame, p["verdict"]])
+    con.execute("UPDATE boxes SET reviewed = ?, last_position = ? WHERE video_id = ? AND "
+                "track_id = ? AND frame = ?", [p["verdict"], meta[0], video, track, frame])
+    _history(con, p, meta, "BoxReviewed", {"verdict": old[0][0]} if old else None,
+             {"verdict": p["verdict"]})
+
+
+_HANDLERS = {"BoxesFitted": _fitted, "FittingRan": _fitting_ran, "BoxSet": _box_set,
+             "KeyframeSet": _keyframe_set, "FacesLabelled": _faces, "BoxReviewed": _reviewed}
