@@ -356,3 +356,30 @@ class BoxReviewed(DomainEvent):
     frame: int
     verdict: str
     """accepted or rejected."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TracksMerged(DomainEvent):
+    """A person said two tracks are one animal: ``merged_track_id`` joins ``track_id``."""
+
+    EVENT_TYPE: ClassVar[str] = "TracksMerged"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    merged_track_id: int
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrackSplit(DomainEvent):
+    """A person said a track is two animals: from ``frame`` on it is ``new_track_id``."""
+
+    EVENT_TYPE: ClassVar[str] = "TrackSplit"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    frame: int
+    new_track_id: int

@@ -56,6 +56,8 @@ EXAMPLES = {
     "FacesLabelled": ev.FacesLabelled(video_id="v1", track_id=1, frame=3, front="-x",
                                       top="+z", left="-y"),
     "BoxReviewed": ev.BoxReviewed(video_id="v1", track_id=1, frame=3, verdict="accepted"),
+    "TracksMerged": ev.TracksMerged(video_id="v1", track_id=1, merged_track_id=4),
+    "TrackSplit": ev.TrackSplit(video_id="v1", track_id=1, frame=30, new_track_id=9),
     "TrackingRan": ev.TrackingRan(video_id="v1", run_id=RUN, seg_run_id=RUN, recon_run_id=RUN,
                                   lift={"iqr_factor": 1.5}, tracker={"delta_max": 8.0},
                                   n_tracks=1, n_assigned=1, n_dropped=0),

@@ -17,7 +17,9 @@ import numpy as np
 
 from store import AppendBatch, ArtifactStore, uuid7
 from wildlift.annotate.faces import complete_labels
-from wildlift.annotate.fit import apply_heading, fit_obb, propose_heading, up_world
+from wildlift.annotate.fit import Box, apply_heading, fit_obb, propose_heading, up_world
+from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
+from wildlift.annotate.proportions import apply_proportions, species_ratios
 from wildlift.errors import InputError
 from wildlift.events import (
     BoxesFitted,
@@ -27,6 +29,8 @@ from wildlift.events import (
     FacesLabelled,
     FittingRan,
     KeyframeSet,
+    TracksMerged,
+    TrackSplit,
     track_stream,
 )
 from wildlift.geometry import matrix_to_quat, quat_normalize
@@ -233,3 +237,152 @@ def history(store_path: Path, *, video_id: str | None = None, track_id: int | No
                                                 else "") + " ORDER BY global_position")
     with open_for_reading(store_path) as store:
         return store.query(sql, params, **parse_as_of(as_of)).to_pylist()
+
+
+# --- tools that compute a box, then set it -------------------------------------------------
+
+
+def _box_value(row: dict[str, Any]) -> Box:
+    return Box.from_quat([row["cx"], row["cy"], row["cz"]], [row["l"], row["w"], row["h"]],
+                         [row["qw"], row["qx"], row["qy"], row["qz"]])
+
+
+def _frame_points(store_path: Path, video_id: str, track_id: int, frame: int
+                  ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The frame's whole pointmap (M, 3) and the track's own lifted points (N, 3) there
+    (None when the track has no detection at the frame)."""
+    record = load_video(store_path, video_id)
+    _, recon_rows, layout = _reconstructions(store_path, video_id, record)
+    if frame not in recon_rows:
+        raise InputError(f"video {video_id!r} has no frame {frame}")
+    recon = _load(ArtifactStore(store_path / "artifacts"), recon_rows[frame], layout)
+    scene = recon.points_world().reshape(-1, 3)
+    scene = scene[np.isfinite(scene).all(axis=1)]
+    det = _read(store_path, "SELECT rle FROM detections WHERE video_id = ? AND frame = ? AND "
+                "track_id = ?", [video_id, frame, track_id]).to_pylist()
+    if not det:
+        return scene, None
+    cluster = lift(recon, [{"size": [record.height, record.width], "counts": det[0]["rle"]}],
+                   LiftConfig())[0]
+    return scene, cluster.points_world if cluster.dropped is None else None
+
+
+def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, method: str, *,
+                expected_version: int | None = None) -> EditResult:
+    """Stand the box on the ground: ``ransac`` (a plane through nearby scene points),
+    ``percentile`` (the low percentile of nearby points) or ``track`` (the animal's own
+    lowest points, its feet)."""
+    box = _box_value(_box(store_path, video_id, track_id, frame))
+    scene, animal = _frame_points(store_path, video_id, track_id, frame)
+    if method == "track":
+        if animal is None:
+            raise InputError(f"track {track_id} has no lifted points at frame {frame}")
+        center = snap_track(box, animal)
+    elif method in ("ransac", "percentile"):
+        around = scene[nearby(scene, box)]
+        if animal is not None:
+            # The animal's own points are not ground.
+            around = around[~box_contains(box, around)]
+        center = snap_ransac(box, around) if method == "ransac" else snap_percentile(box, around)
+    else:
+        raise InputError(f"snapping method must be ransac, percentile or track, got {method!r}")
+    return set_box(store_path, video_id, track_id, frame, center=[float(v) for v in center],
+                   expected_version=expected_version, source="snapped")
+
+
+def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
+    """(M,) whether each point lies in ``box``."""
+    local = (points_world - box.center) @ box.rotation
+    return (np.abs(local) <= box.dims / 2).all(axis=1)
+
+
+def proportions(store_path: Path, video_id: str, track_id: int, frame: int, *,
+                species: str | None = None, expected_version: int | None = None
+                ) -> EditResult:
+    """Give the box the species' l : w : h ratios, keeping its scale (see
+    `apply_proportions`); the species defaults to the track's class."""
+    box = _box(store_path, video_id, track_id, frame)
+    if species is None:
+        rows = _read(store_path, "SELECT class FROM tracklets WHERE video_id = ? AND "
+                     "track_id = ?", [video_id, track_id]).to_pylist()
+        species = rows[0]["class"] if rows and rows[0]["class"] else "generic"
+    dims = apply_proportions(np.array([box["l"], box["w"], box["h"]]), species_ratios(species))
+    return set_box(store_path, video_id, track_id, frame, dims=[float(v) for v in dims],
+                   expected_version=expected_version, source="proportions")
+
+
+def copy_box(store_path: Path, video_id: str, track_id: int, frame: int, direction: str, *,
+             expected_version: int | None = None) -> EditResult:
+    """Copy the box of the previous or next frame that has one onto ``frame``."""
+    if direction not in ("prev", "next"):
+        raise InputError(f"--from must be prev or next, got {direction!r}")
+    op, order = ("<", "DESC") if direction == "prev" else (">", "ASC")
+    rows = _read(store_path, f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
+                 f"frame {op} ? ORDER BY frame {order} LIMIT 1",
+                 [video_id, track_id, frame]).to_pylist()
+    if not rows:
+        raise InputError(f"track {track_id} has no box before/after frame {frame} "
+                         f"({direction})")
+    r = rows[0]
+    return set_box(store_path, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
+                   dims=[r["l"], r["w"], r["h"]], quat=[r["qw"], r["qx"], r["qy"], r["qz"]],
+                   expected_version=expected_version, source="copied")
+
+
+def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int, *,
+              expected_version: int | None = None) -> EditResult:
+    """Give every frame of the track the dims and orientation of ``from_frame``'s box,
+    keeping each frame's centre: one atomic batch of edits."""
+    source = _box(store_path, video_id, track_id, from_frame)
+    rows = _read(store_path, "SELECT frame, cx, cy, cz FROM boxes WHERE video_id = ? AND "
+                 "track_id = ? ORDER BY frame", [video_id, track_id]).to_pylist()
+    dims = [source["l"], source["w"], source["h"]]
+    quat = [source["qw"], source["qx"], source["qy"], source["qz"]]
+    events = [BoxSet(video_id=video_id, track_id=track_id, frame=r["frame"],
+                     center=[r["cx"], r["cy"], r["cz"]], dims=dims, quat=quat,
+                     source="propagated") for r in rows]
+    stream = track_stream(video_id, track_id)
+    with open_store(store_path) as store:
+        result = store.append_batches([AppendBatch(
+            stream_id=stream, events=[e.to_new_event(actor=default_actor()) for e in events],
+            expected_version=expected_version)])[0]
+    return EditResult(stream, result.stream_version)
+
+
+def _tracks(store_path: Path, video_id: str) -> set[int]:
+    return {r["track_id"] for r in _read(store_path, "SELECT DISTINCT track_id FROM boxes "
+                                         "WHERE video_id = ?", [video_id]).to_pylist()}
+
+
+def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *,
+          expected_version: int | None = None) -> EditResult:
+    """Join ``other_track_id`` into ``track_id`` (where both have a frame, the first's
+    box and labels stay)."""
+    tracks = _tracks(store_path, video_id)
+    for t in (track_id, other_track_id):
+        if t not in tracks:
+            raise InputError(f"video {video_id!r} has no boxes for track {t}")
+    if track_id == other_track_id:
+        raise InputError("a track cannot be merged with itself")
+    return _edit(store_path, video_id, track_id,
+                 TracksMerged(video_id=video_id, track_id=track_id,
+                              merged_track_id=other_track_id), expected_version)
+
+
+def split(store_path: Path, video_id: str, track_id: int, frame: int, *,
+          expected_version: int | None = None) -> EditResult:
+    """From ``frame`` on, the track is a new animal with a new track id."""
+    tracks = _tracks(store_path, video_id)
+    rows = _read(store_path, "SELECT min(frame) AS first FROM boxes WHERE video_id = ? AND "
+                 "track_id = ?", [video_id, track_id]).to_pylist()
+    if track_id not in tracks:
+        raise InputError(f"video {video_id!r} has no boxes for track {track_id}")
+    if frame <= rows[0]["first"]:
+        raise InputError(f"track {track_id} starts at frame {rows[0]['first']}; split after it")
+    # A fresh id, above every id the video's tracks ever had.
+    used = _read(store_path, "SELECT max(t) AS t FROM (SELECT max(track_id) AS t FROM "
+                 "track_ids WHERE video_id = ? UNION ALL SELECT max(track_id) FROM tracklets "
+                 "WHERE video_id = ?)", [video_id] * 2).to_pylist()[0]["t"]
+    return _edit(store_path, video_id, track_id,
+                 TrackSplit(video_id=video_id, track_id=track_id, frame=frame,
+                            new_track_id=int(used) + 1), expected_version)

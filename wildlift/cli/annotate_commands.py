@@ -144,6 +144,139 @@ def faces(store_path: Path, video_id: str, track_id: int, frame: int, front: str
                               left=left, expected_version=expected_version))
 
 
+@edit.command("snap-ground")
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@click.option("--method", type=click.Choice(["ransac", "percentile", "track"]), default="ransac",
+              show_default=True, help="ransac: a plane through nearby points; percentile: "
+              "their low percentile; track: the animal's own lowest points.")
+@_version
+def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, method: str,
+                expected_version: int | None) -> None:
+    """Stand the box of TRACK_ID at FRAME on the ground (orientation and dims kept).
+
+    Example:
+
+    \b
+        wildlift edit snap-ground --store ./survey DJI_0068 3 120 --method percentile
+    """
+    from wildlift.annotate import service
+
+    _done(service.snap_ground(store_path, video_id, track_id, frame, method,
+                              expected_version=expected_version))
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@click.option("--species", help="Whose proportions (default: the track's class).")
+@_version
+def proportions(store_path: Path, video_id: str, track_id: int, frame: int,
+                species: str | None, expected_version: int | None) -> None:
+    """Give the box of TRACK_ID at FRAME the species' length : width : height ratios.
+
+    Example:
+
+    \b
+        wildlift edit proportions --store ./survey DJI_0068 3 120 --species zebra
+    """
+    from wildlift.annotate import service
+
+    _done(service.proportions(store_path, video_id, track_id, frame, species=species,
+                              expected_version=expected_version))
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@click.option("--from", "direction", type=click.Choice(["prev", "next"]), required=True,
+              help="Copy from the previous or the next frame that has a box.")
+@_version
+def copy(store_path: Path, video_id: str, track_id: int, frame: int, direction: str,
+         expected_version: int | None) -> None:
+    """Copy a neighbouring frame's box onto FRAME of TRACK_ID.
+
+    Example:
+
+    \b
+        wildlift edit copy --store ./survey DJI_0068 3 121 --from prev
+    """
+    from wildlift.annotate import service
+
+    _done(service.copy_box(store_path, video_id, track_id, frame, direction,
+                           expected_version=expected_version))
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.option("--from-frame", type=int, required=True, help="The frame whose box to spread.")
+@_version
+def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int,
+              expected_version: int | None) -> None:
+    """Give every frame of TRACK_ID the dims and orientation of one frame's box, keeping
+    each frame's centre.
+
+    Example:
+
+    \b
+        wildlift edit propagate --store ./survey DJI_0068 3 --from-frame 120
+    """
+    from wildlift.annotate import service
+
+    _done(service.propagate(store_path, video_id, track_id, from_frame,
+                            expected_version=expected_version))
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_a", type=int)
+@click.argument("track_b", type=int)
+@_version
+def merge(store_path: Path, video_id: str, track_a: int, track_b: int,
+          expected_version: int | None) -> None:
+    """Join TRACK_B into TRACK_A: they are one animal (the version is TRACK_A's).
+
+    Example:
+
+    \b
+        wildlift edit merge --store ./survey DJI_0068 3 7
+    """
+    from wildlift.annotate import service
+
+    _done(service.merge(store_path, video_id, track_a, track_b,
+                        expected_version=expected_version))
+
+
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@click.argument("frame", type=int)
+@_version
+def split(store_path: Path, video_id: str, track_id: int, frame: int,
+          expected_version: int | None) -> None:
+    """From FRAME on, TRACK_ID is another animal with a new track id.
+
+    Example:
+
+    \b
+        wildlift edit split --store ./survey DJI_0068 3 140
+    """
+    from wildlift.annotate import service
+
+    _done(service.split(store_path, video_id, track_id, frame,
+                        expected_version=expected_version))
+
+
 def _review_command(verdict: str, help_text: str):
     @store_option
     @click.argument("video_id")

@@ -37,9 +37,9 @@ class AnnotateProjector(Projector):
     name = "annotate"
     version = 1
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
-              "face_labels", "history")
+              "face_labels", "history", "track_ids")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
-                   "BoxReviewed")
+                   "BoxReviewed", "TracksMerged", "TrackSplit")
 
     def create(self, con: duckdb.DuckDBPyConnection) -> None:
         key = "video_id VARCHAR NOT NULL, track_id BIGINT NOT NULL, frame BIGINT NOT NULL"
@@ -56,6 +56,8 @@ class AnnotateProjector(Projector):
             l DOUBLE, w DOUBLE, h DOUBLE, qw DOUBLE, qx DOUBLE, qy DOUBLE, qz DOUBLE,
             source VARCHAR, keyframe VARCHAR, reviewed VARCHAR, last_position BIGINT)""")
         con.execute(f"CREATE TABLE face_labels ({key}, {faces}, source VARCHAR)")
+        # Every id a track of the video ever had, so a split never hands out an old one.
+        con.execute("CREATE TABLE track_ids (video_id VARCHAR NOT NULL, track_id BIGINT)")
         con.execute("""CREATE TABLE history (video_id VARCHAR NOT NULL, track_id BIGINT,
             frame BIGINT, global_position BIGINT, actor VARCHAR, event_type VARCHAR,
             before VARCHAR, after VARCHAR, recorded_at TIMESTAMPTZ)""")
@@ -205,6 +207,7 @@ def _fitted(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> N
         "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n})
     with registered(con, "_annotate_batch", rows):
         con.execute("INSERT INTO box_fits SELECT * FROM _annotate_batch")
+    con.execute("INSERT INTO track_ids VALUES (?, ?)", [video, track])
     _rewrite(con, video, track, _state(con, video, track, None), None, None, meta[0])
 
 
@@ -281,5 +284,41 @@ def _reviewed(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) ->
              {"verdict": p["verdict"]})
 
 
+_INPUTS = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews")
+
+
+def _move(con: duckdb.DuckDBPyConnection, video: str, source: int, target: int,
+          from_frame: int) -> None:
+    """Give ``target`` the inputs of ``source`` from ``from_frame`` on; where both have a
+    row for a frame, the target's stays."""
+    for table in _INPUTS:
+        con.execute(f"""DELETE FROM {table} WHERE video_id = ? AND track_id = ? AND frame >= ?
+            AND frame IN (SELECT frame FROM {table} WHERE video_id = ? AND track_id = ?)""",
+                    [video, source, from_frame, video, target])
+        con.execute(f"UPDATE {table} SET track_id = ? WHERE video_id = ? AND track_id = ? AND "
+                    "frame >= ?", [target, video, source, from_frame])
+    for track in (source, target):
+        con.execute("DELETE FROM boxes WHERE video_id = ? AND track_id = ?", [video, track])
+        con.execute("DELETE FROM face_labels WHERE video_id = ? AND track_id = ?",
+                    [video, track])
+
+
+def _merged(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, kept, gone = p["video_id"], p["track_id"], p["merged_track_id"]
+    _move(con, video, gone, kept, 0)
+    _rewrite(con, video, kept, _state(con, video, kept, None), None, None, meta[0])
+    _history(con, p, meta, "TracksMerged", {"tracks": [kept, gone]}, {"track": kept})
+
+
+def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track, new, frame = p["video_id"], p["track_id"], p["new_track_id"], p["frame"]
+    _move(con, video, track, new, frame)
+    con.execute("INSERT INTO track_ids VALUES (?, ?)", [video, new])
+    for t in (track, new):
+        _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
+    _history(con, p, meta, "TrackSplit", {"track": track}, {"tracks": [track, new]})
+
+
 _HANDLERS = {"BoxesFitted": _fitted, "FittingRan": _fitting_ran, "BoxSet": _box_set,
-             "KeyframeSet": _keyframe_set, "FacesLabelled": _faces, "BoxReviewed": _reviewed}
+             "KeyframeSet": _keyframe_set, "FacesLabelled": _faces, "BoxReviewed": _reviewed,
+             "TracksMerged": _merged, "TrackSplit": _split}

@@ -279,3 +279,16 @@ def test_heading_degenerate_tracks():
     assert signs.tolist() == [1] and confidence.tolist() == [0.0]
     with pytest.raises(InputError, match="increasing"):
         propose_heading(np.zeros((2, 3)), np.eye(3)[:2], [0, 0, 1.0], frames=[3, 3])
+
+
+def test_frames_where_pca_swapped_length_and_width_do_not_flip_the_rest():
+    rng = np.random.default_rng(8)
+    gauge = np.eye(3)
+    centers, axes, flips, _ = _track(rng, np.full(120, 0.08), gauge)
+    swapped = slice(50, 56)  # seen end-on: PCA's length axis is the width
+    axes[swapped] = np.cross(gauge[:, 2], axes[swapped])
+    signs, confidence = propose_heading(centers, axes, gauge[:, 2])
+    kept = np.ones(120, bool)
+    kept[swapped] = False
+    assert np.array_equal(signs[kept], flips[kept])
+    assert confidence[kept].min() > 0.9

@@ -171,3 +171,43 @@ def test_another_track_is_untouched(store):
     service.keyframe(store, VIDEO, TRACK, 4, "full")
     service.set_box(store, VIDEO, TRACK, 4, center=[0.0, 0.0, 0.0])
     assert _rows(store, "boxes", track=2) == before
+
+
+def test_copy_propagate_and_proportions_set_boxes_with_their_source(store):
+    service.set_box(store, VIDEO, TRACK, 9, center=[7.0, 7.0, 1.0], dims=[3.0, 1.0, 2.0])
+    service.copy_box(store, VIDEO, TRACK, 10, "prev")
+    boxes = {b["frame"]: b for b in _rows(store, "boxes")}
+    assert boxes[10]["source"] == "copied" and boxes[10]["cx"] == 7.0
+    service.proportions(store, VIDEO, TRACK, 11, species="zebra")
+    b = {b["frame"]: b for b in _rows(store, "boxes")}[11]
+    from wildlift.annotate.proportions import species_ratios
+
+    ratios = species_ratios("zebra")
+    assert np.allclose(np.array([b["l"], b["w"], b["h"]]) / b["l"], ratios / ratios[0])
+    assert np.prod([b["l"], b["w"], b["h"]]) == pytest.approx(2.5 * 0.7 * 1.4)
+    version = service.propagate(store, VIDEO, 2, 3).version
+    assert version == N
+    others = _rows(store, "boxes", track=2)
+    assert {(r["l"], r["w"], r["h"], r["source"]) for r in others} == {(2.5, 0.7, 1.4,
+                                                                        "propagated")}
+    assert [r["cx"] for r in others] == pytest.approx([0.1 * f for f in range(N)])
+    with pytest.raises(InputError, match="no box before"):
+        service.copy_box(store, VIDEO, TRACK, 0, "prev")
+
+
+def test_merge_and_split_move_a_tracks_boxes(store):
+    service.set_box(store, VIDEO, 2, 3, center=[5.0, 5.0, 5.0])
+    service.split(store, VIDEO, 2, 20)
+    assert [r["frame"] for r in _rows(store, "boxes", track=2)] == list(range(20))
+    assert [r["frame"] for r in _rows(store, "boxes", track=3)] == list(range(20, N))
+    service.merge(store, VIDEO, 2, 3)
+    merged = _rows(store, "boxes", track=2)
+    assert [r["frame"] for r in merged] == list(range(N)) and merged[3]["cx"] == 5.0
+    assert _rows(store, "boxes", track=3) == []
+    # A later split never reuses an id some track already had.
+    service.split(store, VIDEO, 2, 30)
+    assert _rows(store, "boxes", track=4) and not _rows(store, "boxes", track=3)
+    with pytest.raises(InputError, match="itself"):
+        service.merge(store, VIDEO, 2, 2)
+    with pytest.raises(InputError, match="split after"):
+        service.split(store, VIDEO, 2, 0)

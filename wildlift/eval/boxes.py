@@ -1,0 +1,261 @@
+"""Scoring automatic boxes (WildLIFT-A) against a simulated flight's true boxes.
+
+The pieces the annotation benchmark and its slow test share:
+
+- `synthetic_reconstruction_truth` / `reconstruction_truth`: what the emulated
+  reconstruction did to the world, per frame (scale and ``recon_from_world``). The
+  ``synthetic`` backend runs the emulator again with its own seed, so its reconstruction
+  is not the one in the flight's ``cut3r/`` folder (whose truth is
+  ``ground_truth/reconstruction.parquet``): a store built with it must be scored with
+  `synthetic_reconstruction_truth`, which rebuilds that emulator (its scale and drift are
+  drawn before any frame, so rebuilding it reproduces them exactly).
+- `true_boxes_in_recon`: the true boxes of some animals at a frame, carried into that
+  frame's reconstruction.
+- `match_detections_to_truth`: which true animal each detection's mask shows (the one
+  whose true visible mask it overlaps most).
+- `raw_fits`: the lifted clusters of a video's tracked detections and their PCA boxes
+  before any heading proposal (the same lift and fit as `wildlift.annotate.service.fit_video`).
+- `heading_dots` / `flip_rate`: how a box's length axis points against the true front.
+
+World, reconstruction and box frames follow `wildlift.annotate.fit`: a box's rotation maps
+box-local (x length/front, y width/left, z height/up) to the frame it lives in.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from wildlift.annotate.fit import Box, fit_obb, up_world
+from wildlift.errors import InputError
+from wildlift.geometry import OrientedBoxes
+from wildlift.io import rle as rle_io
+from wildlift.sim.emulate import ReconstructionEmulator, ReconstructionSettings, ReconstructionTruth
+
+
+def _gt(flight_dir: Path) -> Path:
+    path = Path(flight_dir) / "ground_truth"
+    if not path.is_dir():
+        raise InputError(f"{flight_dir}: not a simulated flight (no ground_truth/)")
+    return path
+
+
+@lru_cache(maxsize=8)
+def _cameras(gt: Path) -> tuple[np.ndarray, np.ndarray]:
+    t = pq.read_table(gt / "cameras.parquet", columns=["cam2world", "K"]).to_pydict()
+    return (np.array(t["cam2world"], dtype=float).reshape(-1, 4, 4),
+            np.array(t["K"], dtype=float).reshape(-1, 3, 3))
+
+
+@lru_cache(maxsize=8)
+def _animals(gt: Path) -> dict[tuple[int, int], np.ndarray]:
+    """(frame, track_id) -> [cx, cy, cz, l, w, h, qw, qx, qy, qz]."""
+    names = ["frame", "track_id", "cx", "cy", "cz", "l", "w", "h", "qw", "qx", "qy", "qz"]
+    t = pq.read_table(gt / "animals.parquet", columns=names).to_pydict()
+    values = np.column_stack([t[n] for n in names[2:]])
+    return {(f, k): values[i] for i, (f, k) in enumerate(zip(t["frame"], t["track_id"],
+                                                               strict=True))}
+
+
+@lru_cache(maxsize=8)
+def _masks(gt: Path) -> dict[int, list[tuple[int, dict[str, Any]]]]:
+    """frame -> [(track_id, rle)] of the true visible masks."""
+    t = pq.read_table(gt / "masks.parquet",
+                      columns=["frame", "track_id", "height", "width", "counts"]).to_pydict()
+    out: dict[int, list[tuple[int, dict[str, Any]]]] = {}
+    for f, k, h, w, c in zip(t["frame"], t["track_id"], t["height"], t["width"], t["counts"],
+                             strict=True):
+        out.setdefault(f, []).append((k, {"size": [h, w], "counts": c}))
+    return out
+
+
+def reconstruction_truth(flight_dir: Path) -> ReconstructionTruth:
+    """The truth of the flight's own emulated reconstruction (its ``cut3r/`` folder, what
+    the ``precomputed`` backend reads), from ``ground_truth/reconstruction.parquet``."""
+    gt = _gt(flight_dir)
+    t = pq.read_table(gt / "reconstruction.parquet").to_pydict()
+    focal = json.loads((Path(flight_dir) / "scene.json").read_text())["reconstruction"]
+    return ReconstructionTruth(np.array(t["scale"], dtype=float),
+                               np.array(t["recon_from_world"], dtype=float).reshape(-1, 4, 4),
+                               float(focal.get("focal_error", 0.0)))
+
+
+def synthetic_reconstruction_truth(flight_dir: Path, *, seed: int = 0,
+                                   settings: ReconstructionSettings | None = None
+                                   ) -> ReconstructionTruth:
+    """The truth of what the ``synthetic`` reconstruction backend (seed, settings) gives
+    for this flight: the same emulator on the same true cameras."""
+    gt = _gt(flight_dir)
+    cam2world, K = _cameras(gt)
+    scene = json.loads((Path(flight_dir) / "scene.json").read_text())
+    emulator = ReconstructionEmulator(settings or ReconstructionSettings(),
+                                      np.random.default_rng(seed), cam2world=cam2world, K=K,
+                                      width=scene["width"], height=scene["height"])
+    return emulator.truth()
+
+
+def true_boxes_in_recon(flight_dir: Path, frame: int, track_ids: Sequence[int], *,
+                        truth: ReconstructionTruth | None = None,
+                        per_frame_scale: bool = True) -> OrientedBoxes:
+    """The true boxes of ``track_ids`` (in that order) at ``frame``, in the frame's
+    reconstruction. ``truth`` defaults to `reconstruction_truth` (the flight's own cut3r/);
+    pass `synthetic_reconstruction_truth` for a store reconstructed by that backend.
+
+    ``recon_from_world`` is a similarity M = [s Q | t] (Q a rotation, s its global scale),
+    but the emulated depth of frame i is the true depth times ``scale[i]``, which drifts
+    from s frame to frame; the reconstructed points of the frame therefore sit at
+    C + (scale[i] / s) (M p - C) about the camera centre C = M eye. With
+    ``per_frame_scale`` (default) the box is carried by that map: centre
+    C + scale[i] Q (c - eye), dims scale[i] d, rotation Q R. Without it, by M alone
+    (centre M c, dims s d): off by the drift, a share |scale[i] / s - 1| of the camera
+    distance (about 1-3 % after 200 frames at the default drift, metres at 100 m).
+    Neither map holds the emulated focal error (std 3 %), which squeezes the
+    reconstruction sideways by 1 / (1 + error): no similarity can undo it.
+    """
+    gt = _gt(flight_dir)
+    truth = truth if truth is not None else reconstruction_truth(flight_dir)
+    animals = _animals(gt)
+    try:
+        rows = np.array([animals[(int(frame), int(k))] for k in track_ids]).reshape(-1, 10)
+    except KeyError as missing:
+        raise InputError(f"{flight_dir}: no true box for (frame, track) {missing}") from None
+    M = truth.recon_from_world[frame]
+    s = float(np.cbrt(np.linalg.det(M[:3, :3])))
+    Q = M[:3, :3] / s
+    boxes = OrientedBoxes(rows[:, 0:3], rows[:, 3:6], rows[:, 6:10])
+    if per_frame_scale:
+        eye = _cameras(gt)[0][frame, :3, 3]
+        k = float(truth.scale[frame])
+        center = (M[:3, :3] @ eye + M[:3, 3]) + k * (boxes.center - eye) @ Q.T
+        dims = k * boxes.dims
+    else:
+        center = boxes.center @ M[:3, :3].T + M[:3, 3]
+        dims = s * boxes.dims
+    return OrientedBoxes.from_matrices(center, dims, Q @ boxes.rotation)
+
+
+@dataclass(frozen=True)
+class TruthMatch:
+    """The true animal a detection shows: ``track_id`` (None when its mask touches no
+    true visible mask), ``overlap`` pixels shared with it, ``det_pixels`` of the
+    detection, and ``second`` the overlap with the next-best animal (> 0 hints at a
+    merged detection)."""
+
+    track_id: int | None
+    overlap: int
+    det_pixels: int
+    second: int
+
+    @property
+    def purity(self) -> float:
+        """Share of the detection's pixels on its animal."""
+        return self.overlap / self.det_pixels if self.det_pixels else 0.0
+
+
+def match_detections_to_truth(flight_dir: Path, detections: Iterable[Mapping[str, Any]]
+                              ) -> list[TruthMatch]:
+    """For each detection (a mapping with ``frame`` and ``rle``: a COCO RLE dict, or its
+    counts string with ``size`` [H, W] given alongside), the true animal whose visible
+    mask (``ground_truth/masks.parquet``) it overlaps most, in input order."""
+    masks = _masks(_gt(flight_dir))
+    decoded: dict[int, list[tuple[int, np.ndarray]]] = {}
+    out = []
+    for d in detections:
+        frame = int(d["frame"])
+        rle = d["rle"] if isinstance(d["rle"], Mapping) else {"size": d["size"],
+                                                               "counts": d["rle"]}
+        mask = rle_io.decode(rle)
+        if frame not in decoded:
+            decoded[frame] = [(k, rle_io.decode(r)) for k, r in masks.get(frame, [])]
+        overlaps = sorted(((int(np.count_nonzero(mask & m)), k) for k, m in decoded[frame]),
+                          reverse=True)
+        best = overlaps[0] if overlaps else (0, None)
+        out.append(TruthMatch(best[1] if best[0] > 0 else None, best[0],
+                              int(np.count_nonzero(mask)),
+                              overlaps[1][0] if len(overlaps) > 1 else 0))
+    return out
+
+
+@dataclass(frozen=True)
+class RawFit:
+    """One tracked detection's cluster and its PCA box before the heading proposal."""
+
+    frame: int
+    det_id: int
+    track_id: int
+    points_world: np.ndarray
+    up: np.ndarray | None
+    box: Box | None
+    """None where `fit_obb` refused the cluster (fit_video skips it too)."""
+
+
+def raw_fits(store_path: Path, video_id: str, *, trim: float = 0.02) -> list[RawFit]:
+    """Every tracked, not dropped detection of the video with at least 4 points, lifted
+    and boxed exactly as `wildlift.annotate.service.fit_video` does (the tracking run's
+    lift settings, the gimbal's up when every frame has it), but with PCA's own heading
+    signs. Keep the two in step if fit_video's lift changes."""
+    from store import ArtifactStore
+    from wildlift.rt.lift import LiftConfig, lift
+    from wildlift.rt.service import _load, _read, _reconstructions, load_video
+
+    record = load_video(store_path, video_id)
+    _, recon_rows, layout = _reconstructions(store_path, video_id, record)
+    runs = _read(store_path, "SELECT settings FROM rt_runs WHERE video_id = ? AND stage = "
+                 "'track' ORDER BY global_position DESC LIMIT 1", [video_id]).to_pylist()
+    if not runs:
+        raise InputError(f"video {video_id!r} has no tracks")
+    config = LiftConfig(**json.loads(runs[0]["settings"])["lift"])
+    detections = _read(store_path, "SELECT frame, det_id, track_id, rle FROM detections WHERE "
+                       "video_id = ? AND track_id IS NOT NULL ORDER BY frame, det_id",
+                       [video_id]).to_pylist()
+    gimbal = {r["frame"]: (r["gimbal_pitch"], r["gimbal_roll"]) for r in _read(
+        store_path, "SELECT frame, gimbal_pitch, gimbal_roll FROM frames WHERE video_id = ?",
+        [video_id]).to_pylist()}
+    use_gimbal = all(p is not None for p, _ in gimbal.values())
+    artifacts = ArtifactStore(Path(store_path) / "artifacts")
+    size = [record.height, record.width]
+    by_frame: dict[int, list[dict[str, Any]]] = {}
+    for d in detections:
+        by_frame.setdefault(d["frame"], []).append(d)
+    out = []
+    for frame, dets in sorted(by_frame.items()):
+        recon = _load(artifacts, recon_rows[frame], layout)
+        up = None
+        if use_gimbal:
+            pitch, roll = gimbal[frame]
+            up = up_world(recon.cam2world, pitch, roll or 0.0)
+        clusters = lift(recon, [{"size": size, "counts": d["rle"]} for d in dets], config)
+        for d, cluster in zip(dets, clusters, strict=True):
+            if cluster.dropped is not None or cluster.n_points < 4:
+                continue
+            try:
+                box = fit_obb(cluster.points_world, up, trim=trim)
+            except InputError:
+                box = None
+            out.append(RawFit(frame, d["det_id"], d["track_id"], cluster.points_world, up, box))
+    return out
+
+
+def heading_dots(box_rotations: np.ndarray, true_rotations: np.ndarray) -> np.ndarray:
+    """Cosine (N,) between each box's length axis and its true front (both (N, 3, 3),
+    box-local to the same frame)."""
+    a = np.asarray(box_rotations, dtype=float)[..., :, 0]
+    b = np.asarray(true_rotations, dtype=float)[..., :, 0]
+    return np.sum(a * b, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+
+
+def flip_rate(box_rotations: np.ndarray, true_rotations: np.ndarray) -> float:
+    """Share of boxes whose length axis points against the true front (cosine < 0).
+    A box whose length lies along the true width counts by the sign of a small cosine:
+    read it with the share of such swaps (|cosine| < cos 45 degrees) beside it."""
+    dots = heading_dots(box_rotations, true_rotations)
+    if dots.size == 0:
+        raise InputError("flip_rate of no boxes")
+    return float(np.mean(dots < 0))
