@@ -1,0 +1,76 @@
+"""``wildlift edit ...`` and ``wildlift history`` through click's runner."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from wildlift import service as store_service
+from wildlift.cli import main
+from wildlift.events import BoxesFitted, video_stream
+
+
+def run(*args: str, code: int = 0):
+    result = CliRunner().invoke(main, list(args), catch_exceptions=False)
+    assert result.exit_code == code, (result.stdout, result.stderr)
+    return result
+
+
+@pytest.fixture
+def store(tmp_path):
+    path = tmp_path / "s"
+    store_service.init_store(path)
+    fitted = BoxesFitted(video_id="v", run_id="f", track_run_id="t", track_id=1, up="none",
+                         boxes=[{"frame": f, "center": [float(f), 0.0, 0.0],
+                                 "dims": [2.0, 1.0, 1.0], "quat": [1.0, 0, 0, 0],
+                                 "heading_confidence": 0.5, "n_points": 50} for f in range(10)])
+    with store_service.open_store(path) as opened:
+        opened.append(video_stream("v"), [fitted.to_new_event(actor="pipeline:fit@0")])
+    return str(path)
+
+
+def _box(store, frame):
+    out = run("query", "--store", store, "--format", "json",
+              f"SELECT * FROM boxes WHERE track_id = 1 AND frame = {frame}").stdout
+    return json.loads(out)[0]
+
+
+def test_edits_through_the_cli(store):
+    assert run("edit", "set-box", "--store", store, "v", "1", "2", "--center", "9,9,9",
+               "--quat", "0,0,0,1").stdout.strip() == "track:v:1: now at version 1"
+    box = _box(store, 2)
+    assert (box["cx"], box["qz"], box["source"]) == (9.0, 1.0, "edited")
+    run("edit", "keyframe", "--store", store, "v", "1", "2", "--mode", "full")
+    run("edit", "keyframe", "--store", store, "v", "1", "6")
+    assert _box(store, 4)["source"] == "interpolated"
+    run("edit", "keyframe", "--store", store, "v", "1", "6", "--unset")
+    assert _box(store, 4)["source"] == "auto"
+    run("edit", "faces", "--store", store, "v", "1", "3", "--front", "-x", "--top", "+z",
+        "--left", "-y")
+    run("edit", "accept", "--store", store, "v", "1", "3")
+    run("edit", "reject", "--store", store, "v", "1", "4")
+    assert (_box(store, 3)["reviewed"], _box(store, 4)["reviewed"]) == ("accepted", "rejected")
+    run("edit", "copy", "--store", store, "v", "1", "5", "--from", "prev")
+    assert _box(store, 5)["source"] == "copied"
+    lines = run("history", "--store", store, "--track", "1").stdout.strip().splitlines()
+    assert [json.loads(line)["event_type"] for line in lines] == [
+        "BoxSet", "KeyframeSet", "KeyframeSet", "KeyframeSet", "FacesLabelled", "BoxReviewed",
+        "BoxReviewed", "BoxSet"]
+
+
+def test_refused_edits_are_one_line_and_write_nothing(store):
+    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1")
+    result = run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "4,1,1",
+                 "--expected-version", "0", code=1)
+    assert "version" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert _box(store, 2)["l"] == 3.0
+    result = run("edit", "keyframe", "--store", store, "v", "7", "2", code=1)
+    assert "no boxes for track 7" in result.stderr
+    result = run("edit", "faces", "--store", store, "v", "1", "2", "--front", "+x", "--top",
+                 "+x", "--left", "+y", code=1)
+    assert len(result.stderr.strip().splitlines()) == 1
+    usage = run("edit", "set-box", "--store", store, "v", "1", "2", "--center", "1,2", code=2)
+    assert "has 2 numbers, not 3" in usage.stderr
+    assert len(run("history", "--store", store).stdout.strip().splitlines()) == 1
