@@ -112,12 +112,31 @@ class ProjectionRunner:
         head = self.recorder.head_position()
         state = self.positions()
         reached = {}
+        pending = []
         for name, projector in self.projectors.items():
             version, start = state.get(name, (None, 0))
             if version != projector.version:
                 self._reset(projector)
                 start = 0
             reached[name] = start
+            if start < head:
+                pending.append((projector, start))
+        if not pending:
+            return reached
+        if all(head - start <= self.chunk for _, start in pending):
+            # The usual case, a few new events: one transaction (one fsync) for every
+            # projector, not one each.
+            with self.recorder.transaction() as con:
+                for projector, start in pending:
+                    for events, position in fold(
+                        self.recorder, projector, after=start, until=head, chunk=self.chunk
+                    ):
+                        if events.num_rows:
+                            projector.apply(con, events)
+                        self._record(con, projector, position)
+                        reached[projector.name] = position
+            return reached
+        for projector, start in pending:
             for events, position in fold(
                 self.recorder, projector, after=start, until=head, chunk=self.chunk
             ):
@@ -125,7 +144,7 @@ class ProjectionRunner:
                     if events.num_rows:
                         projector.apply(con, events)
                     self._record(con, projector, position)
-                reached[name] = position
+                reached[projector.name] = position
         return reached
 
     def rebuild(self, name: str | None = None) -> dict[str, int]:

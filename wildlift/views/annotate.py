@@ -9,6 +9,7 @@ frames. So one edit on a 10,000-frame track touches one row, not the track.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import duckdb
@@ -224,18 +225,25 @@ def _fitting_ran(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple)
 def _box_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
     video, track, frame = p["video_id"], p["track_id"], p["frame"]
     before_box = _box_json(con, video, track, frame)
-    before = _state(con, video, track, (frame, frame))
+    state = _state(con, video, track, (frame, frame))
+    before = dataclasses.replace(state, edits=dict(state.edits))
+    box = (np.array(p["center"]), np.array(p["dims"]), np.array(p["quat"]))
+    state.edits[frame] = (box, p["source"])
     con.execute("DELETE FROM box_edits WHERE video_id = ? AND track_id = ? AND frame = ?",
                 [video, track, frame])
     con.execute("INSERT INTO box_edits VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 [video, track, frame, p["center"], p["dims"], p["quat"], p["source"], meta[0]])
-    after = _state(con, video, track, (frame, frame))
-    span = affected_frames(before, after, frame)
+    span = affected_frames(before, state, frame)
     # A labelled frame's new rotation changes the labels carried from it to its neighbours.
-    first, last = _track_bounds(con, video, track)
-    near = affected_label_frames(after, frame, first, last) if frame in after.labels else span
+    if frame in state.labels:
+        first, last = _track_bounds(con, video, track)
+        near = affected_label_frames(state, frame, first, last)
+    else:
+        near = span
     labels = (min(span[0], near[0]), max(span[1], near[1]))
-    _rewrite(con, video, track, _state(con, video, track, labels), span, labels, meta[0])
+    if labels != (frame, frame):
+        state = _state(con, video, track, labels)
+    _rewrite(con, video, track, state, span, labels, meta[0])
     _history(con, p, meta, "BoxSet", before_box, _box_json(con, video, track, frame))
 
 
