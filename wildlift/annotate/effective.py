@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wildlift.annotate.faces import auto_labels, nearest_keyframe, transfer_labels
+from wildlift.annotate.faces import auto_labels, nearest_keyframe, transfer_labels_many
 from wildlift.annotate.interpolate import keyframe_fill
 from wildlift.geometry import quat_to_matrix
 
@@ -96,19 +96,21 @@ def effective_labels(state: TrackState, boxes: Iterable[EffectiveBox]
         return [(b.frame, auto_labels(), "auto") for b in boxes]
     keys = np.array(labelled)
     nearest = keys[nearest_keyframe(np.array([b.frame for b in boxes]), keys)] if boxes else []
-    rotations: dict[int, np.ndarray] = {}
-    for k in labelled:
+    out: list[tuple[int, dict[str, str], str] | None] = [None] * len(boxes)
+    frames = np.array([b.frame for b in boxes])
+    for k in np.unique(nearest).tolist():
         base = state.base(k)
-        rotations[k] = quat_to_matrix(base[0][2]) if base is not None else None
-    out = []
-    for b, k in zip(boxes, nearest, strict=True):
-        k = int(k)
-        if b.frame == k:
-            out.append((b.frame, dict(state.labels[k]), "keyframe"))
-        else:
-            moved = transfer_labels(state.labels[k], rotations[k], quat_to_matrix(b.quat_wxyz))
-            out.append((b.frame, moved, "transferred"))
-    return out
+        mine = nearest == k
+        take = np.nonzero(mine & (frames != k))[0].tolist()
+        for i in np.nonzero(mine & (frames == k))[0].tolist():
+            out[i] = (boxes[i].frame, dict(state.labels[k]), "keyframe")
+        if take:
+            moved = transfer_labels_many(
+                state.labels[k], quat_to_matrix(base[0][2]),
+                quat_to_matrix(np.array([boxes[i].quat_wxyz for i in take])))
+            for i, lab in zip(take, moved, strict=True):
+                out[i] = (boxes[i].frame, lab, "transferred")
+    return out  # type: ignore[return-value]  # every slot is filled above
 
 
 def affected_frames(state_before: TrackState, state_after: TrackState, frame: int

@@ -90,14 +90,25 @@ def transfer_labels(labels: Mapping[str, str], rotation_from: np.ndarray,
     boxes differ by about 45 degrees. Labels survive PCA permuting or flipping axes
     between frames. ``labels`` needs front, top and left; returns all six.
     """
+    r_to = _as_array(rotation_to, "rotation_to", (3, 3))
+    return transfer_labels_many(labels, rotation_from, r_to[None])[0]
+
+
+def transfer_labels_many(labels: Mapping[str, str], rotation_from: np.ndarray,
+                         rotations_to: np.ndarray) -> list[dict[str, str]]:
+    """`transfer_labels` to many boxes at once, ``rotations_to (N, 3, 3)``: one einsum
+    picks each box's axis rotation, and each distinct one is turned into labels once (a
+    relabelled 10,000-frame track has a handful)."""
     full = _checked(labels)
     r_from = _as_array(rotation_from, "rotation_from", (3, 3))
-    r_to = _as_array(rotation_to, "rotation_to", (3, 3))
+    r_to = _as_array(rotations_to, "rotations_to", (None, 3, 3))
     if not (is_rotation(r_from) and is_rotation(r_to)):
         raise InputError("rotation_from and rotation_to must be rotation matrices")
-    relative = r_to.T @ r_from  # from-box local -> to-box local
-    best = _AXIS_ROTATIONS[np.argmax(np.einsum("kij,ij->k", _AXIS_ROTATIONS, relative))]
-    return {name: _axis_of(best @ _VECTORS[axis]) for name, axis in full.items()}
+    relative = np.einsum("nji,jk->nik", r_to, r_from)  # from-box local -> each to-box local
+    best = np.argmax(np.einsum("mij,nij->nm", _AXIS_ROTATIONS, relative), axis=1)
+    by_rotation = {int(k): {name: _axis_of(_AXIS_ROTATIONS[k] @ _VECTORS[axis])
+                            for name, axis in full.items()} for k in np.unique(best)}
+    return [dict(by_rotation[int(k)]) for k in best]
 
 
 def nearest_keyframe(frames: np.ndarray, keyframe_frames: np.ndarray) -> np.ndarray:

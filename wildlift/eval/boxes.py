@@ -259,3 +259,77 @@ def flip_rate(box_rotations: np.ndarray, true_rotations: np.ndarray) -> float:
     if dots.size == 0:
         raise InputError("flip_rate of no boxes")
     return float(np.mean(dots < 0))
+
+
+@dataclass(frozen=True)
+class BoxScores:
+    """Per fitted box (the ``boxes`` view's automatic rows matched to a true animal):
+    ``frame``, ``track_id`` (the tracker's), ``true_track_id``, ``iou`` 3D IoU with the
+    true box, ``dot_raw`` / ``dot_fitted`` the cosine between the length axis and the true
+    front before (PCA's signs) and after the heading proposal, ``purity`` of the
+    detection's mask, ``range_m`` the true distance from the camera to the animal's
+    centre (metres). ``unmatched`` counts boxes whose mask touches no true animal."""
+
+    frame: np.ndarray
+    track_id: np.ndarray
+    true_track_id: np.ndarray
+    iou: np.ndarray
+    dot_raw: np.ndarray
+    dot_fitted: np.ndarray
+    purity: np.ndarray
+    range_m: np.ndarray
+    unmatched: int
+
+    def __len__(self) -> int:
+        return len(self.iou)
+
+
+def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
+                truth: ReconstructionTruth, trim: float = 0.02) -> BoxScores:
+    """Score the automatic boxes of a video fitted by ``fit_video`` (with ``trim``)
+    against the flight's truth carried into the reconstruction ``truth`` describes."""
+    from wildlift.geometry.iou import iou_3d
+    from wildlift.rt.service import _read
+
+    boxes = _read(store_path, "SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, "
+                  "b.qw, b.qx, b.qy, b.qz, d.rle FROM boxes b JOIN detections d ON "
+                  "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.track_id "
+                  "WHERE b.video_id = ? AND b.source = 'auto' ORDER BY b.track_id, b.frame",
+                  [video_id]).to_pylist()
+    size = _read(store_path, "SELECT height, width FROM videos WHERE video_id = ?",
+                 [video_id]).to_pylist()[0]
+    raw = {(r.frame, r.track_id): r.box for r in raw_fits(store_path, video_id, trim=trim)}
+    matches = match_detections_to_truth(flight_dir, [
+        {"frame": b["frame"], "rle": b["rle"], "size": [size["height"], size["width"]]}
+        for b in boxes])
+    kept = [(b, m) for b, m in zip(boxes, matches, strict=True) if m.track_id is not None]
+    if not kept:
+        raise InputError(f"video {video_id!r}: no box matches a true animal")
+    fitted = OrientedBoxes(np.array([[b["cx"], b["cy"], b["cz"]] for b, _ in kept]),
+                           np.array([[b["l"], b["w"], b["h"]] for b, _ in kept]),
+                           np.array([[b["qw"], b["qx"], b["qy"], b["qz"]] for b, _ in kept]))
+    true = [true_boxes_in_recon(flight_dir, b["frame"], [m.track_id], truth=truth)
+            for b, m in kept]
+    true_boxes = OrientedBoxes(np.concatenate([t.center for t in true]),
+                               np.concatenate([t.dims for t in true]),
+                               np.concatenate([t.quat_wxyz for t in true]))
+    raw_rot = []
+    for b, _ in kept:
+        box = raw.get((b["frame"], b["track_id"]))
+        if box is None:
+            raise InputError(f"frame {b['frame']} track {b['track_id']}: no raw fit to compare")
+        raw_rot.append(box.rotation)
+    gt = _gt(flight_dir)
+    eyes, animals = _cameras(gt)[0][:, :3, 3], _animals(gt)
+    range_m = [float(np.linalg.norm(animals[(b["frame"], m.track_id)][:3] - eyes[b["frame"]]))
+               for b, m in kept]
+    return BoxScores(
+        frame=np.array([b["frame"] for b, _ in kept]),
+        track_id=np.array([b["track_id"] for b, _ in kept]),
+        true_track_id=np.array([m.track_id for _, m in kept]),
+        iou=iou_3d(fitted, true_boxes),
+        dot_raw=heading_dots(np.array(raw_rot), true_boxes.rotation),
+        dot_fitted=heading_dots(fitted.rotation, true_boxes.rotation),
+        purity=np.array([m.purity for _, m in kept]),
+        range_m=np.array(range_m),
+        unmatched=len(boxes) - len(kept))

@@ -16,6 +16,7 @@ from wildlift.annotate.faces import (
     complete_labels,
     nearest_keyframe,
     transfer_labels,
+    transfer_labels_many,
 )
 from wildlift.errors import InputError
 from wildlift.geometry import FACES, axis_angle_to_matrix, quat_to_matrix
@@ -103,6 +104,14 @@ def test_labels_transfer_through_world_directions_when_pca_permutes_and_flips_ax
         assert np.allclose(rotation_from @ VECTOR[labels[name]],
                            rotation_from @ shuffle.T @ VECTOR[exact[name]])
     assert transfer_labels(exact, rotation_from @ shuffle.T, rotation_from) == labels
+
+
+@given(labels=labellings, rotation_from=rotations,
+       targets=st.lists(rotations, min_size=1, max_size=6))
+@PROPERTY
+def test_transfer_to_many_boxes_is_the_transfer_to_each(labels, rotation_from, targets):
+    many = transfer_labels_many(labels, rotation_from, np.stack(targets))
+    assert many == [transfer_labels(labels, rotation_from, r) for r in targets]
 
 
 def test_transfer_checks_its_labels():
