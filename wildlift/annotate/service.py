@@ -39,6 +39,8 @@ from wildlift.rt.service import _append, _load, _read, _reconstructions, load_vi
 from wildlift.service import default_actor, open_store
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+DEPTH_MEDIAN = 5
+"""Default window of the masked depth median the fit lifts with (BENCHMARKS.md, annotate)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,10 +53,12 @@ class FitResult:
     up: str
 
 
-def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02) -> FitResult:
+def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02,
+              depth_median: int = DEPTH_MEDIAN) -> FitResult:
     """Fit an oriented box to every tracked cluster of the video (re-lifted from the
     stored reconstruction and masks with the tracking run's settings), vertical from the
-    gimbal when the frames have telemetry, heading proposed from the track's motion."""
+    gimbal when the frames have telemetry, heading proposed from the track's motion. The
+    lift adds a masked depth median of ``depth_median`` pixels (`LiftConfig`; 0 = off)."""
     record = load_video(store_path, video_id)
     _, recon_rows, layout = _reconstructions(store_path, video_id, record)
     runs = _read(store_path, "SELECT run_id, settings FROM rt_runs WHERE video_id = ? AND "
@@ -62,7 +66,8 @@ def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02) -> FitResu
     if not runs:
         raise InputError(f"video {video_id!r} has no tracks; run `wildlift track` first")
     track_run = runs[0]["run_id"]
-    lift_config = LiftConfig(**json.loads(runs[0]["settings"])["lift"])
+    lift_config = dataclasses.replace(LiftConfig(**json.loads(runs[0]["settings"])["lift"]),
+                                      depth_median=depth_median)
     detections = _read(store_path, "SELECT frame, det_id, track_id, rle FROM detections WHERE "
                        "video_id = ? AND track_id IS NOT NULL ORDER BY frame, det_id",
                        [video_id]).to_pylist()

@@ -40,7 +40,10 @@ def _done(result) -> None:
 @click.argument("video_id")
 @click.option("--trim", type=float, default=0.02, show_default=True,
               help="Share of points ignored at each end of each axis when measuring extents.")
-def fit(store_path: Path, video_id: str, trim: float) -> None:
+@click.option("--depth-median", type=int, default=5, show_default=True,
+              help="Window (odd pixels, 0 = off) of the median that takes depth noise off "
+                   "each mask before the fit.")
+def fit(store_path: Path, video_id: str, trim: float, depth_median: int) -> None:
     """Fit an oriented 3D box to every tracked cluster of VIDEO_ID: PCA, the vertical from
     the gimbal telemetry when there is some, the heading proposed from the track's motion.
 
@@ -52,7 +55,7 @@ def fit(store_path: Path, video_id: str, trim: float) -> None:
     """
     from wildlift.annotate import service
 
-    r = service.fit_video(store_path, video_id, trim=trim)
+    r = service.fit_video(store_path, video_id, trim=trim, depth_median=depth_median)
     click.echo(f"{r.video_id}: fit run {r.run_id}: {r.n_boxes} boxes on {r.n_tracks} tracks, "
                f"{r.n_skipped} clusters skipped, vertical from {r.up}")
 

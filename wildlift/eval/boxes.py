@@ -23,6 +23,7 @@ box-local (x length/front, y width/left, z height/up) to the frame it lives in.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from wildlift.annotate.fit import Box, fit_obb, up_world
+from wildlift.annotate.service import DEPTH_MEDIAN
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes
 from wildlift.io import rle as rle_io
@@ -196,11 +198,13 @@ class RawFit:
     """None where `fit_obb` refused the cluster (fit_video skips it too)."""
 
 
-def raw_fits(store_path: Path, video_id: str, *, trim: float = 0.02) -> list[RawFit]:
+def raw_fits(store_path: Path, video_id: str, *, trim: float = 0.02,
+             depth_median: int = DEPTH_MEDIAN) -> list[RawFit]:
     """Every tracked, not dropped detection of the video with at least 4 points, lifted
     and boxed exactly as `wildlift.annotate.service.fit_video` does (the tracking run's
     lift settings, the gimbal's up when every frame has it), but with PCA's own heading
-    signs. Keep the two in step if fit_video's lift changes."""
+    signs. Keep the two in step if fit_video's lift changes; pass the ``trim`` and
+    ``depth_median`` the fit used."""
     from store import ArtifactStore
     from wildlift.rt.lift import LiftConfig, lift
     from wildlift.rt.service import _load, _read, _reconstructions, load_video
@@ -212,6 +216,7 @@ def raw_fits(store_path: Path, video_id: str, *, trim: float = 0.02) -> list[Raw
     if not runs:
         raise InputError(f"video {video_id!r} has no tracks")
     config = LiftConfig(**json.loads(runs[0]["settings"])["lift"])
+    config = dataclasses.replace(config, depth_median=depth_median)
     detections = _read(store_path, "SELECT frame, det_id, track_id, rle FROM detections WHERE "
                        "video_id = ? AND track_id IS NOT NULL ORDER BY frame, det_id",
                        [video_id]).to_pylist()
@@ -285,9 +290,11 @@ class BoxScores:
 
 
 def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
-                truth: ReconstructionTruth, trim: float = 0.02) -> BoxScores:
-    """Score the automatic boxes of a video fitted by ``fit_video`` (with ``trim``)
-    against the flight's truth carried into the reconstruction ``truth`` describes."""
+                truth: ReconstructionTruth, trim: float = 0.02,
+                depth_median: int = DEPTH_MEDIAN) -> BoxScores:
+    """Score the automatic boxes of a video fitted by ``fit_video`` (with ``trim`` and
+    ``depth_median``) against the flight's truth carried into the reconstruction
+    ``truth`` describes."""
     from wildlift.geometry.iou import iou_3d
     from wildlift.rt.service import _read
 
@@ -298,7 +305,8 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
                   [video_id]).to_pylist()
     size = _read(store_path, "SELECT height, width FROM videos WHERE video_id = ?",
                  [video_id]).to_pylist()[0]
-    raw = {(r.frame, r.track_id): r.box for r in raw_fits(store_path, video_id, trim=trim)}
+    raw = {(r.frame, r.track_id): r.box
+           for r in raw_fits(store_path, video_id, trim=trim, depth_median=depth_median)}
     matches = match_detections_to_truth(flight_dir, [
         {"frame": b["frame"], "rle": b["rle"], "size": [size["height"], size["width"]]}
         for b in boxes])

@@ -14,6 +14,7 @@ is proportional to the mask's box, not to the frame.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -34,17 +35,25 @@ class LiftConfig:
     ``min_points`` points under its mask or after the filter is dropped (a prior
     implementation used 5, the least a box fit is worth); pixels whose confidence is
     below ``min_confidence`` are ignored (CUT3R's confidence is >= 1, so 1.0 keeps all).
+    ``depth_median`` (odd, 0 = off) replaces each pixel's depth by the median over the
+    mask's pixels in that window around it before the points are made: per-pixel depth
+    noise and flying pixels lie along the viewing ray, where they stretch a box far more
+    than the animal's own depth relief, and the median keeps that relief and the
+    silhouette (it never mixes in the background outside the mask).
     """
 
     iqr_factor: float = 1.5
     min_points: int = 5
     min_confidence: float = 1.0
+    depth_median: int = 0
 
     def __post_init__(self) -> None:
         if not self.iqr_factor >= 0:
             raise InputError(f"iqr_factor must be >= 0, got {self.iqr_factor}")
         if self.min_points < 1:
             raise InputError(f"min_points must be >= 1, got {self.min_points}")
+        if self.depth_median < 0 or (self.depth_median and self.depth_median % 2 == 0):
+            raise InputError(f"depth_median must be 0 or an odd window, got {self.depth_median}")
 
 
 @dataclass(frozen=True)
@@ -133,6 +142,17 @@ def _filter(points: np.ndarray, iqr_factor: float) -> np.ndarray:
     return (distance >= q1 - fence) & (distance <= q3 + fence)
 
 
+def masked_median(depth: np.ndarray, inside: np.ndarray, window: int) -> np.ndarray:
+    """``depth (H, W)`` where ``inside (H, W)``, each value replaced by the median of the
+    inside values in the ``window`` x ``window`` square around it (itself included)."""
+    half = window // 2
+    values = np.pad(np.where(inside, depth, np.nan), half, constant_values=np.nan)
+    stack = np.lib.stride_tricks.sliding_window_view(values, (window, window))
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows lie outside
+        return np.nanmedian(stack.reshape(*depth.shape, -1), axis=-1)
+
+
 def _cluster(det_index: int, points: np.ndarray, config: LiftConfig) -> Cluster:
     n_raw = len(points)
     if n_raw == 0:
@@ -177,5 +197,12 @@ def lift(recon: Reconstruction, masks: Sequence[np.ndarray | Mapping],
         under = (crop[rows_src[r0:r1] - y0][:, cols_src[c0:c1] - x0]
                  & (recon.conf[r0:r1, c0:c1] >= config.min_confidence)
                  & np.isfinite(in_box).all(axis=-1))
-        clusters.append(_cluster(det_index, in_box[under], config))
+        points = in_box[under]
+        if config.depth_median > 1 and len(points):
+            # Move each point along its ray to the median depth: p' = eye + (p - eye) d'/d.
+            depth = recon.depth[r0:r1, c0:c1]
+            smooth = masked_median(depth, under, config.depth_median)[under]
+            eye = recon.cam2world[:3, 3]
+            points = eye + (points - eye) * (smooth / depth[under])[:, None]
+        clusters.append(_cluster(det_index, points, config))
     return clusters

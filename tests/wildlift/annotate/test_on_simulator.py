@@ -5,11 +5,12 @@ store (ingest with its SRT, the synthetic reconstruction and segmentation, lifti
 tracking), then `fit_video`; `wildlift.eval.boxes` matches each box to its true animal
 and carries the true box into the reconstruction.
 
-Measured when this test was written (it is deterministic): 194 boxes, every one matched;
-heading flips 15.5 % with PCA's own signs and 8.2 % after the proposal (5 % of the boxes
-have their length along the true width); median 3D IoU 0.31 (8 % of boxes at >= 0.5,
-70 % at >= 0.25). The bounds below leave margin for numerical differences between
-platforms, not for a regression of the fit.
+Measured when this test was written (it is deterministic), with the fit's default depth
+median of 5 pixels: 194 boxes, every one matched; heading flips 52 % with PCA's own signs
+and 7.7 % after the proposal (1 % of the boxes have their length along the true width);
+median 3D IoU 0.40 (19 % of boxes at >= 0.5, 93 % at >= 0.25). Without the depth median:
+flips 8.2 %, median IoU 0.31, 8 % at >= 0.5. The bounds below leave margin for numerical
+differences between platforms, not for a regression of the fit.
 
 zebra-crossing, the smaller flight one might pick first, is a poor check of the heading:
 its two zebras walk shoulder to shoulder (merged detections) and the third barely moves,
@@ -32,8 +33,8 @@ from wildlift.rt.backends import reconstruction_backend, segmentation_backend
 from wildlift.sim import simulate
 
 SCENARIO, FRAMES, SIZE = "zebra-herd", 40, (320, 180)
-MAX_FLIPS = 0.2  # measured 0.082
-MIN_MEDIAN_IOU = 0.2  # measured 0.31
+MAX_FLIPS = 0.15  # measured 0.077
+MIN_MEDIAN_IOU = 0.33  # measured 0.40; 0.31 without the depth median
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from wildlift.errors import InputError
 from wildlift.geometry import axis_angle_to_matrix
 from wildlift.io import rle
 from wildlift.io.cut3r import Cut3rLayout
-from wildlift.rt.lift import LiftConfig, lift, mask_crop
+from wildlift.rt.lift import LiftConfig, lift, mask_crop, masked_median
 from wildlift.rt.types import Reconstruction
 from wildlift.sim import build_scene
 from wildlift.sim.emulate import ReconstructionEmulator, ReconstructionSettings
@@ -91,6 +91,39 @@ def test_the_iqr_filter_removes_flying_pixels_and_keeps_the_animal():
     # Without the filter the flying pixels stay and drag the centroid back.
     raw = lift(recon, [video_mask], NO_FILTER)[0]
     assert raw.n_points == 80 * 40 and raw.centroid[2] > cluster.centroid[2] + 0.05
+
+
+def test_masked_median_ignores_what_lies_outside_the_mask():
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(1, 9, (7, 9))
+    inside = rng.random((7, 9)) < 0.6
+    got = masked_median(depth, inside, 3)
+    for y, x in zip(*np.nonzero(inside), strict=True):
+        window = (slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2))
+        assert got[y, x] == np.median(depth[window][inside[window]])
+
+
+def test_the_depth_median_takes_noise_off_the_viewing_ray_and_keeps_the_relief():
+    layout = Cut3rLayout.for_frame(1280, 720)
+    w, h = layout.model
+    rng = np.random.default_rng(0)
+    truth = np.full((h, w), 70.0)
+    truth[100:140, 200:280] = 50.0 + np.linspace(0.0, 2.0, 80)[None, :]  # a sloping back
+    noisy = truth + rng.normal(0.0, 0.5, truth.shape)
+    video_mask = np.zeros((720, 1280), bool)
+    video_mask[250:350, 500:700] = True
+    exact = lift(_recon(layout, truth), [video_mask], NO_FILTER)[0].points_world
+    raw = lift(_recon(layout, noisy), [video_mask], NO_FILTER)[0].points_world
+    smooth = lift(_recon(layout, noisy), [video_mask],
+                  LiftConfig(iqr_factor=1e9, depth_median=5))[0].points_world
+    # Points stay on their rays (the camera sits at the origin looking along +z) ...
+    rays = lambda p: p[:, :2] / p[:, 2:]  # noqa: E731
+    np.testing.assert_allclose(rays(smooth), rays(exact), rtol=1e-5, atol=1e-9)
+    # ... and come back near the true surface, relief kept.
+    assert np.std(smooth[:, 2] - exact[:, 2]) < 0.35 * np.std(raw[:, 2] - exact[:, 2])
+    assert np.ptp(smooth[:, 2]) == pytest.approx(np.ptp(exact[:, 2]), abs=0.6)
+    with pytest.raises(InputError, match="odd"):
+        LiftConfig(depth_median=4)
 
 
 def test_dropped_clusters_say_why():
