@@ -17,6 +17,7 @@ from typing import ClassVar
 
 import duckdb
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from store.base import UTC, Recorder
 from store.duckdb_backend import DuckDBRecorder
@@ -84,6 +85,15 @@ def fold(
         yield events, position
 
 
+def _select(backlog: pa.Table, projector: Projector, after: int) -> pa.Table:
+    """The events of ``backlog`` past ``after`` that ``projector`` reads, in order."""
+    keep = pc.greater(backlog.column("global_position"), after)
+    if projector.event_types is not None:
+        keep = pc.and_(keep, pc.is_in(backlog.column("event_type"),
+                                      pa.array(projector.event_types, pa.string())))
+    return backlog.filter(keep)
+
+
 class ProjectionRunner:
     """Keeps projections of a DuckDB-backed log current (the writer's side)."""
 
@@ -124,17 +134,18 @@ class ProjectionRunner:
         if not pending:
             return reached
         if all(head - start <= self.chunk for _, start in pending):
-            # The usual case, a few new events: one transaction (one fsync) for every
-            # projector, not one each.
+            # The usual case, a few new events: one read of the backlog and one
+            # transaction (one fsync) for every projector, not one each.
+            backlog = self.recorder.read_arrow(
+                after=min(start for _, start in pending), until=head, limit=self.chunk
+            )
             with self.recorder.transaction() as con:
                 for projector, start in pending:
-                    for events, position in fold(
-                        self.recorder, projector, after=start, until=head, chunk=self.chunk
-                    ):
-                        if events.num_rows:
-                            projector.apply(con, events)
-                        self._record(con, projector, position)
-                        reached[projector.name] = position
+                    events = _select(backlog, projector, start)
+                    if events.num_rows:
+                        projector.apply(con, events)
+                    reached[projector.name] = head
+                self._record_many(con, [(p, head) for p, _ in pending])
             return reached
         for projector, start in pending:
             for events, position in fold(
@@ -162,6 +173,19 @@ class ProjectionRunner:
             projector.drop(con)
             projector.create(con)
             self._record(con, projector, 0)
+
+    @staticmethod
+    def _record_many(
+        con: duckdb.DuckDBPyConnection, reached: Sequence[tuple[Projector, int]]
+    ) -> None:
+        now = dt.datetime.now(UTC)
+        values = ", ".join("(?, ?, ?, ?)" for _ in reached)
+        con.execute(
+            f"INSERT INTO meta.projections VALUES {values} ON CONFLICT (name) DO UPDATE SET "
+            "version = excluded.version, position = excluded.position, "
+            "updated_at = excluded.updated_at",
+            [v for p, position in reached for v in (p.name, p.version, position, now)],
+        )
 
     @staticmethod
     def _record(con: duckdb.DuckDBPyConnection, projector: Projector, position: int) -> None:
