@@ -59,8 +59,11 @@ def complete_labels(front: str, top: str, left: str) -> dict[str, str]:
 
 def auto_labels() -> dict[str, str]:
     """The default labelling of a fitted box whose heading is known: front +x, top +z,
-    left +y (DESIGN §6)."""
-    return complete_labels("+x", "+z", "+y")
+    left +y (DESIGN §6). A fresh dict each call (views label thousands of frames with it)."""
+    return dict(_AUTO)
+
+
+_AUTO = complete_labels("+x", "+z", "+y")
 
 
 def _checked(labels: Mapping[str, str]) -> dict[str, str]:

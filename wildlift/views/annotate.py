@@ -102,10 +102,14 @@ def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
     else:
         where = f"({where} OR frame BETWEEN ? AND ?)"
         params += list(fit_frames)
-    for frame, c, d, q in con.execute(
-            f"SELECT frame, center, dims, quat FROM box_fits WHERE video_id = ? AND "
-            f"track_id = ? AND {where}", params).fetchall():
-        state.fits[frame] = (np.array(c), np.array(d), np.array(q))
+    fits = con.sql(f"SELECT frame, center, dims, quat FROM box_fits WHERE video_id = ? AND "
+                   f"track_id = ? AND {where}", params=params).to_arrow_table()
+    # Whole columns at once: a keyframe span holds about a thousand fits.
+    frames = fits.column("frame").to_pylist()
+    arrays = [np.asarray(fits.column(name).combine_chunks().flatten()).reshape(len(frames), -1)
+              for name in ("center", "dims", "quat")]
+    for i, frame in enumerate(frames):
+        state.fits[frame] = (arrays[0][i], arrays[1][i], arrays[2][i])
     return state
 
 
