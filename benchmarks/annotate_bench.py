@@ -350,7 +350,8 @@ Run with `.venv/bin/python benchmarks/annotate_bench.py` (about
 
 Flights: suite scenarios with seed 0 at {SIZE[0]}x{SIZE[1]}, {frames} frames, through
 ingest (with the SRT), the `synthetic` reconstruction and segmentation backends (seed 0),
-lifting and tracking with the defaults, then `fit_video` (vertical from the gimbal).
+lifting and tracking with the defaults, then `fit_video` (vertical from the gimbal,
+masked depth median of 5 pixels).
 
 ### Fit time
 
@@ -426,12 +427,15 @@ IoU one is much stricter than "acceptable to a person" and than what the method 
 - The true box covers the whole body; the cluster sees only the visible surface (the top
   and the side facing the drone), so its box is short of the far side and bottom unless
   the trimmed extents happen to reach them.
-- The emulated masks include background pixels at their boundaries and the emulated
-  depth has flying pixels at depth edges (interpolated between the animal and the ground
-  behind it): both lift to points strung along the viewing ray, which the IQR filter
-  only partly removes. That inflates the box along the ray (mostly its width for an
-  animal seen side-on) and is what keeps most boxes under IoU 0.5; small, distant
-  animals (few pixels, most of them on an edge) suffer most.
+- The emulated depth noise grows with the square of the distance (1 % at 50 m, so
+  about 1.6 m of standard deviation at the giraffes' 89 m), part of it spatially smooth;
+  the masks include background pixels at their boundaries and the depth has flying
+  pixels at depth edges. All of it lies along the viewing ray and inflates the box
+  there (mostly its width for an animal seen side-on). The fit's depth median removes
+  the per-pixel part, not the smooth part: at the giraffes' range the noise is larger
+  than the animal's width, so their length axis follows the ray (swapped) and no box
+  reaches IoU 0.5. With the emulator's noise switched off the zebra-herd flight reaches
+  82 % at IoU >= 0.5 (measured once while choosing the median's window).
 - The emulated focal error (std 3 %) squeezes the reconstruction sideways; no
   similarity undoes it, so even a perfect fit to the points is off by that much.
 - A merged detection (two animals in one mask, purity well under 1) is scored against
