@@ -383,3 +383,52 @@ class TrackSplit(DomainEvent):
     track_id: int
     frame: int
     new_track_id: int
+
+
+# --- WildLIFT-V: viewpoint coverage (video stream, one run = one batch) -----------------
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ViewpointsScored(DomainEvent):
+    """One track's per-frame face scores, aggregates, exemplars and suggestions, from one
+    viewpoint run (computed from the ``boxes``, ``face_labels`` and ``frames`` views)."""
+
+    EVENT_TYPE: ClassVar[str] = "ViewpointsScored"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    track_id: int
+    frames: list[int]
+    """The track's scored frames (T), ascending."""
+    faces: dict[str, dict[str, list[Any]]]
+    """Per view face: ``{visible, cos_view, v, a, d, r, q, occlusion_pct, e, grade,
+    occluder}``,
+    each a list of T (occlusion_pct and occluder null where not tested / none)."""
+    views: dict[str, list[Any]]
+    """Per frame: ``{azimuth_deg, elevation_deg, wildbook, dominant_face,
+    occlusion_pct, mask_overlap_pct}`` (T each; nulls where undefined)."""
+    summary: dict[str, Any]
+    """Per track: coverage, diversity, grade and the flags (see the ``coverage`` view)."""
+    exemplars: dict[str, list[dict[str, Any]]]
+    """Per view face: ``[{frame, q, e}]`` best first."""
+    suggestions: list[dict[str, Any]]
+    """Camera directions for faces never seen or not covered."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ViewpointsRan(DomainEvent):
+    """A viewpoint run finished; the views show this run's scores for the video."""
+
+    EVENT_TYPE: ClassVar[str] = "ViewpointsRan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    settings: dict[str, Any]
+    as_of_position: int
+    """The log position the run read the boxes and face labels at."""
+    n_tracks: int
+    n_frames: int

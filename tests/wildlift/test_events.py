@@ -61,6 +61,30 @@ EXAMPLES = {
     "TrackingRan": ev.TrackingRan(video_id="v1", run_id=RUN, seg_run_id=RUN, recon_run_id=RUN,
                                   lift={"iqr_factor": 1.5}, tracker={"delta_max": 8.0},
                                   n_tracks=1, n_assigned=1, n_dropped=0),
+    "ViewpointsScored": ev.ViewpointsScored(
+        video_id="v1", run_id=RUN, track_id=1, frames=[0, 1],
+        faces={f: {"visible": [True, False], "cos_view": [0.8, -0.2], "v": [0.8, 0.0],
+                   "a": [0.4, 0.0], "d": [0.9, 0.0], "r": [0.7, 0.0], "q": [0.7, 0.0],
+                   "occlusion_pct": [12.5, None], "e": [0.7, 0.0], "grade": ["B", "F"],
+                   "occluder": [2, None]}
+               for f in ("front", "back", "left", "right", "top")},
+        views={"azimuth_deg": [10.0, 170.0], "elevation_deg": [40.0, 35.0],
+               "wildbook": ["upfront", "upback"], "dominant_face": ["front", None],
+               "occlusion_pct": [12.5, None], "mask_overlap_pct": [10.0, None]},
+        summary={"coverage": [0.5] * 5, "max_q": [0.7] * 5, "mean_e": [0.7, None, 0.7, 0.7, 0.7],
+                 "best_frame": [0, None, 0, 0, 0], "worst_frame": [0, None, 0, 0, 0],
+                 "diversity": 1.0, "n_covered": 4, "grade": "B",
+                 "covered": ["front", "left", "right", "top"], "never_seen": ["back"],
+                 "consistently_occluded": [], "mean_e_visible": 0.7,
+                 "hard_to_photograph": False, "primary_occluder": 2},
+        exemplars={"front": [{"frame": 0, "q": 0.7, "e": 0.7}], "back": [], "left": [],
+                   "right": [], "top": []},
+        suggestions=[{"face": "back", "reason": "never_seen", "frame": 1,
+                      "azimuth_deg": 180.0, "elevation_deg": 30.0,
+                      "direction_world": [-0.87, 0.0, 0.5], "bearing_deg": 215.0,
+                      "elevation_world_deg": 30.0}]),
+    "ViewpointsRan": ev.ViewpointsRan(video_id="v1", run_id=RUN, settings={"grid": 8},
+                                      as_of_position=12, n_tracks=1, n_frames=2),
 }
 
 

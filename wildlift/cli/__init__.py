@@ -45,6 +45,7 @@ def _register() -> None:
         sim_commands,
         store_commands,
         telemetry_commands,
+        viewpoint_commands,
     )
 
     main.add_command(store_commands.store)
@@ -53,7 +54,7 @@ def _register() -> None:
     main.add_command(telemetry_commands.telemetry)
     for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
                     rt_commands.track, annotate_commands.fit, annotate_commands.edit,
-                    annotate_commands.history):
+                    annotate_commands.history, viewpoint_commands.viewpoints):
         main.add_command(command)
 
 

@@ -50,6 +50,23 @@ def _unit_face_grid(n: int) -> np.ndarray:
     return grid
 
 
+def _unit_face_corners() -> np.ndarray:
+    """Corners (6, 4, 3) of each face of the unit cube, FACES order. On each face they run
+    (-,-), (+,-), (+,+), (-,+) over its two tangent axes (lower index first), so edges
+    0-1 and 3-2 run along the first tangent axis and 1-2, 0-3 along the second."""
+    corners = np.empty((len(FACES), 4, 3))
+    for f, name in enumerate(FACES):
+        axis, sign = FACE_AXES[name]
+        first, second = (a for a in range(3) if a != axis)
+        corners[f, :, axis] = 0.5 * sign
+        corners[f, :, first] = [-0.5, 0.5, 0.5, -0.5]
+        corners[f, :, second] = [-0.5, -0.5, 0.5, 0.5]
+    return corners
+
+
+_FACE_CORNERS = _unit_face_corners()
+
+
 @dataclass(frozen=True, eq=False)  # field-wise == on arrays has no single truth value
 class OrientedBoxes:
     """N oriented boxes in the world frame. Arrays are float64 copies, read-only."""
@@ -119,6 +136,11 @@ class OrientedBoxes:
     def face_normals(self) -> np.ndarray:
         """Outward unit normals (N, 6, 3), world frame, FACES order."""
         return np.einsum("nij,fj->nfi", self.rotation, _FACE_SIGNS)
+
+    def face_corners(self) -> np.ndarray:
+        """World corners (N, 6, 4, 3) of each face, FACES order; on each face they run
+        (-,-), (+,-), (+,+), (-,+) over its two tangent axes (lower local index first)."""
+        return self._to_world(_FACE_CORNERS)
 
     def face_grid(self, n: int = 8) -> np.ndarray:
         """World sample points (N, 6, n*n, 3): cell centres of an n x n grid on each face.

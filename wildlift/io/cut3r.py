@@ -81,6 +81,17 @@ class Cut3rLayout:
         out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5 - self.crop[1]
         return out
 
+    def original_intrinsics(self, K_model: np.ndarray) -> np.ndarray:
+        """The intrinsics (3, 3) at the original resolution that the model's ``K`` implies
+        (the inverse of `model_intrinsics`)."""
+        sx, sy = self.scale
+        K = np.array(K_model, dtype=float)
+        out = np.eye(3)
+        out[0, 0], out[1, 1] = K[0, 0] / sx, K[1, 1] / sy
+        out[0, 2] = (K[0, 2] + 0.5 + self.crop[0]) / sx - 0.5
+        out[1, 2] = (K[1, 2] + 0.5 + self.crop[1]) / sy - 0.5
+        return out
+
     def source_pixels(self) -> np.ndarray:
         """For each model pixel (row-major, H' * W'), the flat index (row * width + col) of
         the original pixel nearest its centre: a mask at video resolution indexed by this

@@ -95,6 +95,26 @@ def test_face_normals_are_unit_and_point_away_from_the_centre(b):
 
 
 @PROPERTY
+@given(boxes())
+def test_face_corners_are_the_box_corners_on_each_face_in_cyclic_order(b):
+    quads = b.face_corners()
+    assert quads.shape == (len(b), 6, 4, 3)
+    corners = b.corners()
+    for f, name in enumerate(FACES):
+        axis, sign = FACE_AXES[name]
+        on_face = [i for i in range(8) if (i >> axis & 1) == (sign > 0)]
+        for n in range(len(b)):
+            expected = np.sort(np.round(corners[n, on_face], 8), axis=0)
+            np.testing.assert_allclose(np.sort(np.round(quads[n, f], 8), axis=0), expected,
+                                       atol=1e-7)
+        np.testing.assert_allclose(quads[:, f].mean(axis=1), b.face_centers()[:, f],
+                                   atol=1e-9)
+        # Cyclic: opposite edges are parallel and equal (a rectangle, not a bow tie).
+        np.testing.assert_allclose(quads[:, f, 1] - quads[:, f, 0],
+                                   quads[:, f, 2] - quads[:, f, 3], atol=1e-9)
+
+
+@PROPERTY
 @given(boxes(), st.integers(1, 8))
 def test_face_grid_lies_on_each_face_within_its_extent(b, n):
     grid = b.face_grid(n)

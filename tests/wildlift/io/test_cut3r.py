@@ -41,6 +41,7 @@ def test_pixel_maps_are_inverse_and_agree_with_the_intrinsics(w, h):
     projected_model = points @ Km.T
     assert np.allclose(layout.original_to_model(projected[:, :2] / projected[:, 2:]),
                        projected_model[:, :2] / projected_model[:, 2:])
+    assert np.allclose(layout.original_intrinsics(Km), K)
 
 
 def test_model_image_has_the_model_size():

@@ -1,0 +1,1 @@
+"""WildLIFT-V: viewpoint visibility, quality, occlusion and coverage."""
