@@ -85,14 +85,16 @@ def true_box_occlusion(flight_dir: Path) -> OcclusionPairs:
 class ViewpointScores:
     """Per matched (frame, track, face) row (N,): ``species`` of the true animal, ``face``,
     ``visible`` ours, ``facing`` the truth's (the true box's face turned to the camera),
-    ``cos_view`` ours; ``occlusion`` the (ours, truth) pairs where both say visible and
-    the face lies wholly in the frame; ``unmatched`` rows whose mask shows no animal."""
+    ``cos_view`` ours and ``true_cos`` the true box's n . v_hat (to its face centre);
+    ``occlusion`` the (ours, truth) pairs where both say visible and the face lies wholly
+    in the frame; ``unmatched`` rows whose mask shows no animal."""
 
     species: np.ndarray
     face: np.ndarray
     visible: np.ndarray
     facing: np.ndarray
     cos_view: np.ndarray
+    true_cos: np.ndarray
     occlusion: OcclusionPairs
     unmatched: int
 
@@ -121,7 +123,8 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
         {"frame": f, "rle": rle[(f, t)], "size": [size[0]["height"], size[0]["width"]]}
         for f, t in keys])
     true_track = {k: m.track_id for k, m in zip(keys, matches, strict=True)}
-    kept: dict[str, list] = {k: [] for k in ("species", "face", "visible", "facing", "cos")}
+    kept: dict[str, list] = {k: [] for k in ("species", "face", "visible", "facing", "cos",
+                                             "true_cos")}
     occ: dict[str, list[float]] = {"ours": [], "truth": [], "e_ours": [], "e_truth": []}
     unmatched = 0
     for r in rows:
@@ -132,7 +135,7 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
         t = faces[(r["frame"], animal, r["face"])]
         for key, value in (("species", species[animal]), ("face", r["face"]),
                            ("visible", bool(r["visible"])), ("facing", bool(t["facing"])),
-                           ("cos", r["cos_view"])):
+                           ("cos", r["cos_view"]), ("true_cos", t["cos_view"])):
             kept[key].append(value)
         if (r["visible"] and t["facing"] and t["in_frame"] == 1.0
                 and r["occlusion_pct"] is not None):
@@ -143,5 +146,5 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
     return ViewpointScores(
         np.array(kept["species"]), np.array(kept["face"]), np.array(kept["visible"]),
         np.array(kept["facing"]), np.array(kept["cos"], dtype=float),
-        OcclusionPairs(*(np.array(occ[k], dtype=float)
+        np.array(kept["true_cos"], dtype=float), OcclusionPairs(*(np.array(occ[k], dtype=float)
                          for k in ("ours", "truth", "e_ours", "e_truth"))), unmatched)

@@ -101,11 +101,12 @@ def load_scene(store_path: Path, video_id: str) -> Scene:
     if any(r["cam2world"] is None or r["K"] is None for r in rows):
         raise InputError(f"video {video_id!r}: some boxed frames have no camera; run "
                          "`wildlift reconstruct` first")
-    # A detection may appear twice if a frame was segmented into two tracked masks of one
-    # track; keep the first.
-    seen: set[tuple[int, int]] = set()
-    rows = [r for r in rows if (r["frame"], r["track_id"]) not in seen
-            and not seen.add((r["frame"], r["track_id"]))]
+    # A merge can leave two tracked masks of one track in a frame; the box is one: keep
+    # the first mask.
+    first: dict[tuple[int, int], dict[str, Any]] = {}
+    for r in rows:
+        first.setdefault((r["frame"], r["track_id"]), r)
+    rows = list(first.values())
     n = len(rows)
     col = {k: [r[k] for r in rows] for k in rows[0]}
     fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),
