@@ -9,5 +9,8 @@ python3 -m venv .venv
 # TrackEval scores the tracking; without its dependencies, because it asks for the GUI build
 # of OpenCV, which would displace the headless one.
 .venv/bin/python -m pip install --quiet --no-deps trackeval==1.3.0
+# Datumaro parses the KITTI export; it pins pyarrow 25 and OpenCV < 5, so it comes without
+# its dependencies too (the dev extra lists the ones it imports).
+.venv/bin/python -m pip install --quiet --no-deps datumaro==1.13.12
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest -n 2 "$@"

@@ -5,6 +5,8 @@ Errors of the WildLIFT and store families become one line on stderr and exit 1.
 
 from __future__ import annotations
 
+from importlib.metadata import entry_points
+
 import click
 
 from wildlift import __version__
@@ -56,6 +58,10 @@ def _register() -> None:
                     rt_commands.track, annotate_commands.fit, annotate_commands.edit,
                     annotate_commands.history, viewpoint_commands.viewpoints):
         main.add_command(command)
+    # Commands of other packages (the exporters) plug in by entry point: wildlift itself
+    # never imports them.
+    for entry in entry_points(group="wildlift.commands"):
+        main.add_command(entry.load(), entry.name)
 
 
 _register()

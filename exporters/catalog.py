@@ -1,0 +1,408 @@
+"""``wildlift export catalog``: every user-facing view as Parquet, with a DuckDB file of views
+over it and a JSON catalog, in one folder that can be copied to another machine.
+
+Layout of ``out_dir``::
+
+    <view>/video_id=<id>/part-0.parquet   one file per video (Hive partitioning); the
+                                          video_id column lives in the folder name only
+    <view>/part-0.parquet                 a view without rows (no partition to name),
+                                          every column in the file
+    catalog.duckdb                        one DuckDB VIEW per exported view
+    catalog.json                          tables, row counts, columns with types and
+                                          descriptions, the store's log position
+
+Exported views (``EXPORTED_TABLES``): every table of every projector except the annotate
+projector's inputs (``INTERNAL_TABLES``: box_fits, box_edits, keyframes, face_keys, reviews,
+track_ids), which the ``boxes``, ``face_labels`` and ``history`` views already resolve.
+Rows are the views as they are, rejected boxes included (``boxes.reviewed``). Rows are
+sorted by video_id, track_id, frame, face, rank, det_id, stage, global_position (those a
+view has), then by every other column; files are zstd-compressed and carry no time of
+export, so the same store gives the same Parquet bytes and the same ``catalog.json``.
+
+Paths inside ``catalog.duckdb`` are relative, and DuckDB resolves a relative path against
+the process's working directory (then ``file_search_path``), never against the database
+file. So either run from the catalog folder::
+
+    cd catalog && duckdb catalog.duckdb -c "SELECT video_id, track_id, frame
+        FROM face_visibility WHERE face = 'left' AND grade = 'A'"
+
+or SET file_search_path to the folder. A view cannot do it for you: settings and variables
+are not stored in a database file, and a table function's arguments may not hold the
+subquery that would look up the file's own path (``duckdb_databases()``)::
+
+    duckdb -cmd "SET file_search_path = '/data/catalog'" /data/catalog/catalog.duckdb
+
+or, from Python, ``open_catalog(folder)``. The file is written with DuckDB's storage
+compatibility set to v1.0.0 (tagged "v1.0.0+"), not DuckDB 2's default, so that older
+DuckDB command lines can open it too. Polars and pyarrow read the Parquet directly::
+
+    polars.read_parquet("catalog/boxes/**/*.parquet", hive_partitioning=True)
+    pyarrow.dataset.dataset("catalog/boxes", partitioning="hive")
+
+(give them ``video_id`` as a string type, ``hive_schema`` / ``partitioning=ds.partitioning(
+pa.schema([("video_id", pa.string())]), flavor="hive")``, if video ids look like numbers;
+the DuckDB views already do).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from exporters.source import ExportResult, prepare_out_dir
+from wildlift.errors import InputError
+from wildlift.service import open_for_reading
+from wildlift.views import projectors
+
+FORMAT = "wildlift-catalog"
+VERSION = 1
+DATABASE = "catalog.duckdb"
+MANIFEST = "catalog.json"
+PART = "part-0.parquet"
+STORAGE_VERSION = "v1.0.0"
+"""DuckDB storage format of ``catalog.duckdb``: the oldest DuckDB 2 can write, so any
+DuckDB from 1.0 on can open the catalog."""
+
+INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "track_ids")
+"""Projector tables that only feed other views; not exported."""
+
+EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)
+"""notes, videos, frames, detections, tracklets, rt_runs, boxes, face_labels, history,
+face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
+viewpoint_suggestions, viewpoint_runs."""
+
+SORT_KEY = ("video_id", "track_id", "frame", "face", "rank", "det_id", "stage",
+            "global_position")
+PARTITION = "video_id"
+USAGE = ("Run DuckDB from this folder (duckdb catalog.duckdb), or SET file_search_path to it: "
+         "the views read Parquet by paths relative to this folder, and DuckDB resolves "
+         "relative paths against the working directory, then file_search_path.")
+
+_FACE = "one of front, back, left, right, top (the animal's faces, by face_labels)"
+_RUN = "the run that wrote the row"
+_POS = "log position of the event"
+_WHEN = "when the event was recorded (UTC)"
+_GRADE = "letter grade A/B/C/F"
+
+DESCRIPTIONS: dict[str, dict[str, str]] = {
+    "*": {
+        "video_id": "the video",
+        "track_id": "the track (animal) within the video",
+        "frame": "sampled frame index (0-based, in sampling order)",
+        "run_id": _RUN,
+        "global_position": _POS,
+        "recorded_at": _WHEN,
+        "actor": "who appended the event",
+    },
+    "videos": {
+        "path": "the video file as ingested",
+        "sha256": "SHA-256 of the video file",
+        "fps": "the video's frame rate",
+        "n_frames": "frames in the video (decoded)",
+        "width": "frame width, pixels",
+        "height": "frame height, pixels",
+        "duration_s": "duration, seconds",
+        "sample_fps": "rate frames were sampled at",
+        "n_sampled": "sampled frames",
+        "species_prompt": "the species prompt for segmentation",
+        "telemetry_source": "the telemetry file matched to the frames",
+        "telemetry_family": "the telemetry's format family",
+        "registered_position": "log position of the ingest",
+        "registered_at": "when the video was ingested (UTC)",
+    },
+    "frames": {
+        "source_frame": "frame index in the video file",
+        "t": "time from the video's start, seconds",
+        "lat": "latitude, degrees (telemetry)",
+        "lon": "longitude, degrees (telemetry)",
+        "rel_alt": "altitude above take-off, metres (telemetry)",
+        "abs_alt": "altitude above sea level, metres (telemetry)",
+        "focal_len": "lens focal length, 35 mm equivalent (telemetry)",
+        "dzoom_ratio": "digital zoom ratio (telemetry)",
+        "gimbal_pitch": "gimbal pitch, degrees, DJI signs (-90 = nadir)",
+        "gimbal_roll": "gimbal roll, degrees",
+        "gimbal_yaw": "gimbal yaw, degrees",
+        "drone_pitch": "aircraft pitch, degrees",
+        "drone_roll": "aircraft roll, degrees",
+        "drone_yaw": "aircraft yaw, degrees",
+        "cam2world": "camera-to-world 4x4 (16 values, row-major), OpenCV camera, "
+                     "reconstruction units",
+        "K": "intrinsics 3x3 (9 values, row-major) at the model's resolution",
+        "model_width": "width the reconstruction ran at, pixels",
+        "model_height": "height the reconstruction ran at, pixels",
+        "depth_artifact": "content address of the frame's depth map",
+        "recon_run_id": "the reconstruction run",
+    },
+    "detections": {
+        "det_id": "detection index within the frame",
+        "class": "detected class (species)",
+        "score": "segmentation score (SAM 2's predicted IoU)",
+        "x1": "mask box left, pixels",
+        "y1": "mask box top, pixels",
+        "x2": "mask box right, pixels (exclusive)",
+        "y2": "mask box bottom, pixels (exclusive)",
+        "rle": "the mask, COCO RLE counts at the video's resolution",
+        "n_raw": "points under the mask before filtering",
+        "n_points": "points kept after the outlier filter",
+        "centroid_x": "3D centroid x, reconstruction units",
+        "centroid_y": "3D centroid y, reconstruction units",
+        "centroid_z": "3D centroid z, reconstruction units",
+        "dropped": "why the detection was not tracked (NULL if it was)",
+        "track_id": "the track it was assigned to (NULL if none)",
+        "reidentified": "assigned by re-identification of a dormant track",
+        "seg_run_id": "the segmentation run",
+        "track_run_id": "the tracking run",
+    },
+    "tracklets": {
+        "class": "the track's class (species)",
+        "first_frame": "first sampled frame of the track",
+        "last_frame": "last sampled frame of the track",
+        "n_frames": "frames with a detection of the track",
+        "n_reidentified": "times the track was re-identified",
+        "track_run_id": "the tracking run",
+    },
+    "rt_runs": {
+        "stage": "reconstruction, segmentation or tracking",
+        "backend": "the backend that ran",
+        "settings": "the run's settings (JSON)",
+        "n_frames": "frames the run covered",
+    },
+    "boxes": {
+        "cx": "box centre x, reconstruction units (world)",
+        "cy": "box centre y, reconstruction units (world)",
+        "cz": "box centre z, reconstruction units (world)",
+        "l": "extent along the box's local x",
+        "w": "extent along the box's local y",
+        "h": "extent along the box's local z",
+        "qw": "rotation box-local to world, quaternion w",
+        "qx": "rotation quaternion x",
+        "qy": "rotation quaternion y",
+        "qz": "rotation quaternion z",
+        "source": "auto, edited, interpolated, copied, snapped, ...",
+        "keyframe": "none, full or semantic",
+        "reviewed": "accepted, rejected or NULL",
+        "last_position": "log position of the last event that changed the box",
+    },
+    "face_labels": {
+        **{f: f"the box axis (+x, -x, +y, -y, +z, -z) that is the {f} face"
+           for f in ("front", "back", "left", "right", "top", "bottom")},
+        "source": "auto, or where a person's labels came from",
+    },
+    "history": {
+        "event_type": "the event that touched the box",
+        "before": "the box before (JSON)",
+        "after": "the box after (JSON)",
+    },
+    "face_visibility": {
+        "face": _FACE,
+        "visible": "n . v_hat above the visibility threshold",
+        "cos_view": "n . v_hat, the face normal against the direction to the camera",
+        "v": "viewing-angle term V = |n . v_hat|",
+        "a": "projected-area term A (1 at the reference share of the image)",
+        "d": "centrality term D (1 at the image centre)",
+        "r": "foreshortening term R (projected aspect against the true one)",
+        "q": "quality Q = (V + A + D + R) / 4, 0 when not visible",
+        "occlusion_pct": "percent of the face hidden by other animals' boxes",
+        "e": "effective visibility E = V (1 - occlusion / 100)",
+        "grade": _GRADE + " from Q and occlusion",
+        "occluder_track_id": "the track hiding most of the face",
+    },
+    "coverage": {
+        **{f"c_{f}": f"share of the track's frames with the {f} face covered"
+           for f in ("front", "back", "left", "right", "top")},
+        "diversity": "normalised Shannon diversity of the coverage vector",
+        "n_covered": "faces with a frame of good quality",
+        "grade": _GRADE + " by covered faces",
+        "covered": "faces covered",
+        "never_seen": "faces never seen at useful quality",
+        "consistently_occluded": "faces occluded whenever seen",
+        "mean_e": "mean effective visibility of the visible faces",
+        "hard_to_photograph": "mean E under 0.5",
+        "primary_occluder": "the track that hides this one most",
+        "n_frames": "frames of the track scored",
+    },
+    "face_summary": {
+        "face": _FACE,
+        "coverage": "share of frames with the face covered",
+        "max_q": "best quality of the face",
+        "mean_e": "mean effective visibility",
+        "best_frame": "frame of the best quality",
+        "worst_frame": "frame of the worst quality",
+        "covered": "the face counts as covered",
+        "never_seen": "never seen at useful quality",
+        "consistently_occluded": "occluded whenever seen",
+    },
+    "exemplars": {
+        "face": _FACE,
+        "rank": "rank among the face's exemplars (temporal NMS), 1 best",
+        "q": "quality Q at the frame",
+        "e": "effective visibility E at the frame",
+    },
+    "frame_viewpoints": {
+        "azimuth_deg": "camera azimuth on the animal, degrees (0 = front)",
+        "elevation_deg": "camera elevation on the animal, degrees",
+        "wildbook": "the Wildbook viewpoint label",
+        "dominant_face": "the face seen best",
+        "occlusion_pct": "percent of the visible faces hidden by other animals (3D)",
+        "mask_overlap_pct": "percent of the mask box overlapped by other masks (2D)",
+        "discrepancy_pct": "3D occlusion minus 2D overlap",
+    },
+    "viewpoint_suggestions": {
+        "face": "the face not covered",
+        "reason": "never_seen or not_covered",
+        "frame": "the track's middle frame, whose box and camera the suggestion uses",
+        "azimuth_deg": "where the camera should be: azimuth in the animal's body frame, "
+                       "degrees (NULL for the top)",
+        "elevation_deg": "elevation in the animal's body frame, degrees",
+        "dx": "unit direction from the animal to the camera (world), x",
+        "dy": "world direction, y",
+        "dz": "world direction, z",
+        "bearing_deg": "compass bearing of that direction, degrees clockwise from north "
+                       "(NULL without gimbal telemetry)",
+        "elevation_world_deg": "elevation above the horizon, degrees (NULL without "
+                               "telemetry)",
+    },
+    "viewpoint_runs": {
+        "settings": "the run's settings (JSON)",
+        "as_of_position": "log position the run read the boxes at",
+        "n_tracks": "tracks scored",
+        "n_frames": "frames scored",
+    },
+    "notes": {
+        "event_id": "the note's event id",
+        "text": "the note",
+    },
+}
+
+
+def describe(table: str, column: str) -> str:
+    """A column's description ("" if none is written)."""
+    return DESCRIPTIONS.get(table, {}).get(column) or DESCRIPTIONS["*"].get(column, "")
+
+
+def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = ()
+                   ) -> ExportResult:
+    """Write the catalog of ``store_path``'s views (every video's rows, or those of
+    ``videos``) to ``out_dir`` (new or empty). ``n_boxes`` counts the exported ``boxes``
+    rows."""
+    with open_for_reading(Path(store_path)) as opened:
+        known = [r["video_id"] for r in opened.query(
+            "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
+        missing = sorted(set(videos) - set(known))
+        if missing:
+            raise InputError(f"videos not in the store: {', '.join(missing)}")
+        tables = {name: _read(opened, name, videos) for name in EXPORTED_TABLES}
+        position = opened.head_position()
+    out = prepare_out_dir(out_dir)
+    entries = {name: _write_table(out, name, table) for name, table in tables.items()}
+    _write_database(out, entries)
+    manifest = {"format": FORMAT, "version": VERSION, "store_position": position,
+                "usage": USAGE, "tables": entries}
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    n_videos = len(videos) if videos else len(known)
+    return ExportResult.of(out, tables["boxes"].num_rows, n_videos)
+
+
+def open_catalog(path: Path) -> duckdb.DuckDBPyConnection:
+    """A read-only connection to a catalog (its folder or its ``catalog.duckdb``) whose
+    views work from any working directory (``file_search_path`` is set to the folder)."""
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    database = folder / DATABASE
+    if not database.is_file():
+        raise InputError(f"{folder}: not a catalog (no {DATABASE})")
+    return duckdb.connect(str(database), read_only=True,
+                          config={"file_search_path": str(folder.resolve())})
+
+
+def _quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+def _read(opened: Any, name: str, videos: Sequence[str]) -> pa.Table:
+    columns = opened.query(f"SELECT * FROM {_quote(name)} LIMIT 0").column_names
+    key = [c for c in SORT_KEY if c in columns] + [c for c in columns if c not in SORT_KEY]
+    order = ", ".join(f"{_quote(c)} ASC NULLS LAST" for c in key)
+    where, params = "", None
+    if videos and PARTITION in columns:
+        where = f" WHERE {PARTITION} IN ({', '.join('?' * len(videos))})"
+        params = list(videos)
+    table = opened.query(f"SELECT * FROM {_quote(name)}{where} ORDER BY {order}", params)
+    return _normalised(table)
+
+
+def _normalised(table: pa.Table) -> pa.Table:
+    """Timestamps in UTC whatever the session's time zone, so bytes never depend on it."""
+    fields = []
+    for field in table.schema:
+        if pa.types.is_timestamp(field.type) and field.type.tz is not None:
+            field = field.with_type(pa.timestamp(field.type.unit, tz="UTC"))
+        fields.append(field)
+    return table.cast(pa.schema(fields))
+
+
+def _write_parquet(table: pa.Table, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path, compression="zstd", compression_level=3,
+                   row_group_size=1 << 20)
+
+
+def _write_table(out: Path, name: str, table: pa.Table) -> dict[str, Any]:
+    partitioned = PARTITION in table.column_names and table.num_rows > 0
+    files = []
+    if partitioned:
+        ids = table.column(PARTITION)
+        for video_id in pc.unique(ids).to_pylist():  # sorted: the rows are
+            part = table.filter(pc.equal(ids, video_id)).drop_columns([PARTITION])
+            rel = f"{name}/{PARTITION}={video_id}/{PART}"
+            _write_parquet(part, out / rel)
+            files.append(rel)
+        glob = f"{name}/*/*.parquet"
+    else:
+        glob = f"{name}/{PART}"
+        _write_parquet(table, out / glob)
+        files.append(glob)
+    return {"path": glob, "files": files, "rows": table.num_rows,
+            "partitioned_by": [PARTITION] if partitioned else [],
+            "columns": [{"name": f.name, "type": "", "description": describe(name, f.name)}
+                        for f in table.schema]}
+
+
+def _scan(entry: dict[str, Any]) -> str:
+    path = entry["path"].replace("'", "''")
+    if entry["partitioned_by"]:
+        types = ", ".join(f"'{c}': VARCHAR" for c in entry["partitioned_by"])
+        return (f"read_parquet('{path}', hive_partitioning = true, hive_types = {{{types}}}, "
+                "hive_types_autocast = false)")
+    return f"read_parquet('{path}')"
+
+
+def _write_database(out: Path, entries: dict[str, dict[str, Any]]) -> None:
+    """``catalog.duckdb``: a view per table over its Parquet, columns in the view's order,
+    with the descriptions as comments; fills each column's DuckDB type in ``entries``."""
+    con = duckdb.connect(config={"file_search_path": str(out.resolve())})
+    try:
+        database = str(out / DATABASE).replace("'", "''")
+        con.execute(f"ATTACH '{database}' AS catalog (STORAGE_VERSION '{STORAGE_VERSION}')")
+        for name, entry in entries.items():
+            columns = ", ".join(_quote(c["name"]) for c in entry["columns"])
+            con.execute(f"CREATE VIEW catalog.{_quote(name)} AS SELECT {columns} "
+                        f"FROM {_scan(entry)}")
+            types = {r[0]: r[1] for r in
+                     con.sql(f"DESCRIBE catalog.{_quote(name)}").fetchall()}
+            for column in entry["columns"]:
+                column["type"] = types[column["name"]]
+                if column["description"]:
+                    text = column["description"].replace("'", "''")
+                    con.execute(f"COMMENT ON COLUMN catalog.{_quote(name)}."
+                                f"{_quote(column['name'])} IS '{text}'")
+        con.execute("DETACH catalog")
+    finally:
+        con.close()

@@ -1,0 +1,176 @@
+"""``wildlift export FORMAT`` and ``wildlift replay``, plugged into the ``wildlift`` command
+through the ``wildlift.commands`` entry point (``wildlift`` itself never imports this
+package: the layers point ``exporters -> wildlift``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from wildlift.cli import CONTEXT_SETTINGS
+from wildlift.cli.store_commands import store_option
+
+_out = click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+_videos = click.option("--video", "videos", multiple=True, metavar="VIDEO_ID",
+                       help="Export only this video (repeatable; default: all).")
+_where = click.option("--where", help="SQL predicate on boxes (b) and face_visibility (fv): "
+                                      "a box is exported when any of its face rows matches.")
+_reviewed = click.option("--only-reviewed", is_flag=True,
+                         help="Only boxes a person accepted or set.")
+
+
+def _select(store_path: Path, videos, where, only_reviewed):
+    from exporters.source import load_export
+
+    return load_export(store_path, videos, where=where, only_reviewed=only_reviewed)
+
+
+def _report(result) -> None:
+    click.echo(f"{result.n_boxes} boxes from {result.n_videos} videos -> {result.out_dir} "
+               f"({len(result.files)} files, {result.n_bytes:,} bytes)")
+
+
+@click.group(context_settings=CONTEXT_SETTINGS)
+def export() -> None:
+    """Export the boxes and views as training data or queryable catalogs.
+
+    Example:
+
+    \b
+        wildlift export kitti --store ./survey ./kitti --only-reviewed
+        wildlift export catalog --store ./survey ./catalog
+    """
+
+
+@export.command()
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+@click.option("--velodyne", is_flag=True,
+              help="Also write each frame's reconstructed points (velodyne/*.bin, camera "
+                   "frame) for point-cloud detectors.")
+def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, velodyne) -> None:
+    """KITTI 3D object layout: training/{image_2,label_2,calib}, one sample per frame.
+
+    The pitched drone camera goes into R0_rect (a gravity-aligned rectified camera), so
+    upright boxes keep their heading; box roll and pitch are what KITTI cannot hold.
+
+    Example:
+
+    \b
+        wildlift export kitti --store ./survey ./kitti --where "b.source <> 'auto'"
+    """
+    from exporters.kitti import export_kitti
+
+    data = _select(store_path, videos, where, only_reviewed)
+    _report(export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne))
+
+
+@export.command()
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+@click.option("--split", default="train", show_default=True, help="Split name in the file.")
+def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, split) -> None:
+    """Omni3D ("COCO-3D") JSON with the full 3D rotation, and the frames as images.
+
+    Example:
+
+    \b
+        wildlift export omni3d --store ./survey ./omni3d --only-reviewed --split val
+    """
+    from exporters.omni3d import export_omni3d
+
+    data = _select(store_path, videos, where, only_reviewed)
+    _report(export_omni3d(data, out_dir, split=split))
+
+
+@export.command()
+@store_option
+@_out
+@_videos
+def catalog(store_path: Path, out_dir: Path, videos) -> None:
+    """Every view as Parquet (by video), a DuckDB file of views over them, catalog.json.
+
+    Example:
+
+    \b
+        wildlift export catalog --store ./survey ./catalog
+        cd ./catalog && duckdb catalog.duckdb -c "select video_id, track_id, frame
+            from face_visibility where face = 'left' and grade = 'A'"
+    """
+    from exporters.catalog import export_catalog
+
+    _report(export_catalog(store_path, out_dir, videos=videos))
+
+
+@export.command("csv")
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+@click.option("--reference", metavar="SPECIES=METRES",
+              help="Scale each video to metres by a species' body length (the median box "
+                   "length of that class), e.g. zebra=2.5.")
+def csv_(store_path: Path, out_dir: Path, videos, where, only_reviewed, reference) -> None:
+    """Trajectories per frame and track (centre, box, heading, speed) and a coverage
+    summary per track, as plain CSV.
+
+    Example:
+
+    \b
+        wildlift export csv --store ./survey ./tables --reference zebra=2.5
+    """
+    from exporters.source import metres_per_unit
+    from exporters.tables import export_csv
+
+    data = _select(store_path, videos, where, only_reviewed)
+    _report(export_csv(data, out_dir, metres_per_unit=metres_per_unit(data, reference),
+                       coverage_store=store_path))
+
+
+@export.command()
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
+    """MOTChallenge text of the 2D tracks (mask boxes), one file per video.
+
+    Example:
+
+    \b
+        wildlift export mot --store ./survey ./mot
+    """
+    from exporters.tables import export_mot
+
+    data = _select(store_path, videos, where, only_reviewed)
+    _report(export_mot(data, out_dir))
+
+
+@click.command(context_settings=CONTEXT_SETTINGS)
+@store_option
+@click.argument("out_rrd", type=click.Path(dir_okay=False, path_type=Path))
+@_videos
+@click.option("--max-points", type=int, default=20_000, show_default=True,
+              help="Points of each frame's cloud kept in the recording.")
+def replay(store_path: Path, out_rrd: Path, videos, max_points) -> None:
+    """A Rerun recording of the survey: frames, masks, cameras, points, boxes, tracks,
+    face quality, and the annotation history on its own timeline.
+
+    Example:
+
+    \b
+        wildlift replay --store ./survey survey.rrd --video DJI_0068
+        rerun survey.rrd
+    """
+    from exporters.replay import replay as record
+
+    _report(record(store_path, out_rrd, videos=videos, max_points=max_points))

@@ -1,0 +1,249 @@
+"""What every exporter reads: the effective boxes of the selected videos with their
+cameras, masks, classes and occlusion, gathered from the views in one consistent read.
+
+Exporters never see the raw log. Boxes come in their semantic axes (local x the front,
+y the left, z the top, by `face_labels`), so a box's heading is its x axis whatever PCA
+did. Rejected boxes are never exported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wildlift.annotate.fit import up_world
+from wildlift.errors import InputError
+from wildlift.geometry import OrientedBoxes
+from wildlift.io.cut3r import Cut3rLayout
+from wildlift.service import open_for_reading
+from wildlift.viewpoint.visibility import semantic_boxes
+
+REVIEWED_SOURCES = ("edited", "snapped", "proportions", "copied", "propagated")
+"""Box sources that mean a person set the box; with ``reviewed = 'accepted'`` these make a
+box "reviewed" for ``--only-reviewed`` (interpolated boxes are not, unless accepted)."""
+
+
+@dataclass(frozen=True)
+class FrameCamera:
+    """One sampled frame's camera: ``cam2world (4, 4)`` to the reconstruction's world,
+    ``K (3, 3)`` at the video's resolution, ``up_world (3,)`` gravity's opposite from the
+    gimbal (None without telemetry), the model-resolution depth artifact (None if absent)."""
+
+    frame: int
+    source_frame: int
+    t: float
+    cam2world: np.ndarray
+    K: np.ndarray
+    up_world: np.ndarray | None
+    depth_artifact: str | None
+    model_K: np.ndarray
+
+
+@dataclass(frozen=True)
+class VideoExport:
+    """One video's exported boxes, one row per frame x track (N rows, frame then track
+    order), and the cameras of its sampled frames."""
+
+    video_id: str
+    path: Path
+    width: int
+    height: int
+    fps: float
+    layout: Cut3rLayout
+    cameras: dict[int, FrameCamera]
+    frames: np.ndarray
+    """(N,) int frame of each row."""
+    track_ids: np.ndarray
+    """(N,) int."""
+    classes: list[str]
+    """(N) the track's class (species)."""
+    boxes: OrientedBoxes
+    """(N) semantic boxes in the reconstruction's world."""
+    sources: list[str]
+    """(N) the box's source in the ``boxes`` view."""
+    reviewed: list[str | None]
+    rles: list[str | None]
+    """(N) the tracked detection's COCO RLE counts at (height, width), None if none."""
+    bbox2d: np.ndarray
+    """(N, 4) x1, y1, x2, y2 of the mask (pixels, ends exclusive); NaN without a mask."""
+    scores: np.ndarray
+    """(N,) the detection's score; NaN without one."""
+    occlusion_pct: np.ndarray
+    """(N,) share of the visible faces hidden by other animals (WildLIFT-V); NaN if no
+    viewpoint run covers the box."""
+
+    def rows_at(self, frame: int) -> np.ndarray:
+        return np.nonzero(self.frames == frame)[0]
+
+
+@dataclass(frozen=True)
+class ExportSet:
+    videos: list[VideoExport]
+    position: int
+    """The log position the views reflected when they were read."""
+
+    @property
+    def n_boxes(self) -> int:
+        return sum(len(v.frames) for v in self.videos)
+
+
+def _where(predicate: str | None) -> str:
+    if predicate is None:
+        return ""
+    if ";" in predicate:
+        raise InputError("--where takes one SQL predicate, without ';'")
+    return (" AND (b.video_id, b.track_id, b.frame) IN (SELECT DISTINCT b.video_id, "
+            "b.track_id, b.frame FROM boxes b LEFT JOIN face_visibility fv ON "
+            "fv.video_id = b.video_id AND fv.track_id = b.track_id AND fv.frame = b.frame "
+            f"WHERE {predicate})")
+
+
+def load_export(store_path: Path, video_ids: Sequence[str] = (), *, where: str | None = None,
+                only_reviewed: bool = False) -> ExportSet:
+    """The boxes to export: every video (or ``video_ids``), boxes matching ``where`` (a SQL
+    predicate over ``boxes b`` and ``face_visibility fv``: a box is kept when any of its
+    face rows matches), reviewed ones only if asked."""
+    filters = " AND b.reviewed IS DISTINCT FROM 'rejected'"
+    if only_reviewed:
+        sources = ", ".join(f"'{s}'" for s in REVIEWED_SOURCES)
+        filters += f" AND (b.reviewed = 'accepted' OR b.source IN ({sources}))"
+    filters += _where(where)
+    out = []
+    with open_for_reading(Path(store_path)) as opened:
+        known = [r["video_id"] for r in opened.query(
+            "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
+        missing = sorted(set(video_ids) - set(known))
+        if missing:
+            raise InputError(f"videos not in the store: {', '.join(missing)}")
+        has_viewpoints = bool(opened.query(
+            "SELECT count(*) AS n FROM frame_viewpoints").to_pylist()[0]["n"])
+        for video_id in video_ids or known:
+            out.append(_video(opened, video_id, filters, has_viewpoints))
+        position = opened.head_position()
+    return ExportSet([v for v in out if v is not None], position)
+
+
+def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
+           ) -> VideoExport | None:
+    v = opened.query("SELECT path, width, height, fps FROM videos WHERE video_id = ?",
+                     [video_id]).to_pylist()[0]
+    frames = opened.query(
+        "SELECT frame, source_frame, t, cam2world, K, model_width, model_height, gimbal_pitch, "
+        "gimbal_roll, depth_artifact FROM frames WHERE video_id = ? AND cam2world IS NOT NULL "
+        "ORDER BY frame", [video_id]).to_pylist()
+    if not frames:
+        return None
+    layout = Cut3rLayout.for_frame(v["width"], v["height"],
+                                   max(frames[0]["model_width"], frames[0]["model_height"]))
+    telemetry = all(f["gimbal_pitch"] is not None for f in frames)
+    cameras = {}
+    for f in frames:
+        c2w = np.asarray(f["cam2world"], float).reshape(4, 4)
+        model_K = np.asarray(f["K"], float).reshape(3, 3)
+        up = up_world(c2w, f["gimbal_pitch"], f["gimbal_roll"] or 0.0) if telemetry else None
+        cameras[f["frame"]] = FrameCamera(f["frame"], f["source_frame"], f["t"], c2w,
+                                          layout.original_intrinsics(model_K), up,
+                                          f["depth_artifact"], model_K)
+    occlusion = ("(SELECT occlusion_pct FROM frame_viewpoints fvp WHERE fvp.video_id = "
+                 "b.video_id AND fvp.track_id = b.track_id AND fvp.frame = b.frame)"
+                 if has_viewpoints else "NULL")
+    rows = opened.query(f"""
+        SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy, b.qz,
+               b.source, b.reviewed, l.front, l."left", l.top, t.class,
+               (SELECT d.rle FROM detections d WHERE d.video_id = b.video_id
+                  AND d.frame = b.frame AND d.track_id = b.track_id AND d.dropped IS NULL
+                  ORDER BY d.det_id LIMIT 1) AS rle,
+               (SELECT [d.x1, d.y1, d.x2, d.y2, d.score] FROM detections d
+                  WHERE d.video_id = b.video_id AND d.frame = b.frame
+                  AND d.track_id = b.track_id AND d.dropped IS NULL
+                  ORDER BY d.det_id LIMIT 1) AS det,
+               {occlusion} AS occlusion_pct
+        FROM boxes b
+        JOIN face_labels l ON l.video_id = b.video_id AND l.track_id = b.track_id
+             AND l.frame = b.frame
+        LEFT JOIN tracklets t ON t.video_id = b.video_id AND t.track_id = b.track_id
+        WHERE b.video_id = ?{filters}
+        ORDER BY b.frame, b.track_id""", [video_id]).to_pylist()
+    rows = [r for r in rows if r["frame"] in cameras]
+    n = len(rows)
+    col = {k: [r[k] for r in rows] for k in (rows[0] if rows else ())}
+    if n:
+        fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),
+                               np.column_stack([col["l"], col["w"], col["h"]]),
+                               np.column_stack([col["qw"], col["qx"], col["qy"], col["qz"]]))
+        boxes = semantic_boxes(fitted, [{"front": r["front"], "left": r["left"],
+                                         "top": r["top"]} for r in rows])
+    else:
+        boxes = OrientedBoxes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)))
+    det = np.array([r["det"] if r["det"] is not None else [np.nan] * 5 for r in rows],
+                   dtype=float).reshape(n, 5)
+    return VideoExport(
+        video_id=video_id, path=Path(v["path"]), width=v["width"], height=v["height"],
+        fps=v["fps"], layout=layout, cameras=cameras,
+        frames=np.array(col.get("frame", []), dtype=np.int64),
+        track_ids=np.array(col.get("track_id", []), dtype=np.int64),
+        classes=[c or "animal" for c in col.get("class", [])], boxes=boxes,
+        sources=col.get("source", []), reviewed=col.get("reviewed", []),
+        rles=col.get("rle", []), bbox2d=det[:, :4], scores=det[:, 4],
+        occlusion_pct=np.array([np.nan if o is None else o
+                                for o in col.get("occlusion_pct", [])], dtype=float))
+
+
+def metres_per_unit(export: ExportSet, reference: str | None) -> dict[str, float]:
+    """Metres per reconstruction unit of each video, from ``reference`` "SPECIES=METRES"
+    (the species' typical body length): the median length of that class's boxes in the
+    video maps to it. Each reconstruction has its own scale, so a video without a box of
+    that class gets none. Empty without a reference."""
+    if reference is None:
+        return {}
+    name, _, value = reference.partition("=")
+    try:
+        metres = float(value)
+    except ValueError:
+        raise InputError(f"--reference {reference!r}: expected SPECIES=METRES, e.g. "
+                         "zebra=2.5") from None
+    if metres <= 0:
+        raise InputError(f"--reference {reference!r}: the length must be positive")
+    scales = {}
+    for v in export.videos:
+        lengths = [v.boxes.dims[i, 0] for i, c in enumerate(v.classes) if c == name]
+        if lengths:
+            scales[v.video_id] = metres / float(np.median(lengths))
+    if not scales:
+        raise InputError(f"--reference {reference!r}: no exported box of class {name!r}")
+    return scales
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What an exporter wrote: every file under ``out_dir`` (sorted), the boxes and videos
+    it covered and the bytes on disk."""
+
+    out_dir: Path
+    files: list[Path]
+    n_boxes: int
+    n_videos: int
+
+    @property
+    def n_bytes(self) -> int:
+        return sum(f.stat().st_size for f in self.files)
+
+    @classmethod
+    def of(cls, out_dir: Path, n_boxes: int, n_videos: int) -> ExportResult:
+        out_dir = Path(out_dir)
+        return cls(out_dir, sorted(p for p in out_dir.rglob("*") if p.is_file()), n_boxes,
+                   n_videos)
+
+
+def prepare_out_dir(out_dir: Path) -> Path:
+    """``out_dir``, created; an existing non-empty folder is refused (an export never
+    mixes with older files)."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise InputError(f"{out_dir}: exists and is not an empty folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir
