@@ -1,5 +1,5 @@
-"""Dataset exporters (KITTI, Omni3D, catalogs, CSV, MOTChallenge, Rerun).
+"""Dataset exporters (KITTI, Omni3D, catalogs, CSV, MOTChallenge) and the Rerun replay.
 
-They read views, never the raw log, and write deterministic output. The formats arrive
-with the exporters issue; the log itself is exported by ``store`` (``export-parquet``).
+They read views through `exporters.source`, never the raw log, and write deterministic
+output. Their commands plug into ``wildlift`` by entry point (``exporters.cli``).
 """

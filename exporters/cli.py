@@ -66,7 +66,11 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, velodyn
     from exporters.kitti import export_kitti
 
     data = _select(store_path, videos, where, only_reviewed)
-    _report(export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne))
+    result = export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne)
+    _report(result)
+    click.echo(f"skipped {result.n_behind} boxes behind the camera and {result.n_outside} "
+               f"outside the image; largest box tilt KITTI cannot hold: "
+               f"{result.max_tilt_deg:.2f} degrees")
 
 
 @export.command()
