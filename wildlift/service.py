@@ -8,10 +8,13 @@ the holding process keeps in ``views/``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import getpass
+import threading
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +69,64 @@ def init_store(path: Path) -> bool:
     return True
 
 
+_HELD: dict[Path, Store] = {}
+_HELD_LOCK = threading.RLock()
+
+
+class _Lent:
+    """A held store lent to one service call: every use runs under the holder's lock, and
+    closing it (the call's ``with``) leaves the store open for the next call."""
+
+    def __init__(self, store: Store) -> None:
+        self._store = store
+
+    def __getattr__(self, name: str) -> Any:
+        attribute = getattr(self._store, name)
+        if not callable(attribute):
+            return attribute
+
+        def locked(*args: Any, **kwargs: Any) -> Any:
+            with _HELD_LOCK:
+                return attribute(*args, **kwargs)
+
+        return locked
+
+    def __enter__(self) -> _Lent:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def close(self) -> None:
+        """Nothing: the holder closes the store."""
+
+
+@contextlib.contextmanager
+def holding(path: Path) -> Iterator[Store]:
+    """Keep the store open for writing for as long as this process serves it (the
+    annotation server): every `open_store` / `open_for_reading` of the same path in this
+    process is then lent this store, so a service call costs its statements, not an open,
+    a catch-up and a snapshot each. Calls from several threads are serialised."""
+    key = Path(path).resolve()
+    store = open_store(path)
+    with _HELD_LOCK:
+        if key in _HELD:
+            store.close()
+            raise InputError(f"{path}: this process already holds the store")
+        _HELD[key] = store
+    try:
+        yield store
+    finally:
+        with _HELD_LOCK:
+            del _HELD[key]
+            store.close()
+
+
 def open_store(path: Path, *, wait_s: float = WRITE_WAIT_S) -> Store:
-    """Open for writing (the caller closes it)."""
+    """Open for writing (the caller closes it); lent if this process holds it."""
+    held = _HELD.get(Path(path).resolve())
+    if held is not None:
+        return _Lent(held)  # type: ignore[return-value]  # a Store in all but closing
     return Store.open(
         path,
         schema_registry(),
@@ -79,6 +138,8 @@ def open_store(path: Path, *, wait_s: float = WRITE_WAIT_S) -> Store:
 
 def open_for_reading(path: Path) -> Store:
     """Writable if free (views caught up), else read-only, else the snapshot."""
+    if Path(path).resolve() in _HELD:
+        return open_store(path)
     try:
         return open_store(path, wait_s=0.0)
     except StoreLockedError:
