@@ -12,5 +12,13 @@ python3 -m venv .venv
 # Datumaro parses the KITTI export; it pins pyarrow 25 and OpenCV < 5, so it comes without
 # its dependencies too (the dev extra lists the ones it imports).
 .venv/bin/python -m pip install --quiet --no-deps datumaro==1.13.12
+# The browser tests drive Debian's Chromium through Playwright (never a downloaded browser).
+if ! command -v chromium >/dev/null; then
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium >/dev/null
+fi
+export WILDLIFT_REQUIRE_BROWSER=1
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest -n 2 "$@"

@@ -106,14 +106,17 @@ def holding(path: Path) -> Iterator[Store]:
     """Keep the store open for writing for as long as this process serves it (the
     annotation server): every `open_store` / `open_for_reading` of the same path in this
     process is then lent this store, so a service call costs its statements, not an open,
-    a catch-up and a snapshot each. Calls from several threads are serialised."""
+    a catch-up and a snapshot each. Calls from several threads are serialised; the store's
+    background thread ingests the inbox and refreshes the snapshot meanwhile."""
     key = Path(path).resolve()
-    store = open_store(path)
     with _HELD_LOCK:
         if key in _HELD:
-            store.close()
             raise InputError(f"{path}: this process already holds the store")
+        store = open_store(path)
         _HELD[key] = store
+    # Other processes' edits arrive through the inbox, and their reads through the
+    # snapshot: the store's own background thread keeps both moving while it is held.
+    store.start_background()
     try:
         yield store
     finally:

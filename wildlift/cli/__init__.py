@@ -43,6 +43,7 @@ def main() -> None:
 def _register() -> None:
     from wildlift.cli import (
         annotate_commands,
+        app_commands,
         rt_commands,
         sim_commands,
         store_commands,
@@ -56,7 +57,8 @@ def _register() -> None:
     main.add_command(telemetry_commands.telemetry)
     for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
                     rt_commands.track, annotate_commands.fit, annotate_commands.edit,
-                    annotate_commands.history, viewpoint_commands.viewpoints):
+                    annotate_commands.history, viewpoint_commands.viewpoints,
+                    app_commands.annotate):
         main.add_command(command)
     # Commands of other packages (the exporters) plug in by entry point: wildlift itself
     # never imports them.
