@@ -125,6 +125,11 @@ def holding(path: Path) -> Iterator[Store]:
             store.close()
 
 
+def is_held(path: Path) -> bool:
+    """Whether this process holds the store at ``path`` (see `holding`)."""
+    return Path(path).resolve() in _HELD
+
+
 def open_store(path: Path, *, wait_s: float = WRITE_WAIT_S) -> Store:
     """Open for writing (the caller closes it); lent if this process holds it."""
     held = _HELD.get(Path(path).resolve())

@@ -45,6 +45,7 @@ def _register() -> None:
         annotate_commands,
         app_commands,
         rt_commands,
+        run_commands,
         sim_commands,
         store_commands,
         telemetry_commands,
@@ -58,7 +59,7 @@ def _register() -> None:
     for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
                     rt_commands.track, annotate_commands.fit, annotate_commands.edit,
                     annotate_commands.history, viewpoint_commands.viewpoints,
-                    app_commands.annotate):
+                    app_commands.annotate, run_commands.run):
         main.add_command(command)
     # Commands of other packages (the exporters) plug in by entry point: wildlift itself
     # never imports them.

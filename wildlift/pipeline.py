@@ -1,0 +1,472 @@
+"""One call from a video to viewpoint coverage: ingest, reconstruct, segment, track, fit
+and viewpoints, each skipped when the store already holds its output for the same inputs
+and configuration.
+
+Resumability. Every stage has a fingerprint: the sha256 of the canonical JSON of its
+inputs (the video's and telemetry's sha256, the run ids of the upstream stages it reads)
+and its configuration (backend name and ``describe()``, prompt, lift and tracker
+settings, fit trim and depth median, viewpoint settings). The events' schemas have no
+place for the fingerprint, so it is not stored: it is recomputed from what each run
+already records (its settings, its upstream run ids, its log position) and compared with
+the fingerprint of what is asked now. A stage is skipped when its latest run matches;
+a stage that runs (forced, changed, or never run) makes every stage after it run.
+
+Where each stage's stored inputs come from:
+
+- ingest: the latest ``VideoRegistered`` of the video (sha256, sample rate) and the
+  ``TelemetryMatched`` after it (sha256); the ingest run is their correlation id.
+- reconstruct, segment: the latest ``ReconstructionRan`` / ``SegmentationRan``
+  (backend, settings, prompt); their ingest run is the latest ingest before them (a new
+  ingest clears the video's frames and detections, so a run before it is stale).
+- track: the latest ``TrackingRan`` (lift, tracker, seg_run_id, recon_run_id).
+- fit: the latest ``FittingRan`` (trim, lift with depth median, track_run_id).
+- viewpoints: the latest ``ViewpointsRan`` (settings); the fit run and the last edit of
+  the video's track streams at its ``as_of_position``, so an edit made after it
+  (a box moved, faces labelled) makes the viewpoints run again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import time
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import rich.console
+import rich.markup
+import rich.progress
+import rich.table
+
+from wildlift.annotate.service import DEPTH_MEDIAN
+from wildlift.errors import InputError
+from wildlift.rt.lift import LiftConfig
+from wildlift.rt.track import TrackerConfig
+from wildlift.viewpoint.service import ViewpointSettings
+
+STAGES = ("ingest", "reconstruct", "segment", "track", "fit", "viewpoints")
+
+_FINISHED = dict(zip(STAGES, ("VideoRegistered", "ReconstructionRan", "SegmentationRan",
+                              "TrackingRan", "FittingRan", "ViewpointsRan"), strict=True))
+
+_RUN_EVENTS = ("VideoRegistered", "TelemetryMatched", "ReconstructionRan", "SegmentationRan",
+               "TrackingRan", "FittingRan", "ViewpointsRan")
+
+
+@dataclass(frozen=True)
+class StageReport:
+    stage: str
+    status: str
+    """``"ran"`` or ``"skipped"``."""
+    seconds: float
+    run_id: str | None
+    """The new run, or the existing run that made the stage's work unnecessary."""
+    detail: str
+    """What the run made ("1,066 boxes on 7 tracks"), or why it was skipped."""
+
+
+@dataclass(frozen=True)
+class RunReport:
+    video_id: str
+    stages: list[StageReport]
+
+    def stage(self, name: str) -> StageReport:
+        """The report of one stage."""
+        for report in self.stages:
+            if report.stage == name:
+                return report
+        raise KeyError(name)
+
+    @property
+    def ran(self) -> list[str]:
+        """The stages that ran, in order."""
+        return [s.stage for s in self.stages if s.status == "ran"]
+
+    def table(self) -> rich.table.Table:
+        """The stage summary: one row per stage."""
+        table = rich.table.Table(title=f"wildlift run: {self.video_id}", title_justify="left")
+        table.add_column("stage")
+        table.add_column("status")
+        table.add_column("seconds", justify="right")
+        table.add_column("run")
+        table.add_column("detail")
+        for s in self.stages:
+            status = "[green]ran[/]" if s.status == "ran" else "[dim]skipped[/]"
+            table.add_row(s.stage, status, f"{s.seconds:.2f}", s.run_id or "",
+                          rich.markup.escape(s.detail))
+        return table
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    """The configuration of the stages after segmentation (part of their fingerprints)."""
+
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    trim: float = 0.02
+    depth_median: int = DEPTH_MEDIAN
+    viewpoints: ViewpointSettings = field(default_factory=ViewpointSettings)
+
+
+def fingerprint(value: Mapping[str, Any]) -> str:
+    """sha256 of the canonical JSON of ``value`` (sorted keys, no spaces)."""
+    return hashlib.sha256(_canonical(value).encode()).hexdigest()
+
+
+def _canonical(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str,
+                      ensure_ascii=False)
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as it reads back from a stored payload: tuples as lists, paths as str."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = dataclasses.asdict(value)
+    return json.loads(_canonical(value))
+
+
+@dataclass(frozen=True)
+class _Decision:
+    run: bool
+    reason: str
+    """Why it runs ("" for a first run), or the skip detail."""
+    existing: str | None = None
+
+
+class _Log:
+    """The run-level events of one video, read once."""
+
+    def __init__(self, store: Any, video_id: str) -> None:
+        from wildlift.events import video_stream
+
+        self.store = store
+        self.video_id = video_id
+        self.events = store.read(stream_id=video_stream(video_id), event_types=_RUN_EVENTS)
+
+    def latest(self, event_type: str, *, before: int | None = None) -> Any:
+        for event in reversed(self.events):
+            if event.event_type == event_type and (before is None
+                                                   or event.global_position < before):
+                return event
+        return None
+
+    def ingest_run(self, *, before: int | None = None) -> str | None:
+        registered = self.latest("VideoRegistered", before=before)
+        return None if registered is None else _run_of(registered)
+
+    def last_edit(self, *, until: int | None = None) -> int:
+        """Position of the latest event on the video's track streams (human edits)."""
+        sql = ("SELECT coalesce(max(global_position), 0) AS p FROM events "
+               "WHERE starts_with(stream_id, ?)")
+        params: list[Any] = [f"track:{self.video_id}:"]
+        if until is not None:
+            sql += " AND global_position <= ?"
+            params.append(until)
+        return int(self.store.query(sql, params).to_pylist()[0]["p"])
+
+
+def _run_of(event: Any) -> str:
+    return event.payload.get("run_id") or event.correlation_id or str(event.event_id)
+
+
+def _compare(wanted: Mapping[str, Any], stored: Mapping[str, Any] | None,
+             stored_run: str | None, same: str) -> _Decision:
+    if stored is None:
+        return _Decision(True, "")
+    if fingerprint(wanted) == fingerprint(stored):
+        return _Decision(False, f"{same} as run {stored_run}", stored_run)
+    changed = [k for k in wanted if _canonical(wanted[k]) != _canonical(stored.get(k))]
+    return _Decision(True, f"{', '.join(changed)} changed since run {stored_run}")
+
+
+def _backend_config(backend: Any) -> dict[str, Any]:
+    return {"backend": backend.name, "backend settings": _plain(backend.describe())}
+
+
+_PATH_OPTIONS = ("input_dir", "cut3r_src", "checkpoint", "models")
+
+
+def _options(options: Mapping[str, Any], backend: str, video: Path) -> dict[str, Any]:
+    """Factory keyword arguments with paths made absolute (they are part of the settings
+    the run records, so the same folder reached from elsewhere stays the same); the
+    simulator's emulators default to the video's own `wildlift sim` folder."""
+    resolved = {k: Path(v).resolve() if k in _PATH_OPTIONS and v is not None else v
+                for k, v in options.items()}
+    if backend == "synthetic" and resolved.get("input_dir") is None:
+        resolved["input_dir"] = video.parent
+    return resolved
+
+
+@contextlib.contextmanager
+def _held(store_path: Path) -> Iterator[None]:
+    """Hold the store for the run, unless this process holds it already (a server)."""
+    from wildlift import service
+
+    if service.is_held(store_path):
+        yield
+        return
+    with service.holding(store_path):
+        yield
+
+
+def _progress(console: rich.console.Console) -> rich.progress.Progress:
+    return rich.progress.Progress(
+        rich.progress.SpinnerColumn(finished_text="[green]✓[/]"),
+        rich.progress.TextColumn("{task.description:<12}"),
+        rich.progress.TextColumn("{task.fields[detail]}"),
+        rich.progress.TimeElapsedColumn(),
+        console=console)
+
+
+def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
+              telemetry: Path | None = None, video_id: str | None = None,
+              fps: float | None = None, reconstruct: str = "synthetic",
+              reconstruct_options: Mapping[str, Any] = {},  # noqa: B006 - read only
+              segment: str = "synthetic",
+              segment_options: Mapping[str, Any] = {},  # noqa: B006 - read only
+              force: Collection[str] = (), progress: bool = False,
+              console: rich.console.Console | None = None,
+              settings: PipelineSettings | None = None) -> RunReport:
+    """Run every stage of ``video`` into the store at ``store_path`` (made when missing),
+    skipping each stage whose latest run had the same inputs and configuration.
+
+    ``reconstruct_options`` / ``segment_options`` are the keyword arguments of
+    `reconstruction_backend` / `segmentation_backend` (``input_dir`` defaults to the
+    video's folder for the synthetic backends). ``force`` names stages to run again
+    as new runs (every later stage then runs too). ``settings`` configures tracking,
+    fitting and viewpoints (default: the commands' defaults).
+    """
+    from wildlift import service
+    from wildlift.rt.backends import reconstruction_backend, segmentation_backend
+    from wildlift.rt.video import default_video_id
+
+    unknown = sorted(set(force) - set(STAGES))
+    if unknown:
+        raise InputError(f"unknown stage {', '.join(map(repr, unknown))} to force; the stages "
+                         f"are {', '.join(STAGES)}")
+    classes = [p.strip() for p in prompt if p.strip()]
+    if not classes:
+        raise InputError("a prompt is needed: the species to look for (e.g. zebra)")
+    video = Path(video).resolve()
+    if not video.is_file():
+        raise InputError(f"{video}: no such video file")
+    if telemetry is not None:
+        telemetry = Path(telemetry).resolve()
+        if not telemetry.is_file():
+            raise InputError(f"{telemetry}: no such telemetry file")
+    settings = settings or PipelineSettings()
+    vid = video_id or default_video_id(video)
+    recon_backend = reconstruction_backend(
+        reconstruct, **_options(reconstruct_options, reconstruct, video))
+    seg_backend = segmentation_backend(segment, **_options(segment_options, segment, video))
+    store_path = Path(store_path)
+    if not store_path.exists() or (store_path.is_dir() and not any(store_path.iterdir())):
+        service.init_store(store_path)
+
+    plan = _Plan(store_path, vid, video, telemetry, fps, classes, recon_backend, seg_backend,
+                 settings, frozenset(force))
+    console = console or rich.console.Console(stderr=True)
+    reports: list[StageReport] = []
+    with _held(store_path), (_progress(console) if progress
+                             else contextlib.nullcontext()) as bar:
+        tasks = {s: bar.add_task(s, total=1, start=False, detail="[dim]waiting[/]") for s in STAGES
+                 } if bar else {}
+        for stage in STAGES:
+            if bar:
+                bar.start_task(tasks[stage])
+                bar.update(tasks[stage], detail="[dim]running[/]")
+            report = plan.stage(stage)
+            reports.append(report)
+            if bar:
+                colour = "green" if report.status == "ran" else "dim"
+                bar.update(tasks[stage], completed=1,
+                           detail=f"[{colour}]{report.status}[/]: "
+                                  f"{rich.markup.escape(report.detail)}")
+    return RunReport(vid, reports)
+
+
+class _Plan:
+    """The stages of one run, deciding and running in order."""
+
+    def __init__(self, store_path: Path, video_id: str, video: Path, telemetry: Path | None,
+                 fps: float | None, prompt: list[str], recon_backend: Any, seg_backend: Any,
+                 settings: PipelineSettings, force: frozenset[str]) -> None:
+        self.store_path = store_path
+        self.video_id = video_id
+        self.video = video
+        self.telemetry = telemetry
+        self.fps = fps
+        self.prompt = prompt
+        self.recon_backend = recon_backend
+        self.seg_backend = seg_backend
+        self.settings = settings
+        self.force = force
+        self.current: dict[str, str | None] = {}
+        """Each finished stage's run (new or reused): the inputs of the stages after it."""
+        self.ran: list[str] = []
+
+    def stage(self, stage: str) -> StageReport:
+        from wildlift.service import open_store
+
+        started = time.perf_counter()
+        with open_store(self.store_path) as store:
+            log = _Log(store, self.video_id)
+            decision = self._decide(stage, log)
+        if not decision.run:
+            self.current[stage] = decision.existing
+            return StageReport(stage, "skipped", time.perf_counter() - started,
+                               decision.existing, decision.reason)
+        run_id, detail = self._run(stage)
+        self.current[stage] = run_id
+        self.ran.append(stage)
+        if decision.reason:
+            detail = f"{detail} ({decision.reason})"
+        return StageReport(stage, "ran", time.perf_counter() - started, run_id, detail)
+
+    # -- deciding --------------------------------------------------------------------------
+
+    def _decide(self, stage: str, log: _Log) -> _Decision:
+        if stage == "ingest":
+            # Decided even when forced: a different file under the same id is refused.
+            decision = self._decide_ingest(log)
+        elif self.ran:
+            # The fingerprint would differ anyway (new upstream runs); say why plainly,
+            # unless the stage never ran before.
+            first = log.latest(_FINISHED[stage]) is None
+            decision = _Decision(True, "" if first else f"{self.ran[-1]} ran")
+        else:
+            decide: Callable[[_Log], _Decision] = getattr(self, f"_decide_{stage}")
+            decision = decide(log)
+        if stage in self.force:
+            return _Decision(True, "forced")
+        return decision
+
+    def _decide_ingest(self, log: _Log) -> _Decision:
+        from wildlift.rt.video import sha256_of
+
+        registered = log.latest("VideoRegistered")
+        if registered is None:
+            return _Decision(True, "")
+        p = registered.payload
+        sha = sha256_of(self.video)
+        if p["sha256"] != sha and "ingest" not in self.force:
+            raise InputError(
+                f"video id {self.video_id!r} is {p['path']} (sha256 {p['sha256'][:12]}), not "
+                f"{self.video} (sha256 {sha[:12]}); pass another video id, or force ingest to "
+                "replace it")
+        if not Path(p["path"]).is_file():
+            return _Decision(True, f"{p['path']} is gone")
+        matched = log.latest("TelemetryMatched")
+        if matched is not None and matched.global_position < registered.global_position:
+            matched = None
+        sample_fps = self.fps if self.fps and self.fps < p["fps"] else p["fps"]
+        wanted = {"video sha256": sha, "sample rate": sample_fps,
+                  "telemetry": None if self.telemetry is None else sha256_of(self.telemetry)}
+        stored = {"video sha256": p["sha256"], "sample rate": p["sample_fps"],
+                  "telemetry": None if matched is None else matched.payload["sha256"]}
+        return _compare(wanted, stored, _run_of(registered),
+                        "same video file, sample rate and telemetry")
+
+    def _decide_backend_stage(self, log: _Log, event_type: str, backend: Any,
+                              extra: Mapping[str, Any], same: str) -> _Decision:
+        wanted = {"ingest run": self.current["ingest"], **_backend_config(backend), **extra}
+        ran = log.latest(event_type)
+        if ran is None:
+            return _Decision(True, "")
+        p = ran.payload
+        stored = {"ingest run": log.ingest_run(before=ran.global_position),
+                  "backend": p["backend"], "backend settings": p["settings"]}
+        if "prompt" in extra:
+            stored["prompt"] = p["prompt"]
+        return _compare(wanted, stored, _run_of(ran), same)
+
+    def _decide_reconstruct(self, log: _Log) -> _Decision:
+        return self._decide_backend_stage(log, "ReconstructionRan", self.recon_backend, {},
+                                          "same video and backend settings")
+
+    def _decide_segment(self, log: _Log) -> _Decision:
+        return self._decide_backend_stage(log, "SegmentationRan", self.seg_backend,
+                                          {"prompt": self.prompt},
+                                          "same video, prompt and backend settings")
+
+    def _decide_track(self, log: _Log) -> _Decision:
+        wanted = {"reconstruction run": self.current["reconstruct"],
+                  "segmentation run": self.current["segment"],
+                  "lift settings": _plain(self.settings.lift),
+                  "tracker settings": _plain(self.settings.tracker.to_dict())}
+        ran = log.latest("TrackingRan")
+        if ran is None:
+            return _Decision(True, "")
+        p = ran.payload
+        stored = {"reconstruction run": p["recon_run_id"], "segmentation run": p["seg_run_id"],
+                  "lift settings": p["lift"], "tracker settings": p["tracker"]}
+        return _compare(wanted, stored, _run_of(ran),
+                        "same reconstruction, segmentation and tracker settings")
+
+    def _fit_settings(self) -> dict[str, Any]:
+        lift = dataclasses.replace(self.settings.lift, depth_median=self.settings.depth_median)
+        return _plain({"trim": self.settings.trim, "lift": dataclasses.asdict(lift)})
+
+    def _decide_fit(self, log: _Log) -> _Decision:
+        wanted = {"tracking run": self.current["track"], "fit settings": self._fit_settings()}
+        ran = log.latest("FittingRan")
+        if ran is None:
+            return _Decision(True, "")
+        p = ran.payload
+        stored = {"tracking run": p["track_run_id"], "fit settings": p["settings"]}
+        return _compare(wanted, stored, _run_of(ran), "same tracks and fit settings")
+
+    def _decide_viewpoints(self, log: _Log) -> _Decision:
+        wanted = {"fit run": self.current["fit"], "box edits": log.last_edit(),
+                  "viewpoint settings": _plain(self.settings.viewpoints.to_json())}
+        ran = log.latest("ViewpointsRan")
+        if ran is None:
+            return _Decision(True, "")
+        p = ran.payload
+        as_of = int(p["as_of_position"])
+        fitted = log.latest("FittingRan", before=as_of + 1)
+        stored = {"fit run": None if fitted is None else _run_of(fitted),
+                  "box edits": log.last_edit(until=as_of), "viewpoint settings": p["settings"]}
+        return _compare(wanted, stored, _run_of(ran), "same boxes, edits and settings")
+
+    # -- running ---------------------------------------------------------------------------
+
+    def _run(self, stage: str) -> tuple[str, str]:
+        from wildlift.annotate.service import fit_video
+        from wildlift.rt import service as rt
+        from wildlift.viewpoint.service import compute_viewpoints
+
+        path, vid = self.store_path, self.video_id
+        if stage == "ingest":
+            r = rt.ingest(path, self.video, telemetry=self.telemetry, prompt=self.prompt,
+                          fps=self.fps, video_id=vid)
+            c = r.counts
+            detail = f"{c['frames']:,} frames"
+            if "matched" in c:
+                detail += f", {c['matched']:,} matched to telemetry"
+            return r.run_id, detail
+        if stage == "reconstruct":
+            r = rt.reconstruct(path, vid, self.recon_backend)
+            return r.run_id, f"{r.counts['frames']:,} frames ({self.recon_backend.name})"
+        if stage == "segment":
+            r = rt.segment(path, vid, self.seg_backend, self.prompt)
+            return r.run_id, (f"{r.counts['detections']:,} detections in "
+                              f"{r.counts['frames']:,} frames ({self.seg_backend.name})")
+        if stage == "track":
+            r = rt.track_video(path, vid, lift_config=self.settings.lift,
+                               tracker_config=self.settings.tracker)
+            c = r.counts
+            return r.run_id, (f"{c['tracks']:,} tracks, {c['assigned']:,} detections assigned, "
+                              f"{c['dropped']:,} dropped")
+        if stage == "fit":
+            f = fit_video(path, vid, trim=self.settings.trim,
+                          depth_median=self.settings.depth_median)
+            return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks"
+        v = compute_viewpoints(path, vid, self.settings.viewpoints)
+        grades = " ".join(f"{t}:{g}" for t, g in sorted(v.grades.items()))
+        return v.run_id, (f"{v.n_tracks:,} tracks over {v.n_frames:,} frames"
+                          + (f", grades {grades}" if grades else ""))
