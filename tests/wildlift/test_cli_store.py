@@ -264,8 +264,9 @@ def test_every_command_has_help_with_an_example():
     def walk(command, path):
         yield path, command
         if isinstance(command, click.Group):
-            for name, sub in command.commands.items():
-                yield from walk(sub, [*path, name])
+            for name in command.list_commands(click.Context(command)):
+                yield from walk(command.get_command(click.Context(command), name),
+                                [*path, name])
 
     commands = list(walk(main, ["wildlift"]))
     assert len(commands) >= 10

@@ -15,8 +15,33 @@ from wildlift.errors import USER_ERRORS
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 
+_plugins_loaded = False
+
+
+def load_plugins() -> None:
+    """Add the commands other packages (the exporters) declare under the
+    ``wildlift.commands`` entry point; wildlift itself never imports them. Loaded on first
+    use, not at import: a plug-in module imports `wildlift.cli`, so loading it here at import
+    time would be circular."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for entry in entry_points(group="wildlift.commands"):
+        main.add_command(entry.load(), entry.name)
+
+
 class WildliftGroup(click.Group):
-    """A group that maps WildLIFT and store errors to one clear line."""
+    """A group that maps WildLIFT and store errors to one clear line and lists the
+    plug-in commands with its own."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        load_plugins()
+        return super().list_commands(ctx)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        load_plugins()
+        return super().get_command(ctx, name)
 
     def invoke(self, ctx: click.Context) -> object:
         try:
@@ -44,6 +69,7 @@ def _register() -> None:
     from wildlift.cli import (
         annotate_commands,
         app_commands,
+        batch_commands,
         rt_commands,
         run_commands,
         sim_commands,
@@ -59,12 +85,9 @@ def _register() -> None:
     for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
                     rt_commands.track, annotate_commands.fit, annotate_commands.edit,
                     annotate_commands.history, viewpoint_commands.viewpoints,
-                    app_commands.annotate, run_commands.run):
+                    app_commands.annotate, run_commands.run,
+                    batch_commands.batch):
         main.add_command(command)
-    # Commands of other packages (the exporters) plug in by entry point: wildlift itself
-    # never imports them.
-    for entry in entry_points(group="wildlift.commands"):
-        main.add_command(entry.load(), entry.name)
 
 
 _register()
