@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Set up .venv with WildLIFT and run the main job.
+# Set up .venv with WildLIFT and run the demo (pass demo options through, e.g. --out DIR).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet -e .
-exec .venv/bin/wildlift --help
+# The main job: a simulated flight through every stage, exports and the report.
+exec .venv/bin/wildlift demo "$@"

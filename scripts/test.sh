@@ -5,7 +5,7 @@ cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet torch==2.13.0
-.venv/bin/python -m pip install --quiet -e '.[dev,models]'
+.venv/bin/python -m pip install --quiet -e '.[dev,models,ray]'
 # TrackEval scores the tracking; without its dependencies, because it asks for the GUI build
 # of OpenCV, which would displace the headless one.
 .venv/bin/python -m pip install --quiet --no-deps trackeval==1.3.0
