@@ -7,16 +7,14 @@ one accepted box, and a viewpoint run. Deterministic: the same run gives the sam
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from support.sim import fitted_store
 
 from wildlift import service as store_service
 from wildlift.annotate import service as annotate
-from wildlift.rt import service
-from wildlift.rt.backends import reconstruction_backend, segmentation_backend
 from wildlift.sim import simulate
 from wildlift.viewpoint.service import compute_viewpoints
 
@@ -36,15 +34,7 @@ def survey(tmp_path_factory) -> Survey:
     work = tmp_path_factory.mktemp("export-survey")
     flight, store = work / "flight", work / "store"
     simulate(flight, "zebra-herd", 0, frames=16, size=(320, 180))
-    store_service.init_store(store)
-    species = sorted({a["species"] for a in
-                      json.loads((flight / "scene.json").read_text())["animals"]})
-    service.ingest(store, flight / "video.mp4", telemetry=flight / "video.SRT",
-                   prompt=species, video_id="herd")
-    service.reconstruct(store, "herd", reconstruction_backend("synthetic", input_dir=flight))
-    service.segment(store, "herd", segmentation_backend("synthetic", input_dir=flight))
-    service.track_video(store, "herd")
-    annotate.fit_video(store, "herd")
+    fitted_store(flight, store, "herd")
     with store_service.open_for_reading(store) as opened:
         rows = opened.query("SELECT track_id, frame, cx, cy, cz FROM boxes ORDER BY track_id, "
                             "frame").to_pylist()

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
+from wildlift.annotate.service import FitResult
 from wildlift.sim.render import RenderedFrame, render
 from wildlift.sim.scenarios import Scene
 from wildlift.sim.scene import Ellipsoids
@@ -30,3 +33,23 @@ def render_frames(scene: Scene, frames: list[int]) -> Rendered:
         out.posed[f] = posed
         frame_truth(scene, f, out.frames[f], posed, out.truth)
     return out
+
+
+def fitted_store(flight: Path, store: Path, video_id: str) -> FitResult:
+    """A new store at ``store`` holding the simulated ``flight`` through ingest (with its
+    SRT), the synthetic reconstruction and segmentation (seed 0), tracking and the box fit
+    (returned): what the annotation, viewpoint and exporter tests start from."""
+    from wildlift import service as store_service
+    from wildlift.annotate.service import fit_video
+    from wildlift.rt import service
+    from wildlift.rt.backends import reconstruction_backend, segmentation_backend
+
+    store_service.init_store(store)
+    species = sorted({a["species"] for a in
+                      json.loads((flight / "scene.json").read_text())["animals"]})
+    service.ingest(store, flight / "video.mp4", telemetry=flight / "video.SRT",
+                   prompt=species, video_id=video_id)
+    service.reconstruct(store, video_id, reconstruction_backend("synthetic", input_dir=flight))
+    service.segment(store, video_id, segmentation_backend("synthetic", input_dir=flight))
+    service.track_video(store, video_id)
+    return fit_video(store, video_id)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import json
 import shutil
 import time
 
@@ -21,6 +20,7 @@ import numpy as np
 import pytest
 import viser
 from click.testing import CliRunner
+from support.sim import fitted_store
 
 from store import AppendBatch, write_segment
 from wildlift import service as store_service
@@ -29,8 +29,6 @@ from wildlift.annotate.app import DASHES, AnnotationApp, _box_edges
 from wildlift.cli import app_commands
 from wildlift.events import NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_registry
-from wildlift.rt import service
-from wildlift.rt.backends import reconstruction_backend, segmentation_backend
 from wildlift.sim import simulate
 
 VIDEO = "herd"
@@ -42,15 +40,7 @@ def built(tmp_path_factory):
     work = tmp_path_factory.mktemp("annotate-app")
     flight, store = work / "flight", work / "store"
     simulate(flight, "zebra-herd", 0, frames=14, size=(320, 180))
-    store_service.init_store(store)
-    species = sorted({a["species"] for a in
-                      json.loads((flight / "scene.json").read_text())["animals"]})
-    service.ingest(store, flight / "video.mp4", telemetry=flight / "video.SRT",
-                   prompt=species, video_id=VIDEO)
-    service.reconstruct(store, VIDEO, reconstruction_backend("synthetic", input_dir=flight))
-    service.segment(store, VIDEO, segmentation_backend("synthetic", input_dir=flight))
-    service.track_video(store, VIDEO)
-    annotate.fit_video(store, VIDEO)
+    fitted_store(flight, store, VIDEO)
     spare = work / "spare-store"  # for the CLI, which holds a store of its own
     shutil.copytree(store, spare)
     return store, spare

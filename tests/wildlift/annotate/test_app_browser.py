@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from support import browser as ui
+from support.sim import fitted_store
 
 from store import AppendBatch
 from wildlift import service as store_service
-from wildlift.annotate import service as annotate
 from wildlift.events import BoxReviewed, track_stream
 
 pytestmark = pytest.mark.slow
@@ -50,23 +50,13 @@ def browser():
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    from wildlift.rt import service
-    from wildlift.rt.backends import reconstruction_backend, segmentation_backend
     from wildlift.sim import simulate
 
     work = tmp_path_factory.mktemp("annotate-app")
-    flight, path = work / "flight", work / "store"
+    flight = work / "flight"
     simulate(flight, "zebra-herd", 0, frames=FRAMES, size=SIZE)
-    store_service.init_store(path)
-    species = sorted({a["species"] for a in
-                      json.loads((flight / "scene.json").read_text())["animals"]})
-    service.ingest(path, flight / "video.mp4", telemetry=flight / "video.SRT",
-                   prompt=species, video_id=VIDEO)
-    service.reconstruct(path, VIDEO, reconstruction_backend("synthetic", input_dir=flight))
-    service.segment(path, VIDEO, segmentation_backend("synthetic", input_dir=flight))
-    service.track_video(path, VIDEO)
-    annotate.fit_video(path, VIDEO)
-    return path
+    fitted_store(flight, work / "store", VIDEO)
+    return work / "store"
 
 
 @pytest.fixture(scope="module")

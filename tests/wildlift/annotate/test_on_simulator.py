@@ -20,16 +20,12 @@ swapped length for width.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
+from support.sim import fitted_store
 
 from wildlift import service as store_service
-from wildlift.annotate.service import fit_video
 from wildlift.eval.boxes import flip_rate, score_video, synthetic_reconstruction_truth
-from wildlift.rt import service
-from wildlift.rt.backends import reconstruction_backend, segmentation_backend
 from wildlift.sim import simulate
 
 SCENARIO, FRAMES, SIZE = "zebra-herd", 40, (320, 180)
@@ -42,16 +38,7 @@ def fitted(tmp_path_factory):
     work = tmp_path_factory.mktemp("annotate-sim")
     flight, store = work / "flight", work / "store"
     simulate(flight, SCENARIO, 0, frames=FRAMES, size=SIZE)
-    store_service.init_store(store)
-    species = sorted({a["species"] for a in
-                      json.loads((flight / "scene.json").read_text())["animals"]})
-    service.ingest(store, flight / "video.mp4", telemetry=flight / "video.SRT",
-                   prompt=species, video_id="v")
-    service.reconstruct(store, "v", reconstruction_backend("synthetic", input_dir=flight))
-    service.segment(store, "v", segmentation_backend("synthetic", input_dir=flight))
-    service.track_video(store, "v")
-    result = fit_video(store, "v")
-    return flight, store, result
+    return flight, store, fitted_store(flight, store, "v")
 
 
 def _query(store, sql: str) -> list[dict]:

@@ -10,18 +10,15 @@ bounds below; they leave room for platform differences, not for a regression.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support.sim import fitted_store
 
 from wildlift import service as store_service
-from wildlift.annotate.service import fit_video, label_faces
+from wildlift.annotate.service import label_faces
 from wildlift.cli import main
 from wildlift.eval.viewpoints import score_against_truth, true_box_occlusion
-from wildlift.rt import service
-from wildlift.rt.backends import reconstruction_backend, segmentation_backend
 from wildlift.sim import simulate
 from wildlift.viewpoint.service import ViewpointSettings, compute_viewpoints
 from wildlift.viewpoint.visibility import VIEW_FACES
@@ -43,15 +40,7 @@ def flight(tmp_path_factory):
 @pytest.fixture(scope="module")
 def store(flight, tmp_path_factory):
     path = tmp_path_factory.mktemp("viewpoint-store") / "store"
-    store_service.init_store(path)
-    species = sorted({a["species"] for a in
-                      json.loads((flight / "scene.json").read_text())["animals"]})
-    service.ingest(path, flight / "video.mp4", telemetry=flight / "video.SRT",
-                   prompt=species, video_id="v")
-    service.reconstruct(path, "v", reconstruction_backend("synthetic", input_dir=flight))
-    service.segment(path, "v", segmentation_backend("synthetic", input_dir=flight))
-    service.track_video(path, "v")
-    fit_video(path, "v")
+    fitted_store(flight, path, "v")
     return path
 
 
