@@ -71,7 +71,7 @@ def evaluate(truth: Mapping[str, Sequence[Row]], predicted: Mapping[str, Sequenc
         with contextlib.redirect_stdout(io.StringIO()):
             evaluator = trackeval.Evaluator(config)
             metrics = [trackeval.metrics.HOTA(quiet), trackeval.metrics.CLEAR(quiet),
-                       trackeval.metrics.Identity(quiet)]
+                       trackeval.metrics.Identity(quiet)]  # the evaluator adds Count
             dataset = trackeval.datasets.MotChallenge2DBox(dataset_config)
             results, _ = evaluator.evaluate([dataset], metrics)
     per_seq = results["MotChallenge2DBox"]["wildlift"]
@@ -83,8 +83,7 @@ def evaluate(truth: Mapping[str, Sequence[Row]], predicted: Mapping[str, Sequenc
             "HOTA": float(np.mean(r["HOTA"]["HOTA"])), "IDSW": float(r["CLEAR"]["IDSW"]),
             "Frag": float(r["CLEAR"]["Frag"]), "Recall": float(r["CLEAR"]["CLR_Re"]),
             "Precision": float(r["CLEAR"]["CLR_Pr"]),
-            "GT_IDs": float(r["Count"]["GT_IDs"]) if "Count" in r else float("nan"),
-            "IDs": float(r["Count"]["IDs"]) if "Count" in r else float("nan"),
+            "GT_IDs": float(r["Count"]["GT_IDs"]), "IDs": float(r["Count"]["IDs"]),
         }
     return out
 
@@ -98,3 +97,24 @@ def predicted_rows(store: Path, video_id: str) -> list[Row]:
         t = opened.query("SELECT frame, track_id, x1, y1, x2, y2 FROM detections WHERE "
                          "video_id = ? AND track_id IS NOT NULL", [video_id]).to_pydict()
     return list(zip(t["frame"], t["track_id"], t["x1"], t["y1"], t["x2"], t["y2"], strict=True))
+
+
+def detection_truth_rows(flight: Path, frames: Sequence[int], rles: Sequence[str],
+                         size: tuple[int, int], xyxy: np.ndarray) -> list[Row]:
+    """Ground truth by the paper's protocol (its truth is the detections, annotated with
+    identities): each detection whose mask shows a true animal, with that animal's id and
+    the detection's own box. Where two detections show one animal in a frame, the one
+    overlapping it most is its truth; the other is a false positive for every tracker.
+    ``frames`` (N,), ``rles`` (N,) COCO counts at ``size`` (H, W), ``xyxy`` (N, 4)."""
+    from wildlift.eval.boxes import match_detections_to_truth
+
+    matches = match_detections_to_truth(flight, [
+        {"frame": f, "rle": r, "size": list(size)} for f, r in zip(frames, rles, strict=True)])
+    best: dict[tuple[int, int], tuple[int, int]] = {}  # (frame, animal) -> (overlap, row)
+    for i, (f, m) in enumerate(zip(frames, matches, strict=True)):
+        if m.track_id is None:
+            continue
+        key = (int(f), int(m.track_id))
+        if key not in best or m.overlap > best[key][0]:
+            best[key] = (m.overlap, i)
+    return sorted((f, k, *map(float, xyxy[i])) for (f, k), (_, i) in best.items())

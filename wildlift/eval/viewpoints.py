@@ -97,6 +97,11 @@ class ViewpointScores:
     true_cos: np.ndarray
     occlusion: OcclusionPairs
     unmatched: int
+    frame: np.ndarray
+    """(N,) the store's frame."""
+    track_id: np.ndarray
+    """(N,) the store's track: a (frame, track) pair's five faces are one sample of the
+    multi-label scores."""
 
 
 def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> ViewpointScores:
@@ -124,7 +129,7 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
         for f, t in keys])
     true_track = {k: m.track_id for k, m in zip(keys, matches, strict=True)}
     kept: dict[str, list] = {k: [] for k in ("species", "face", "visible", "facing", "cos",
-                                             "true_cos")}
+                                             "true_cos", "frame", "track")}
     occ: dict[str, list[float]] = {"ours": [], "truth": [], "e_ours": [], "e_truth": []}
     unmatched = 0
     for r in rows:
@@ -135,7 +140,8 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
         t = faces[(r["frame"], animal, r["face"])]
         for key, value in (("species", species[animal]), ("face", r["face"]),
                            ("visible", bool(r["visible"])), ("facing", bool(t["facing"])),
-                           ("cos", r["cos_view"]), ("true_cos", t["cos_view"])):
+                           ("cos", r["cos_view"]), ("true_cos", t["cos_view"]),
+                           ("frame", r["frame"]), ("track", r["track_id"])):
             kept[key].append(value)
         if (r["visible"] and t["facing"] and t["in_frame"] == 1.0
                 and r["occlusion_pct"] is not None):
@@ -147,4 +153,59 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
         np.array(kept["species"]), np.array(kept["face"]), np.array(kept["visible"]),
         np.array(kept["facing"]), np.array(kept["cos"], dtype=float),
         np.array(kept["true_cos"], dtype=float), OcclusionPairs(*(np.array(occ[k], dtype=float)
-                         for k in ("ours", "truth", "e_ours", "e_truth"))), unmatched)
+                         for k in ("ours", "truth", "e_ours", "e_truth"))), unmatched,
+        np.array(kept["frame"], dtype=int), np.array(kept["track"], dtype=int))
+
+
+THRESHOLD = 0.1
+"""The paper's visibility threshold on n . v_hat, for the truth as for us."""
+
+
+def classification(scores: ViewpointScores, *, threshold: float = THRESHOLD
+                   ) -> dict[str, object]:
+    """The paper's Figure 2c figures by scikit-learn: ``n`` decisions, ``accuracy``,
+    ``subset_accuracy`` and ``mean_iou`` over (frame, track) samples of all five faces,
+    ``macro_f1`` over the faces that are ever truly visible, ``f1`` and ``auc`` (ROC AUC
+    of our cos_view against the truth) per face (None where undefined), ``auc_all``,
+    ``precision`` and ``recall``. Truth is the true box's n . v_hat above ``threshold``."""
+    try:
+        from sklearn import metrics
+    except ImportError:
+        raise InputError("viewpoint metrics need scikit-learn: pip install 'wildlift[eval]'"
+                         ) from None
+    truth = scores.true_cos > threshold
+    ours = scores.visible.astype(bool)
+    out: dict[str, object] = {"n": int(len(truth))}
+    if not len(truth):
+        raise InputError("no viewpoint decisions to score")
+    out["accuracy"] = float(metrics.accuracy_score(truth, ours))
+    out["precision"] = float(metrics.precision_score(truth, ours, zero_division=0))
+    out["recall"] = float(metrics.recall_score(truth, ours, zero_division=0))
+    out["auc_all"] = (float(metrics.roc_auc_score(truth, scores.cos_view))
+                      if 0 < truth.sum() < len(truth) else None)
+    samples: dict[tuple[int, int], dict[str, tuple[bool, bool]]] = {}
+    for f, k, face, t, o in zip(scores.frame, scores.track_id, scores.face, truth, ours,
+                                strict=True):
+        samples.setdefault((int(f), int(k)), {})[str(face)] = (bool(t), bool(o))
+    complete = [s for s in samples.values() if set(s) == set(VIEW_FACES)]
+    f1: dict[str, float | None] = {}
+    auc: dict[str, float | None] = {}
+    for face in VIEW_FACES:
+        rows = scores.face == face
+        t, o = truth[rows], ours[rows]
+        f1[face] = float(metrics.f1_score(t, o, zero_division=0)) if t.any() else None
+        auc[face] = (float(metrics.roc_auc_score(t, scores.cos_view[rows]))
+                     if 0 < t.sum() < len(t) else None)
+    out["f1"], out["auc"] = f1, auc
+    defined = [v for v in f1.values() if v is not None]
+    out["macro_f1"] = float(np.mean(defined)) if defined else None
+    if complete:
+        y_true = np.array([[s[face][0] for face in VIEW_FACES] for s in complete])
+        y_pred = np.array([[s[face][1] for face in VIEW_FACES] for s in complete])
+        out["samples"] = len(complete)
+        out["subset_accuracy"] = float(metrics.accuracy_score(y_true, y_pred))
+        out["mean_iou"] = float(metrics.jaccard_score(y_true, y_pred, average="samples",
+                                                      zero_division=1))
+    else:
+        out["samples"], out["subset_accuracy"], out["mean_iou"] = 0, None, None
+    return out

@@ -1,0 +1,163 @@
+"""Geometric acceptance of boxes, and the effort of a simulated annotator.
+
+A box is *geometrically acceptable* when a careful annotator would leave its position,
+size and rotation alone: 3D IoU with the true box of at least ``ACCEPT_IOU`` and a yaw
+(the length axis about the true up, sign-free: a heading flip is a semantic error, fixed
+by a face label) within ``ACCEPT_YAW_DEG``. The paper's acceptance was a person's
+judgement; these thresholds are ours, stated so that anyone can move them.
+
+`simulate_annotator` stands in for that person on a simulated flight: through the real
+edit service it sets, at the track's worst unacceptable frame, the true box and a full
+keyframe (so the frames between keyframes are LERP/SLERP-filled by the store's own view),
+and repeats until every frame of the track is acceptable. The keyframe ratio is the
+paper's Figure 2b figure (2.3 %).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wildlift.errors import InputError
+from wildlift.geometry import OrientedBoxes
+from wildlift.sim.emulate import ReconstructionTruth
+
+ACCEPT_IOU = 0.5
+ACCEPT_YAW_DEG = 15.0
+
+
+def yaw_error_deg(box_rotation: np.ndarray, true_rotation: np.ndarray) -> np.ndarray:
+    """Angle (N,) in [0, 90] degrees between the box's length axis and the true one,
+    both projected onto the plane normal to the true up (the true box's z axis); the
+    sign of the axis is ignored. Rotations (N, 3, 3) box-local to one frame."""
+    a = np.asarray(box_rotation, dtype=float)[..., :, 0]
+    b = np.asarray(true_rotation, dtype=float)[..., :, 0]
+    up = np.asarray(true_rotation, dtype=float)[..., :, 2]
+    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    a = a - np.sum(a * up, axis=-1, keepdims=True) * up
+    b = b - np.sum(b * up, axis=-1, keepdims=True) * up
+    cos = np.abs(np.sum(a * b, axis=-1)) / np.maximum(
+        np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def acceptable(iou: np.ndarray, yaw_deg: np.ndarray, *, min_iou: float = ACCEPT_IOU,
+               max_yaw_deg: float = ACCEPT_YAW_DEG) -> np.ndarray:
+    """(N,) bool: geometrically acceptable (see the module)."""
+    return (np.asarray(iou) >= min_iou) & (np.asarray(yaw_deg) <= max_yaw_deg)
+
+
+@dataclass(frozen=True)
+class TrackEffort:
+    """One track's annotation: ``frames`` matched to a true animal, ``accepted_before``
+    of them acceptable as fitted, ``keyframes`` set (one true box and one full keyframe
+    each, so ``edits`` = 2 x keyframes events), ``accepted_after`` (= frames when the
+    annotator finished; less only if it gave up at ``max_keyframes``)."""
+
+    track_id: int
+    species: str
+    frames: int
+    accepted_before: int
+    keyframes: int
+    edits: int
+    accepted_after: int
+
+    @property
+    def keyframe_ratio(self) -> float:
+        return self.keyframes / self.frames if self.frames else 0.0
+
+
+def _track_frames(store_path: Path, video_id: str, flight_dir: Path
+                  ) -> dict[int, list[tuple[int, int]]]:
+    """track -> [(frame, true animal)] for the automatic boxes whose detection shows an
+    animal."""
+    from wildlift.eval.boxes import match_detections_to_truth
+    from wildlift.service import open_for_reading
+
+    with open_for_reading(store_path) as opened:
+        rows = opened.query(
+            "SELECT b.frame, b.track_id, d.rle FROM boxes b JOIN detections d ON "
+            "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.track_id "
+            "WHERE b.video_id = ? ORDER BY b.track_id, b.frame", [video_id]).to_pylist()
+        size = opened.query("SELECT height, width FROM videos WHERE video_id = ?",
+                            [video_id]).to_pylist()[0]
+    matches = match_detections_to_truth(flight_dir, [
+        {"frame": r["frame"], "rle": r["rle"], "size": [size["height"], size["width"]]}
+        for r in rows])
+    out: dict[int, list[tuple[int, int]]] = {}
+    for r, m in zip(rows, matches, strict=True):
+        if m.track_id is not None:
+            out.setdefault(r["track_id"], []).append((r["frame"], m.track_id))
+    return out
+
+
+def _current(store_path: Path, video_id: str, track_id: int, frames: Sequence[int]
+             ) -> OrientedBoxes:
+    from wildlift.service import open_for_reading
+
+    with open_for_reading(store_path) as opened:
+        rows = opened.query(
+            "SELECT frame, cx, cy, cz, l, w, h, qw, qx, qy, qz FROM boxes WHERE video_id = ? "
+            "AND track_id = ? AND frame IN (SELECT unnest(?::BIGINT[])) ORDER BY frame",
+            [video_id, track_id, list(frames)]).to_pylist()
+    if [r["frame"] for r in rows] != sorted(frames):
+        raise InputError(f"track {track_id}: the boxes view lost frames during annotation")
+    return OrientedBoxes(np.array([[r["cx"], r["cy"], r["cz"]] for r in rows]),
+                         np.array([[r["l"], r["w"], r["h"]] for r in rows]),
+                         np.array([[r["qw"], r["qx"], r["qy"], r["qz"]] for r in rows]))
+
+
+def simulate_annotator(store_path: Path, video_id: str, flight_dir: Path, *,
+                       truth: ReconstructionTruth, species: dict[int, str],
+                       max_keyframes: int | None = None) -> list[TrackEffort]:
+    """Annotate every fitted track of the video from the flight's truth (see the module);
+    ``species`` maps a true animal to its species (a track takes its first frame's).
+    The store keeps the edits, as a person's would be kept."""
+    from wildlift.annotate import service as annotate
+    from wildlift.eval.boxes import true_boxes_in_recon
+    from wildlift.geometry.iou import iou_3d
+    from wildlift.service import holding, is_held
+
+    tracks = _track_frames(store_path, video_id, flight_dir)
+    if not tracks:
+        raise InputError(f"video {video_id!r}: no box shows a true animal")
+    results = []
+    held = is_held(store_path)  # a caller holding it already lends it to our calls
+    with (contextlib.nullcontext() if held else holding(store_path)):
+        for track_id, pairs in sorted(tracks.items()):
+            frames = [f for f, _ in pairs]
+            true = [true_boxes_in_recon(flight_dir, f, [k], truth=truth) for f, k in pairs]
+            true_boxes = OrientedBoxes(np.concatenate([t.center for t in true]),
+                                       np.concatenate([t.dims for t in true]),
+                                       np.concatenate([t.quat_wxyz for t in true]))
+            limit = len(frames) if max_keyframes is None else max_keyframes
+            keyframes: set[int] = set()
+            before = None
+            while True:
+                now = _current(store_path, video_id, track_id, frames)
+                iou = iou_3d(now, true_boxes)
+                ok = acceptable(iou, yaw_error_deg(now.rotation, true_boxes.rotation))
+                if before is None:
+                    before = int(ok.sum())
+                if ok.all() or len(keyframes) >= limit:
+                    break
+                bad = np.nonzero(~ok)[0]
+                worst = int(bad[np.argmin(iou[bad])])
+                if frames[worst] in keyframes:
+                    raise InputError(f"track {track_id} frame {frames[worst]}: a keyframe "
+                                     "set to the true box is still not acceptable")
+                annotate.set_box(store_path, video_id, track_id, frames[worst],
+                                 center=true_boxes.center[worst].tolist(),
+                                 dims=true_boxes.dims[worst].tolist(),
+                                 quat=true_boxes.quat_wxyz[worst].tolist())
+                annotate.keyframe(store_path, video_id, track_id, frames[worst], "full")
+                keyframes.add(frames[worst])
+            results.append(TrackEffort(int(track_id), species.get(pairs[0][1], "?"),
+                                       len(frames), before, len(keyframes),
+                                       2 * len(keyframes), int(ok.sum())))
+    return results
+
