@@ -5,10 +5,11 @@ cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet torch==2.13.0
-.venv/bin/python -m pip install --quiet -e '.[dev,models,ray]'
-# TrackEval scores the tracking; without its dependencies, because it asks for the GUI build
-# of OpenCV, which would displace the headless one.
-.venv/bin/python -m pip install --quiet --no-deps trackeval==1.3.0
+.venv/bin/python -m pip install --quiet -e '.[dev,models,ray,eval]'
+# TrackEval scores the tracking and Roboflow's trackers are the baselines; both without
+# their dependencies, because they ask for the GUI build of OpenCV, which would displace the
+# headless one (the eval extra lists what they import).
+.venv/bin/python -m pip install --quiet --no-deps trackeval==1.3.0 trackers==2.6.1
 # Datumaro parses the KITTI export; it pins pyarrow 25 and OpenCV < 5, so it comes without
 # its dependencies too (the dev extra lists the ones it imports).
 .venv/bin/python -m pip install --quiet --no-deps datumaro==1.13.12

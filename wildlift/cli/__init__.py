@@ -70,6 +70,7 @@ def _register() -> None:
         annotate_commands,
         app_commands,
         batch_commands,
+        eval_commands,
         rt_commands,
         run_commands,
         sim_commands,
@@ -86,7 +87,8 @@ def _register() -> None:
                     rt_commands.track, annotate_commands.fit, annotate_commands.edit,
                     annotate_commands.history, viewpoint_commands.viewpoints,
                     app_commands.annotate, run_commands.run,
-                    batch_commands.batch):
+                    batch_commands.batch, eval_commands.eval_command,
+                    eval_commands.eval_suite):
         main.add_command(command)
 
 

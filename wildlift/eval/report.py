@@ -264,7 +264,7 @@ def _tracking(raws: Sequence[Mapping[str, Any]], methods: Sequence[str], protoco
             predicted = {seq: [tuple(r[:6]) for r in raw["predicted"][method]
                                if sp is None or r[6] == sp] for seq, raw, sp in seqs}
             out[group][method] = evaluate(truth, predicted, lengths)[
-                "COMBINED" if len(seqs) > 1 else seqs[0][0]]
+                "COMBINED_SEQ" if len(seqs) > 1 else seqs[0][0]]
     return out
 
 

@@ -41,9 +41,9 @@ def _write(path: Path, rows: Sequence[Row], *, truth: bool) -> None:
 
 def evaluate(truth: Mapping[str, Sequence[Row]], predicted: Mapping[str, Sequence[Row]],
              lengths: Mapping[str, int]) -> dict[str, dict[str, float]]:
-    """TrackEval's CLEAR, Identity and HOTA for each sequence and for all of them
-    ("COMBINED"): ``{sequence: {"MOTA", "IDF1", "HOTA", "IDSW", "Frag", "Recall",
-    "Precision", "GT_IDs", "IDs"}}``."""
+    """TrackEval's CLEAR, Identity, HOTA and Count for each sequence and for all of them
+    ("COMBINED_SEQ", TrackEval's name): ``{sequence: {"MOTA", "IDF1", "HOTA", "IDSW",
+    "Frag", "Recall", "Precision", "GT_IDs", "IDs"}}``."""
     try:
         import trackeval
     except ImportError:

@@ -1,0 +1,109 @@
+"""Evaluation commands: ``eval`` (one video against its simulated truth) and
+``eval-suite`` (the simulator suite, written up as EVALUATION.md)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import click
+
+from wildlift.cli.store_commands import store_option
+
+
+@click.command("eval")
+@store_option
+@click.argument("video_id")
+@click.option("--ground-truth", "flight", required=True,
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="The simulated flight's folder (the one `wildlift sim` wrote).")
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table",
+              show_default=True)
+@click.option("--baselines/--no-baselines", default=True, show_default=True,
+              help="Also track the same detections with ByteTrack, OC-SORT, BoT-SORT and "
+                   "the no-Kalman 3D ablation.")
+@click.option("--annotator", is_flag=True,
+              help="Also simulate an annotator correcting keyframes (on a scratch copy; "
+                   "the store is only read).")
+def eval_command(store_path: Path, video_id: str, flight: Path, fmt: str, baselines: bool,
+                 annotator: bool) -> None:
+    """Score a video's tracks, boxes and viewpoints against the simulated flight it came
+    from: TrackEval's CLEAR, Identity, HOTA and Count, geometric acceptance and heading
+    flips, per-face visibility accuracy, F1 and ROC AUC, occlusion error.
+
+    Example:
+
+    \b
+        wildlift sim ./flight --scenario zebra-herd --size 512x288
+        wildlift run --store ./survey ./flight/video.mp4 --prompt zebra --video-id v
+        wildlift eval --store ./survey v --ground-truth ./flight --annotator
+    """
+    from wildlift.eval.report import measure_video, summarise
+    from wildlift.eval.suite import markdown
+
+    summary = summarise([measure_video(store_path, video_id, flight, baselines=baselines,
+                                       annotator=annotator)])
+    if fmt == "json":
+        click.echo(json.dumps(summary, indent=2))
+        return
+    text = markdown(summary, about=f"`{video_id}` of {store_path} against {flight}.")
+    click.echo("\n".join(line for line in text.splitlines() if not line.startswith("<!--")))
+
+
+@click.command("eval-suite")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("EVALUATION.md"), show_default=True,
+              help="The write-up; only its generated part is replaced.")
+@click.option("--scenario", "scenarios", multiple=True,
+              help="Only these scenarios (repeatable)  [default: the whole suite].")
+@click.option("--seeds", default="0,1", show_default=True, help="Comma-separated seeds.")
+@click.option("--frames", type=int, help="Frames per flight  [default: the suite's, 200].")
+@click.option("--workers", type=int, default=2, show_default=True,
+              help="Flights run at once, one process each.")
+@click.option("--raw", "raw_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Also keep each flight's measurements here as JSON.")
+@click.option("--from-raw", "from_raw", type=click.Path(exists=True, file_okay=False,
+                                                        path_type=Path),
+              help="Summarise measurements kept by an earlier --raw instead of running.")
+def eval_suite(out: Path, scenarios: tuple[str, ...], seeds: str, frames: int | None,
+               workers: int, raw_dir: Path | None, from_raw: Path | None) -> None:
+    """Run the simulator suite (scenarios x seeds) through every stage, score it with
+    the baselines and the simulated annotator, and write the paper's Figure 2 tables,
+    ours beside the paper's, into EVALUATION.md.
+
+    Example:
+
+    \b
+        wildlift eval-suite --out EVALUATION.md --raw ./eval-raw
+        wildlift eval-suite --scenario zebra-crossing --seeds 0 --frames 60 --out /tmp/e.md
+    """
+    from wildlift.errors import InputError
+    from wildlift.eval import suite
+    from wildlift.eval.report import summarise
+    from wildlift.sim import SUITE
+
+    began = time.perf_counter()
+    if from_raw is not None:
+        raws = suite.load_raw(from_raw)
+        seconds = None
+    else:
+        try:
+            wanted = {int(s) for s in seeds.split(",") if s.strip()}
+        except ValueError:
+            raise InputError(f"--seeds takes comma-separated integers, got {seeds!r}") from None
+        known = {e.scenario for e in SUITE}
+        unknown = sorted(set(scenarios) - known)
+        if unknown:
+            raise InputError(f"unknown scenario {', '.join(unknown)}; the suite has "
+                             f"{', '.join(sorted(known))}")
+        entries = [(e.scenario, e.seed, frames or e.frames) for e in SUITE
+                   if (not scenarios or e.scenario in scenarios) and e.seed in wanted]
+        raws = suite.run_suite(entries, workers=workers, raw_dir=raw_dir,
+                               say=lambda line: click.echo(line, err=True))
+        seconds = time.perf_counter() - began
+    summary = summarise(raws)
+    suite.write_evaluation(out, suite.markdown(summary, about=suite.describe_run(
+        raws, seconds=seconds)))
+    met = sum(ok for _, _, ok in suite.goals(summary))
+    click.echo(f"{out}: {len(raws)} flights; {met} of {len(suite.goals(summary))} goals met")
