@@ -18,6 +18,7 @@ Tracking is scored by two protocols:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import tempfile
@@ -31,7 +32,7 @@ import pyarrow.parquet as pq
 from wildlift.errors import InputError
 from wildlift.eval import baselines as bl
 from wildlift.eval.effort import ACCEPT_IOU, ACCEPT_YAW_DEG, acceptable, yaw_error_deg
-from wildlift.rt.track import TrackerConfig
+from wildlift.rt.track import SCALE_MODES, TrackerConfig
 
 PROTOCOLS = ("detections", "visible")
 OURS = "wildlift"
@@ -40,10 +41,12 @@ ALL = "all"
 
 
 def method_names(with_baselines: bool) -> list[str]:
-    """The methods in table order: ours, the 3D ablation, each 2D baseline twice."""
+    """The methods in table order: ours (as run, then with the other gating mode), the 3D
+    ablation, each 2D baseline twice."""
     if not with_baselines:
         return [OURS]
-    return [OURS, NN3D] + [f"{n}:{s}" for n in bl.TRACKERS_2D for s in bl.SETTINGS]
+    return [OURS, *(f"{OURS}:{mode}" for mode in SCALE_MODES), NN3D] + [
+        f"{n}:{s}" for n in bl.TRACKERS_2D for s in bl.SETTINGS]
 
 
 def _flight_truth(flight_dir: Path) -> tuple[Path, dict[int, str]]:
@@ -141,6 +144,9 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
         if config.scale_mode != "absolute":
             raw["notes"].append("the 3D ablation gates at delta_max reconstruction units "
                                 "(the tracker ran with normalised gates)")
+        other = next(m for m in SCALE_MODES if m != config.scale_mode)
+        ids[f"{OURS}:{other}"] = _retracked(store_path, video_id,
+                                            dataclasses.replace(config, scale_mode=other))
         ids[NN3D] = bl.nearest_neighbour_3d(detections, gate=config.delta_max,
                                             lifetime=config.k_miss + config.k_dormant)
         images = _images(store_path, video_id)
@@ -176,6 +182,22 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
     elif annotator:
         raw["notes"].append("annotator not simulated: the boxes are not scored")
     return raw
+
+
+def _retracked(store_path: Path, video_id: str, config: TrackerConfig) -> np.ndarray:
+    """Our tracker's ids (per detection, in `load_detections` order) with ``config``,
+    tracked on a scratch copy of the store."""
+    from wildlift.rt.service import track_video
+
+    lift = _query(store_path, "SELECT settings FROM rt_runs WHERE video_id = ? AND stage = "
+                  "'track' ORDER BY global_position DESC LIMIT 1", [video_id])[0]
+    from wildlift.rt.lift import LiftConfig
+
+    with tempfile.TemporaryDirectory(prefix="wildlift-retrack-") as tmp:
+        copy = scratch_copy(store_path, Path(tmp))
+        track_video(copy, video_id, tracker_config=config,
+                    lift_config=LiftConfig(**json.loads(lift["settings"])["lift"]))
+        return bl.load_detections(copy, video_id).track_id
 
 
 def _box_material(store_path: Path, video_id: str, flight_dir: Path, truth: Any,
@@ -265,7 +287,20 @@ def _tracking(raws: Sequence[Mapping[str, Any]], methods: Sequence[str], protoco
                                if sp is None or r[6] == sp] for seq, raw, sp in seqs}
             out[group][method] = evaluate(truth, predicted, lengths)[
                 "COMBINED_SEQ" if len(seqs) > 1 else seqs[0][0]]
+            if protocol == "detections":
+                out[group][method]["false_positive_ids"] = sum(
+                    _false_positive_ids(truth[seq], predicted[seq]) for seq, _, _ in seqs)
     return out
+
+
+def _false_positive_ids(truth: Sequence[tuple], predicted: Sequence[tuple]) -> int:
+    """Predicted identities none of whose boxes is a true one (tracks of detections that
+    show no animal): under the detections protocol, boxes are compared exactly."""
+    true_boxes = {(r[0], *r[2:6]) for r in truth}
+    hits: dict[int, bool] = {}
+    for r in predicted:
+        hits[r[1]] = hits.get(r[1], False) or (r[0], *r[2:6]) in true_boxes
+    return sum(1 for hit in hits.values() if not hit)
 
 
 def _boxes(raws: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:

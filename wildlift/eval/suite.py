@@ -24,7 +24,7 @@ from typing import Any
 
 from wildlift.errors import InputError
 from wildlift.eval.effort import ACCEPT_IOU, ACCEPT_YAW_DEG
-from wildlift.eval.report import ALL, NN3D, OURS, measure_video, method_names
+from wildlift.eval.report import ALL, NN3D, OURS, measure_video
 
 BEGIN = "<!-- wildlift eval-suite: generated from here -->"
 END = "<!-- wildlift eval-suite: generated to here -->"
@@ -63,7 +63,9 @@ PAPER_VIEWPOINTS = {  # accuracy, subset accuracy, mean IoU, macro F1
     "rhino": (0.950, 0.750, 0.917, 0.740), "elephant": (0.907, 0.535, 0.845, 0.539),
     "zebra": (0.857, 0.315, 0.763, 0.661)}
 
-LABELS = {OURS: "**WildLIFT-RT**", NN3D: "3D nearest neighbour, no Kalman",
+LABELS = {OURS: "**WildLIFT-RT**", f"{OURS}:normalised": "WildLIFT-RT, normalised gates",
+          f"{OURS}:absolute": "WildLIFT-RT, absolute gates",
+          NN3D: "3D nearest neighbour (no Kalman)",
           "bytetrack:default": "ByteTrack (defaults)", "bytetrack:matched": "ByteTrack (matched)",
           "ocsort:default": "OC-SORT (defaults)", "ocsort:matched": "OC-SORT (matched)",
           "botsort:default": "BoT-SORT (defaults)", "botsort:matched": "BoT-SORT (matched)"}
@@ -141,22 +143,24 @@ def _groups(summary: Mapping[str, Any], table: Mapping[str, Any]) -> list[str]:
 
 def tracking_tables(summary: Mapping[str, Any], protocol: str) -> str:
     tracking = summary["tracking"][protocol]
+    fp_head = " | of them false positives only" if protocol == "detections" else ""
     lines = []
     for group in _groups(summary, tracking):
         paper, paper_gt = PAPER_TRACKING.get(group, ({}, None))
         gt = next(iter(tracking[group].values()))["GT_IDs"]
         lines += [f"**{group}** ({gt:.0f} true identities; paper: "
                   f"{paper_gt if paper_gt is not None else 'not evaluated'})", "",
-                  "| method | MOTA | IDF1 | HOTA | IDS | Frag | recall | predicted ids | "
-                  "paper MOTA | paper IDF1 | paper IDS | paper Frag | paper recall | "
-                  "paper predicted |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| method | MOTA | IDF1 | HOTA | IDS | Frag | recall | predicted ids"
+                  f"{fp_head} | paper MOTA | paper IDF1 | paper IDS | paper Frag | "
+                  "paper recall | paper predicted |",
+                  "|---|---|---|---|---|---|---|---|" + "---|" * (6 + bool(fp_head))]
         for method, r in tracking[group].items():
             base, _, setting = method.partition(":")
             p = paper.get(base) if setting in ("", "default") else None
+            fp = f" {r['false_positive_ids']} |" if fp_head else ""
             ours = (f"| {LABELS.get(method, method)} | {r['MOTA']:.3f} | {r['IDF1']:.3f} | "
                     f"{r['HOTA']:.3f} | {r['IDSW']:.0f} | {r['Frag']:.0f} | {r['Recall']:.3f} | "
-                    f"{r['IDs']:.0f} |")
+                    f"{r['IDs']:.0f} |{fp}")
             paper_cells = (" | ".join([f"{p[0]:.3f}", f"{p[1]:.3f}", str(p[2]), str(p[3]),
                                        f"{p[4]:.3f}", str(p[5])]) if p
                            else " | ".join(["-"] * 6))
@@ -232,7 +236,7 @@ def goals(summary: Mapping[str, Any]) -> list[tuple[str, str, bool]]:
     tracking = summary["tracking"]["detections"].get(ALL, {})
     if OURS in tracking:
         ours = tracking[OURS]
-        others = {m: r["IDF1"] for m, r in tracking.items() if m != OURS}
+        others = {m: r["IDF1"] for m, r in tracking.items() if not m.startswith(OURS)}
         best = max(others.items(), key=lambda kv: kv[1]) if others else None
         met = ours["IDF1"] >= 0.98 and (best is None or ours["IDF1"] > best[1])
         out.append(("overall IDF1 >= 0.98 and above every baseline",
@@ -262,7 +266,8 @@ def goals(summary: Mapping[str, Any]) -> list[tuple[str, str, bool]]:
 def markdown(summary: Mapping[str, Any], *, about: str = "") -> str:
     """The generated part of EVALUATION.md."""
     rows = [f"| {g} | {m} | {'met' if ok else '**not met**'} |" for g, m, ok in goals(summary)]
-    methods = ", ".join(LABELS.get(m, m) for m in method_names(True))
+    methods = ", ".join(LABELS.get(m, m).strip("*") for m in next(
+        iter(summary["tracking"]["detections"].values()), {}))
     return "\n".join([
         BEGIN, "", about, "",
         "### Goals", "", "| goal | measured | |", "|---|---|---|", *rows, "",

@@ -58,7 +58,8 @@ def test_every_method_scores_the_same_boxes(store, raw):
     with open_for_reading(store) as opened:
         detections = {(r["frame"], r["x1"], r["y1"], r["x2"], r["y2"]) for r in opened.query(
             "SELECT frame, x1, y1, x2, y2 FROM detections").to_pylist()}
-    assert set(raw["predicted"]) == set(method_names(True))
+    # ours as run (absolute gates, the default) and re-tracked with normalised ones
+    assert set(raw["predicted"]) == set(method_names(True)) - {f"{OURS}:absolute"}
     for method, rows in raw["predicted"].items():
         assert rows and {(r[0], *r[2:6]) for r in rows} <= detections, method
     # the paper's protocol: its truth is made of detection boxes too
