@@ -134,11 +134,19 @@ class ArtifactStore:
             return {name: archive[name] for name in archive.files}
 
     def __iter__(self) -> Iterator[tuple[str, Path]]:
-        """``(sha256, path)`` of every artifact file."""
+        """``(sha256, path)`` of every artifact file (not the temporary files of a write
+        that a crash interrupted: they were never published under a hash)."""
         if not self.root.is_dir():
             return
         for path in sorted(self.root.glob("??/*.np[yz]")):
-            yield path.stem, path
+            if _SHA_RE.fullmatch(path.stem):
+                yield path.stem, path
+
+    def leftovers(self) -> list[Path]:
+        """Temporary files of interrupted writes: harmless, removable."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p for p in self.root.glob("??/*") if not _SHA_RE.fullmatch(p.stem))
 
     def verify(self) -> list[str]:
         """Problems found: files whose bytes do not match their names."""

@@ -82,9 +82,12 @@ def _read_marker(root: Path) -> dict[str, Any]:
         ) from None
     except (OSError, ValueError) as error:
         raise NotAStoreError(f"{path} is damaged ({error})") from None
-    if marker.get("format") != STORE_FORMAT:
+    if not isinstance(marker, dict) or marker.get("format") != STORE_FORMAT:
         raise NotAStoreError(f"{root} is not an event store ({MARKER} says {marker!r})")
-    if int(marker.get("format_version", 0)) > FORMAT_VERSION:
+    version = marker.get("format_version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise NotAStoreError(f"{path} is damaged (format_version {version!r} is not a number)")
+    if version > FORMAT_VERSION:
         raise StoreFormatError(
             f"{root} has store format {marker['format_version']}, newer than this program "
             f"supports ({FORMAT_VERSION}); upgrade it"
@@ -183,8 +186,11 @@ class Store:
         if not _creating:
             _read_marker(root)
         path = root / "events.duckdb"
-        if read_only and not path.exists():
-            raise NotAStoreError(f"{root} has no events.duckdb")
+        if not _creating and not path.exists():
+            # The marker is written after the database, so this log was lost, not unborn:
+            # opening would start an empty one over the missing history.
+            raise NotAStoreError(f"{root} has {MARKER} but no events.duckdb; restore the log "
+                                 "from a backup")
         try:
             recorder: SqlRecorder = DuckDBRecorder(
                 path, schemas, read_only=read_only, default_actor=default_actor, wait_s=wait_s

@@ -32,6 +32,7 @@ from typing import Any
 import duckdb
 import pyarrow as pa
 
+from store import failpoints
 from store.base import (
     UTC,
     CommitPlan,
@@ -332,9 +333,14 @@ class DuckDBRecorder(SqlRecorder):
                 raise
             try:
                 con.execute("COMMIT")
-            except duckdb.TransactionException as error:
+            except (duckdb.TransactionException, duckdb.IOException) as error:
                 with contextlib.suppress(duckdb.Error):
                     con.execute("ROLLBACK")
+                if _is_write_failure(error):
+                    raise StoreError(
+                        f"{self.path}: cannot write ({_first_line(error)}); nothing was "
+                        "committed: free disk space and retry"
+                    ) from error
                 raise StoreError(
                     f"another writer committed concurrently ({error}); retry"
                 ) from error
@@ -359,6 +365,8 @@ class DuckDBRecorder(SqlRecorder):
                 hook(con, plan.results)
             if self._test_pause_before_commit is not None:
                 self._test_pause_before_commit()
+            failpoints.hit("append.before-commit")
+        failpoints.hit("append.after-commit")
         return plan.results
 
     def _plan(self, con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch]) -> CommitPlan:
@@ -437,3 +445,16 @@ class DuckDBRecorder(SqlRecorder):
             self._cursor_root.close()
             self._con.close()
         self._release()
+
+
+def _is_write_failure(error: duckdb.Error) -> bool:
+    """A commit that failed on the file system (disk full, file too large, I/O error),
+    not on a conflicting transaction."""
+    text = str(error).lower()
+    return isinstance(error, duckdb.IOException) or any(
+        hint in text for hint in ("could not write", "no space", "file too large", "i/o error",
+                                  "failed to write"))
+
+
+def _first_line(error: BaseException) -> str:
+    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__

@@ -9,6 +9,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
+from store import failpoints
+
 
 def fsync_dir(path: Path) -> None:
     """Make a rename or link inside ``path`` survive power loss."""
@@ -33,6 +35,7 @@ def atomic_writer(final: Path, *, exclusive: bool = False) -> Iterator[BinaryIO]
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
+        failpoints.hit("atomic-write.before-publish")
         if exclusive:
             os.link(tmp, final)
             os.unlink(tmp)

@@ -135,9 +135,10 @@ class SchemaRegistry:
             if not ok:
                 error = next(iter(validator.iter_errors(payload)))
                 where = "/" + "/".join(str(part) for part in error.instance_path)
-                raise SchemaError(
-                    f"{event_type} v{version} payload invalid at {where}: {error.message}"
-                )
+                message = error.message
+                if len(message) > 300:  # the message quotes the value, which may be huge
+                    message = f"{message[:150]} ... {message[-120:]}"
+                raise SchemaError(f"{event_type} v{version} payload invalid at {where}: {message}")
             return payload
 
         return check

@@ -138,7 +138,8 @@ def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path
             "artifacts",
             not corrupt and not missing,
             f"{count} files ({size} bytes), {len(corrupt)} corrupt, "
-            f"{len(missing)} referenced but missing"
+            f"{len(missing)} referenced but missing, "
+            f"{len(artifacts.leftovers())} unfinished temp files (harmless)"
             + (f": {corrupt[:3] + missing[:3]}" if corrupt or missing else ""),
         )
     )
