@@ -56,7 +56,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from exporters.source import ExportResult, prepare_out_dir
+from exporters.source import ExportResult, inside, prepare_out_dir
 from wildlift.errors import InputError
 from wildlift.service import open_for_reading
 from wildlift.views import projectors
@@ -362,7 +362,7 @@ def _write_table(out: Path, name: str, table: pa.Table) -> dict[str, Any]:
         for video_id in pc.unique(ids).to_pylist():  # sorted: the rows are
             part = table.filter(pc.equal(ids, video_id)).drop_columns([PARTITION])
             rel = f"{name}/{PARTITION}={video_id}/{PART}"
-            _write_parquet(part, out / rel)
+            _write_parquet(part, inside(out, rel))
             files.append(rel)
         glob = f"{name}/*/*.parquet"
     else:

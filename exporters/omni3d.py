@@ -83,7 +83,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from exporters.source import ExportResult, ExportSet, VideoExport, prepare_out_dir
+from exporters.source import ExportResult, ExportSet, VideoExport, inside, prepare_out_dir
 from wildlift.errors import ExportError, InputError
 from wildlift.rt.video import SampledFrame, read_frames
 
@@ -257,7 +257,7 @@ def _area(box: np.ndarray) -> float:
 
 
 def _write_images(video: VideoExport, frames: list[int], out_dir: Path) -> None:
-    folder = out_dir / "images" / video.video_id
+    folder = inside(out_dir, f"images/{video.video_id}")
     folder.mkdir(parents=True, exist_ok=True)
     wanted = [SampledFrame(video.cameras[f].frame, video.cameras[f].source_frame,
                            video.cameras[f].t) for f in frames]
@@ -272,7 +272,7 @@ def _write_images(video: VideoExport, frames: list[int], out_dir: Path) -> None:
                                 [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
             raise ExportError(f"{video.video_id} frame {decoded.frame}: JPEG encoding failed")
-        (out_dir / image_path(video.video_id, decoded.frame)).write_bytes(jpeg.tobytes())
+        inside(out_dir, image_path(video.video_id, decoded.frame)).write_bytes(jpeg.tobytes())
         written.add(decoded.frame)
     missing = sorted(set(frames) - written)
     if missing:

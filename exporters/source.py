@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from wildlift.annotate.fit import up_world
-from wildlift.errors import InputError
+from wildlift.errors import ExportError, InputError
 from wildlift.geometry import OrientedBoxes
 from wildlift.io.cut3r import Cut3rLayout
 from wildlift.service import open_for_reading
@@ -237,6 +237,16 @@ class ExportResult:
         out_dir = Path(out_dir)
         return cls(out_dir, sorted(p for p in out_dir.rglob("*") if p.is_file()), n_boxes,
                    n_videos)
+
+
+def inside(out_dir: Path, relative: str) -> Path:
+    """``out_dir / relative``, refused when it would resolve outside ``out_dir``: names
+    that come from the data (video ids) must never steer a write elsewhere."""
+    root = Path(out_dir).resolve()
+    path = (root / relative).resolve()
+    if not path.is_relative_to(root) or path == root:
+        raise ExportError(f"{relative!r} would be written outside the export folder {out_dir}")
+    return path
 
 
 def prepare_out_dir(out_dir: Path) -> Path:

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from exporters.source import ExportResult, ExportSet, VideoExport, prepare_out_dir
+from exporters.source import ExportResult, ExportSet, VideoExport, inside, prepare_out_dir
 from wildlift.service import open_for_reading
 
 TRAJECTORY_COLUMNS = ("video_id", "track_id", "class", "frame", "t", "cx", "cy", "cz", "l",
@@ -224,6 +224,7 @@ def export_mot(data: ExportSet, out_dir: Path) -> ExportResult:
     for video in data.videos:
         lines = mot_rows(video)
         n += len(lines)
-        (out / f"{video.video_id}.txt").write_text("".join(f"{x}\n" for x in lines), newline="")
-        (out / "seqinfo" / f"{video.video_id}.ini").write_text(_seqinfo(video), newline="")
+        inside(out, f"{video.video_id}.txt").write_text("".join(f"{x}\n" for x in lines),
+                                                         newline="")
+        inside(out, f"seqinfo/{video.video_id}.ini").write_text(_seqinfo(video), newline="")
     return ExportResult.of(out, n, len(data.videos))

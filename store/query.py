@@ -1,14 +1,18 @@
-"""Read-only SQL: one statement, and only statements that read.
+"""Read-only SQL: one statement, and only statements that read the store.
 
 The statement type comes from DuckDB's own parser, so a write cannot hide behind
 comments, CTEs or odd spacing. Processes other than the writer also run queries on a
-read-only connection, where the engine itself refuses writes.
+read-only connection, where the engine itself refuses writes. Reading the machine's
+files is refused too (``read_text('/etc/passwd')``, ``FROM 'secrets.csv'``, ``glob``):
+the statement's syntax tree (DuckDB's ``json_serialize_sql``) may name tables and views,
+and call only the table functions that make rows out of nothing.
 """
 
 from __future__ import annotations
 
+import json
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import duckdb
@@ -18,6 +22,9 @@ from store.errors import QueryError, ReadOnlyQueryError
 
 _READ_TYPES = {duckdb.StatementType.SELECT}
 _EXPLAIN_RE = re.compile(r"^\s*EXPLAIN(\s+ANALYZE)?\s+", re.IGNORECASE)
+_ROW_FUNCTIONS = {"range", "generate_series", "unnest"}
+_NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_PARSER = duckdb.connect()  # an in-memory database, only ever used to parse
 
 
 def check_read_only(sql: str) -> str:
@@ -37,7 +44,36 @@ def check_read_only(sql: str) -> str:
         kind = inner[0].type if len(inner) == 1 else kind
     if kind not in _READ_TYPES:
         raise ReadOnlyQueryError(f"{kind.name} statements are not allowed: queries are read-only")
+    _check_sources(_EXPLAIN_RE.sub("", sql, count=1))
     return sql
+
+
+def _check_sources(sql: str) -> None:
+    """Refuse a SELECT that reads anything but the store's tables and views."""
+    with _PARSER.cursor() as cur:
+        tree = json.loads(cur.execute("SELECT json_serialize_sql(?)", [sql]).fetchone()[0])
+    if tree.get("error"):
+        raise QueryError(f"SQL does not parse: {tree.get('error_message', 'unknown error')}")
+    for node in _nodes(tree):
+        kind = node.get("type")
+        if kind == "TABLE_FUNCTION":
+            name = str(node.get("function", {}).get("function_name", "?"))
+            if name.lower() not in _ROW_FUNCTIONS:
+                raise ReadOnlyQueryError(f"table function {name}() is not allowed: queries "
+                                         "read the store's tables and views only")
+        elif kind == "BASE_TABLE" and not _NAME_RE.fullmatch(str(node.get("table_name", ""))):
+            raise ReadOnlyQueryError(f"{node.get('table_name')!r} is not a table or view: "
+                                     "queries read the store's tables and views only")
+
+
+def _nodes(value: Any) -> Iterator[dict[str, Any]]:
+    if isinstance(value, dict):
+        yield value
+        for child in value.values():
+            yield from _nodes(child)
+    elif isinstance(value, list):
+        for child in value:
+            yield from _nodes(child)
 
 
 def _parse(sql: str) -> list[Any]:

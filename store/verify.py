@@ -139,7 +139,8 @@ def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path
             not corrupt and not missing,
             f"{count} files ({size} bytes), {len(corrupt)} corrupt, "
             f"{len(missing)} referenced but missing, "
-            f"{len(artifacts.leftovers())} unfinished temp files (harmless)"
+            f"{max(count - len(referenced) + len(missing), 0)} named by no event, "
+            f"{len(artifacts.leftovers())} unfinished temp files (both harmless)"
             + (f": {corrupt[:3] + missing[:3]}" if corrupt or missing else ""),
         )
     )

@@ -50,10 +50,13 @@ the parent, i.e. one machine (or a shared file system).
 
 from __future__ import annotations
 
+import codecs
 import csv
 import dataclasses
 import hashlib
+import math
 import multiprocessing
+import re
 import shutil
 import tempfile
 import time
@@ -191,21 +194,60 @@ class BatchReport:
 # --- the manifest ------------------------------------------------------------------------
 
 
+# The event schemas' video_id pattern (schemas/*/v1.json); `fullmatch`, as JSON Schema's
+# `$`, does not let a trailing newline through.
+_VIDEO_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def _quote(text: str, width: int = 40) -> str:
+    """``repr(text)`` cut to ``width`` characters: a message stays one short line."""
+    return repr(text if len(text) <= width else text[: width - 1] + "…")
+
+
 def _split_prompt(value: str) -> tuple[str, ...]:
     return tuple(p.strip() for p in value.replace(";", ",").split(",") if p.strip())
 
 
 def read_manifest(manifest: Path) -> list[ManifestRow]:
-    """The rows of a manifest; anything malformed is an `InputError` naming the row."""
+    """The rows of a manifest; anything malformed is an `InputError` naming the file and
+    the row (the line, where the file is not even CSV text)."""
     from wildlift.rt.video import default_video_id
 
     manifest = Path(manifest)
     try:
-        text = manifest.read_text(encoding="utf-8-sig")
+        text = _manifest_text(manifest, manifest.read_bytes())
+        folder = manifest.resolve().parent
     except OSError as error:
-        raise InputError(f"{manifest}: cannot read ({error.strerror})") from None
-    folder = manifest.resolve().parent
-    reader = csv.DictReader(text.splitlines())
+        raise InputError(f"{manifest}: cannot read ({error.strerror or error})") from None
+    lines = text.splitlines()
+    reader = csv.DictReader(lines)
+    try:
+        return _manifest_rows(manifest, reader, folder, default_video_id)
+    except csv.Error as error:  # e.g. a field over csv's 128 KiB limit
+        # The inner reader's count: DictReader's own is only updated after a good row.
+        line = min(reader.reader.line_num, len(lines)) or 1
+        raise InputError(f"{manifest} line {line}: not CSV ({error})") from None
+
+
+def _manifest_text(manifest: Path, data: bytes) -> str:
+    """The manifest's text: UTF-8 (a BOM is dropped), no NUL byte, else an `InputError`
+    naming the line."""
+    data = data.removeprefix(codecs.BOM_UTF8)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        line = data.count(b"\n", 0, error.start) + 1
+        raise InputError(f"{manifest} line {line}: not UTF-8 text (byte "
+                         f"0x{data[error.start]:02x})") from None
+    # No file name holds a NUL, and pathlib refuses one with a ValueError.
+    if "\0" in text:
+        line = text.count("\n", 0, text.index("\0")) + 1
+        raise InputError(f"{manifest} line {line}: has a NUL byte")
+    return text
+
+
+def _manifest_rows(manifest: Path, reader: csv.DictReader, folder: Path,
+                   default_video_id: Any) -> list[ManifestRow]:
     header = [(h or "").strip() for h in (reader.fieldnames or [])]
     if not any(header):
         raise InputError(f"{manifest}: empty manifest; it needs a header with path and prompt")
@@ -242,7 +284,15 @@ def _row(cells: dict[str, str], number: int, where: str, folder: Path,
          default_video_id: Any) -> ManifestRow:
     def path(column: str) -> Path | None:
         value = cells.get(column)
-        return None if not value else (folder / Path(value).expanduser()).resolve()
+        if not value:
+            return None
+        try:
+            return (folder / Path(value).expanduser()).resolve()
+        # RuntimeError: `~nosuchuser/...` (no such home) or a symlink loop; OSError and
+        # ValueError: whatever else the system refuses in a name.
+        except (OSError, RuntimeError, ValueError) as error:
+            raise InputError(f"{where}: {column} {_quote(value)} is not a usable path "
+                             f"({error})") from None
 
     def number_of(column: str, kind: type, minimum: float | None = None) -> Any:
         value = cells.get(column)
@@ -251,6 +301,9 @@ def _row(cells: dict[str, str], number: int, where: str, folder: Path,
         try:
             parsed = kind(value)
         except ValueError:
+            parsed = None
+        # float() reads "inf" and "nan"; neither is a frame rate (NaN fails the minimum).
+        if isinstance(parsed, float) and not math.isfinite(parsed):
             parsed = None
         if parsed is None or (minimum is not None and not parsed > minimum):
             what = "an integer" if kind is int else "a number"
@@ -274,6 +327,9 @@ def _row(cells: dict[str, str], number: int, where: str, folder: Path,
             raise InputError(f"{where}: the precomputed {column} backend needs {column}_input")
         backends[column] = backend
     video_id = cells.get("video_id") or default_video_id(video)
+    if not _VIDEO_ID.fullmatch(video_id):
+        raise InputError(f"{where}: video_id {_quote(video_id)} is not letters, digits, '_', "
+                         "'.' and '-' starting with a letter or digit")
     seed = number_of("seed", int)
     return ManifestRow(
         row=number, path=video, prompt=prompt, video_id=video_id, telemetry=path("telemetry"),
@@ -450,7 +506,9 @@ class _RayEngine(_Engine):
         self.ray = ray
         self.started = not ray.is_initialized()
         if self.started:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            # A local cluster listens on loopback only: nothing else should reach it.
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     _node_ip_address="127.0.0.1")
         self.cpu = ray.remote(num_cpus=1)(process_video)
         self.gpu = ray.remote(num_cpus=1, num_gpus=1)(process_video)
         self.refs: dict[Any, ManifestRow] = {}

@@ -7,10 +7,12 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
 from support.events import message, messages
+from support.reliability import record
 
 from store import AppendBatch, SegmentError, write_segment
 from store.inbox import pending_segments, read_segment
@@ -123,6 +125,7 @@ def test_invalid_events_never_reach_the_inbox(store, registry):
 def test_eight_processes_write_concurrently_and_all_events_land_once(store):
     n_writers, n_events, per_segment = 8, 500, 25
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    began = time.perf_counter()
     workers = [
         subprocess.Popen(
             [
@@ -163,3 +166,6 @@ def test_eight_processes_write_concurrently_and_all_events_land_once(store):
         assert [e.payload["seq"] for e in mine] == list(range(n_events))
         assert [e.stream_version for e in mine] == list(range(1, n_events + 1))
     assert store.verify().ok
+    record("load", "8 processes writing through the inbox while the writer ingests",
+           writers=n_writers, events=len(events), segments=n_writers * n_events // per_segment,
+           lost=0, duplicates=0, seconds=round(time.perf_counter() - began, 1))

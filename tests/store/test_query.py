@@ -73,3 +73,27 @@ def test_query_parameters(store):
         "SELECT stream_version FROM events WHERE stream_version > ? ORDER BY 1", [1]
     ).to_pylist()
     assert rows == [{"stream_version": 2}, {"stream_version": 3}]
+
+
+FILE_READS = [
+    "SELECT * FROM read_text('/etc/hostname')",
+    "SELECT content FROM read_blob('/etc/passwd')",
+    "SELECT * FROM '/etc/passwd'",
+    "SELECT * FROM 'events.duckdb.wal'",
+    "SELECT * FROM read_csv_auto('/etc/passwd')",
+    "SELECT * FROM read_parquet('views/*.parquet')",
+    "WITH x AS (SELECT * FROM glob('/*')) SELECT * FROM x",
+    "SELECT (SELECT count(*) FROM read_json('/tmp/x.json'))",
+    "EXPLAIN ANALYZE SELECT * FROM read_text('/etc/hostname')",
+]
+
+
+@pytest.mark.parametrize("sql", FILE_READS)
+def test_reading_the_machines_files_is_refused(store, sql):
+    with pytest.raises(ReadOnlyQueryError, match="tables and views only"):
+        store.query(sql)
+
+
+def test_row_making_table_functions_stay_allowed(store):
+    assert store.query("SELECT count(*) AS n FROM range(5)").to_pylist() == [{"n": 5}]
+    assert store.query("SELECT * FROM unnest([1, 2]) t(x)").num_rows == 2

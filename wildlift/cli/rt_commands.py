@@ -58,10 +58,14 @@ def ingest(store_path: Path, video: Path, telemetry: Path | None, prompt: str | 
 @click.option("--cut3r-src", type=click.Path(file_okay=False, path_type=Path),
               help="cut3r: the user's CUT3R checkout.")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path),
-              help="cut3r: the model checkpoint (.pth).")
+              help="cut3r: the model checkpoint (.pth or .safetensors).")
+@click.option("--trust-checkpoint", is_flag=True,
+              help="cut3r: load a checkpoint that pickles more than weights (runs its "
+                   "pickled code: only for a file from a source you trust).")
 @click.option("--seed", type=int, default=0, show_default=True, help="synthetic: emulator seed.")
 def reconstruct(store_path: Path, video_id: str, backend: str, input_dir: Path | None, index: str,
-                cut3r_src: Path | None, checkpoint: Path | None, seed: int) -> None:
+                cut3r_src: Path | None, checkpoint: Path | None, trust_checkpoint: bool,
+                seed: int) -> None:
     """Reconstruct VIDEO_ID: per frame a camera pose, intrinsics and a depth map (stored
     as artifacts, from which the pointmap follows).
 
@@ -74,7 +78,7 @@ def reconstruct(store_path: Path, video_id: str, backend: str, input_dir: Path |
 
     chosen = backends.reconstruction_backend(backend, input_dir=input_dir, index=index,
                                              cut3r_src=cut3r_src, checkpoint=checkpoint,
-                                             seed=seed)
+                                             seed=seed, trust_checkpoint=trust_checkpoint)
     _say(service.reconstruct(store_path, video_id, chosen), "reconstruct")
 
 

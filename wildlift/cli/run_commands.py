@@ -37,7 +37,10 @@ def _prompt(value: str) -> list[str]:
 @click.option("--cut3r-src", type=click.Path(file_okay=False, path_type=Path),
               help="cut3r: the user's CUT3R checkout.")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path),
-              help="cut3r: the model checkpoint (.pth).")
+              help="cut3r: the model checkpoint (.pth or .safetensors).")
+@click.option("--trust-checkpoint", is_flag=True,
+              help="cut3r: load a checkpoint that pickles more than weights (runs its "
+                   "pickled code: only for a file from a source you trust).")
 @click.option("--segment", "segment_backend",
               type=click.Choice(["precomputed", "synthetic", "grounded-sam2"]),
               default="synthetic", show_default=True, help="Where the instance masks come from.")
@@ -54,8 +57,8 @@ def _prompt(value: str) -> list[str]:
 def run(store_path: Path, video: Path, telemetry: Path | None, prompt: str,
         video_id: str | None, fps: float | None, reconstruct_backend: str,
         reconstruct_input: Path | None, cut3r_src: Path | None, checkpoint: Path | None,
-        segment_backend: str, segment_input: Path | None, models: Path | None,
-        tile: int | None, seed: int, force: tuple[str, ...]) -> None:
+        trust_checkpoint: bool, segment_backend: str, segment_input: Path | None,
+        models: Path | None, tile: int | None, seed: int, force: tuple[str, ...]) -> None:
     """Run VIDEO through every stage: ingest, reconstruct, segment, track, fit and
     viewpoints. A stage whose latest run had the same inputs and settings is skipped;
     a stage that runs makes every stage after it run. Prints a summary table and, last,
@@ -84,7 +87,8 @@ def run(store_path: Path, video: Path, telemetry: Path | None, prompt: str,
             store_path, video, prompt=_prompt(prompt), telemetry=telemetry, video_id=video_id,
             fps=fps, reconstruct=reconstruct_backend,
             reconstruct_options={"input_dir": reconstruct_input, "cut3r_src": cut3r_src,
-                                 "checkpoint": checkpoint, "seed": seed},
+                                 "checkpoint": checkpoint, "seed": seed,
+                                 "trust_checkpoint": trust_checkpoint},
             segment=segment_backend,
             segment_options={"input_dir": segment_input, "models": models, "tile": tile,
                              "seed": seed},

@@ -180,4 +180,11 @@ def read_frame(folder: Path, index: int) -> Cut3rFrame:
         raise InputError(f"{folder}: view {name} has pose {pose.shape} and intrinsics {K.shape}")
     if depth.ndim != 2 or depth.shape != conf.shape:
         raise InputError(f"{folder}: view {name} has depth {depth.shape} and conf {conf.shape}")
+    # NaN depth pixels are skipped by the lift, but a NaN camera would silently empty
+    # every cluster of the frame.
+    if not (np.isfinite(pose).all() and np.isfinite(K).all()):
+        raise InputError(f"{folder}: view {name} has a pose or intrinsics that are not finite")
+    if not np.issubdtype(depth.dtype, np.floating) or not np.issubdtype(conf.dtype, np.floating):
+        raise InputError(f"{folder}: view {name} has depth {depth.dtype} and conf {conf.dtype}, "
+                         "not floating point")
     return Cut3rFrame(pose, K, depth, conf)

@@ -10,6 +10,7 @@ Files are named ``<image stem>_results.json``.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,40 +65,113 @@ def write_results(path: Path, results: FrameResults) -> None:
     Path(path).write_text(json.dumps(document, indent=4) + "\n", encoding="utf-8")
 
 
+def _short(value: object, width: int = 40) -> str:
+    """``repr(value)`` cut to ``width`` characters: a message stays one short line."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int of over 4300 digits has no repr
+        text = f"<a {type(value).__name__} too large to show>"
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def _finite(value: object, what: str, where: str) -> float:
+    """``value`` as a finite float; bools, strings and NaN/inf (which Python's json reads
+    from ``NaN``/``Infinity``/``1e999``) are refused."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{where}: {what} must be a number, got {_short(value)}")
+    try:
+        number = float(value)
+    except OverflowError:  # an int past the float range
+        raise InputError(f"{where}: {what} {_short(value)} is out of range") from None
+    if not math.isfinite(number):
+        raise InputError(f"{where}: {what} {_short(value)} is not a finite number")
+    return number
+
+
+def _dimension(document: dict, key: str, path: Path) -> int:
+    """A non-negative whole ``img_width``/``img_height``; ``64.0`` counts as 64."""
+    if key not in document:
+        raise InputError(f"{path}: missing or malformed field: no {key!r}")
+    number = _finite(document[key], key, str(path))
+    if number < 0 or not number.is_integer():
+        raise InputError(f"{path}: {key} {_short(document[key])} is not a whole number >= 0")
+    return int(number)
+
+
+def _field(mapping: dict, key: str, kind: type, where: str) -> object:
+    if key not in mapping:
+        raise InputError(f"{where}: missing or malformed field: no {key!r}")
+    value = mapping[key]
+    if not isinstance(value, kind):
+        raise InputError(f"{where}: missing or malformed field: {key!r} is "
+                         f"{type(value).__name__}, not {kind.__name__}")
+    return value
+
+
 def _score(value: object, where: str) -> float:
     if isinstance(value, list) and len(value) == 1:
         value = value[0]
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise InputError(f"{where}: score must be a number or a one-element list")
-    return float(value)
+    return _finite(value, "score", where)
+
+
+def _detection(item: object, where: str, height: int, width: int) -> Detection:
+    if not isinstance(item, dict):
+        raise InputError(f"{where}: missing or malformed field: not an object")
+    segmentation = _field(item, "segmentation", dict, where)
+    size = _field(segmentation, "size", list, where)
+    if size != [height, width]:
+        raise InputError(f"{where}: mask size {_short(size)} is not the image's "
+                         f"[{height}, {width}]")
+    if "counts" not in segmentation:
+        raise InputError(f"{where}: missing or malformed field: no 'counts'")
+    mask_rle = {"size": list(size), "counts": segmentation["counts"]}
+    try:
+        rle.area(mask_rle)  # validates the counts
+    except InputError as error:
+        raise InputError(f"{where}: {error}") from None
+    bbox = _field(item, "bbox", list, where)
+    if len(bbox) != 4:
+        raise InputError(f"{where}: bbox has {len(bbox)} values, not 4 (x1, y1, x2, y2)")
+    x1, y1, x2, y2 = (_finite(v, "bbox value", where) for v in bbox)
+    class_name = _field(item, "class_name", str, where)
+    if "score" not in item:
+        raise InputError(f"{where}: missing or malformed field: no 'score'")
+    return Detection(str(class_name), (x1, y1, x2, y2), mask_rle, _score(item["score"], where))
 
 
 def read_results(path: Path) -> FrameResults:
-    """Read one results file; anything malformed is an `InputError` naming the file."""
+    """Read one results file; anything malformed is an `InputError` naming the file (and
+    the annotation), non-finite numbers included."""
     path = Path(path)
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{path}: not a readable Grounded-SAM-2 results file: {error}") from None
-    try:
-        width, height = int(document["img_width"]), int(document["img_height"])
-        if document.get("box_format", "xyxy") != "xyxy":
-            raise InputError(f"{path}: box_format {document['box_format']!r} is not xyxy")
-        detections = []
-        for i, item in enumerate(document["annotations"]):
-            where = f"{path}: annotation {i}"
-            segmentation = item["segmentation"]
-            mask_rle = {"size": list(segmentation["size"]), "counts": segmentation["counts"]}
-            if mask_rle["size"] != [height, width]:
-                raise InputError(f"{where}: mask size {mask_rle['size']} is not the image's "
-                                 f"[{height}, {width}]")
-            rle.area(mask_rle)  # validates the counts
-            x1, y1, x2, y2 = (float(v) for v in item["bbox"])
-            detections.append(Detection(str(item["class_name"]), (x1, y1, x2, y2), mask_rle,
-                                        _score(item["score"], where)))
-    except (KeyError, TypeError, ValueError) as error:
-        raise InputError(f"{path}: missing or malformed field: {error}") from None
-    return FrameResults(str(document.get("image_path", "")), width, height, tuple(detections))
+    # ValueError: JSON syntax, bad UTF-8, ints of over 4300 digits; RecursionError: arrays
+    # or objects nested deeper than the interpreter's stack.
+    except (OSError, ValueError, RecursionError) as error:
+        reason = (error.strerror or error) if isinstance(error, OSError) else error
+        raise InputError(f"{path}: not a readable Grounded-SAM-2 results file: "
+                         f"{str(reason)[:200]}") from None
+    if not isinstance(document, dict):
+        raise InputError(f"{path}: not a Grounded-SAM-2 results file: the JSON is a "
+                         f"{type(document).__name__}, not an object")
+    width, height = _dimension(document, "img_width", path), _dimension(document, "img_height",
+                                                                        path)
+    # The masks are capped at rle.MAX_PIXELS, so an image past it could hold none.
+    if width * height > rle.MAX_PIXELS:
+        raise InputError(f"{path}: image size {width}x{height} is over the "
+                         f"{rle.MAX_PIXELS}-pixel limit")
+    box_format = document.get("box_format", "xyxy")
+    if box_format != "xyxy":
+        raise InputError(f"{path}: box_format {_short(box_format)} is not xyxy")
+    annotations = _field(document, "annotations", list, str(path))
+    detections = tuple(_detection(item, f"{path}: annotation {i}", height, width)
+                       for i, item in enumerate(annotations))
+    image_path = document.get("image_path", "")
+    if not isinstance(image_path, str):
+        raise InputError(f"{path}: image_path must be a string, got {_short(image_path)}")
+    return FrameResults(image_path, width, height, detections)
 
 
 def result_files(folder: Path) -> list[tuple[int, Path]]:

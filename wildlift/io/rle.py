@@ -26,6 +26,10 @@ _MAX_GROUPS = 12
 # A value needs k + 1 groups once it leaves [-2**(5k - 1), 2**(5k - 1)), the k-group range.
 _GROUP_LIMITS = 2 ** (5 * np.arange(1, _MAX_GROUPS) - 1)
 
+MAX_PIXELS = 2**28
+"""The most pixels (H * W, and the most along either side) an RLE may have. 8K video is
+3.3e7 pixels; a larger size is a damaged file, and decoding it would exhaust memory."""
+
 
 def encode(mask: np.ndarray) -> dict[str, Any]:
     """The compressed RLE of a 2-D (H, W) mask; any nonzero pixel is foreground."""
@@ -179,8 +183,11 @@ def _parse(rle: Mapping[str, Any]) -> tuple[tuple[int, int], np.ndarray]:
         or not all(isinstance(s, int | np.integer) and not isinstance(s, bool) for s in size)
         or min(size) < 0
     ):
-        raise InputError(f"RLE size must be two non-negative ints [H, W], got {size!r}")
+        raise InputError(f"RLE size must be two non-negative ints [H, W], got {_short(size)}")
     height, width = int(size[0]), int(size[1])
+    # The sides too: an empty [0, 10**30] mask still could not be reshaped.
+    if max(height, width) > MAX_PIXELS or height * width > MAX_PIXELS:
+        raise InputError(f"RLE size {_short(size)} is over the {MAX_PIXELS}-pixel limit")
     if isinstance(counts, str):
         try:
             counts = counts.encode("ascii")
@@ -202,6 +209,15 @@ def _parse(rle: Mapping[str, Any]) -> tuple[tuple[int, int], np.ndarray]:
     if total != n_pixels:
         raise InputError(f"RLE runs sum to {total}, a {height}x{width} mask has {n_pixels}")
     return (height, width), runs
+
+
+def _short(value: object, width: int = 40) -> str:
+    """``repr(value)`` cut to ``width`` characters: a message stays one short line."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int of over 4300 digits has no repr
+        text = f"<a {type(value).__name__} too large to show>"
+    return text if len(text) <= width else text[: width - 1] + "…"
 
 
 def _uncompressed(counts: list[Any] | tuple[Any, ...]) -> np.ndarray:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import csv
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, fields
 from datetime import datetime
 from pathlib import Path
@@ -354,7 +355,9 @@ def parse_srt(text: str, source: str = "<text>") -> TelemetryTrack:
 
 # --- AirData CSV ----------------------------------------------------------------------
 
-_HEADER = re.compile(r"([^()]*?)\s*(?:\(([^()]*)\))?")
+# `name (unit)`; the name's trailing blanks are stripped after, since a lazy name before
+# `\s*` backtracks cubically over a long run of blanks.
+_HEADER = re.compile(r"([^()]*)\(([^()]*)\)")
 _AIRDATA = {  # column name -> Cue field; lengths convert by the header's unit
     "latitude": "lat", "longitude": "lon",
     "height_above_takeoff": "rel_alt", "altitude_above_sealevel": "abs_alt",
@@ -369,18 +372,35 @@ def _looks_like_airdata(text: str) -> bool:
     return "," in head and "latitude" in head and "time(millisecond)" in head
 
 
+def _csv_rows(lines: list[str]) -> Iterator[tuple[int, list[str] | None, str | None]]:
+    """(line, cells or None, problem) per CSV row: a row csv cannot read (a field over its
+    128 KiB limit) is reported, not raised, so the rows after it still count."""
+    reader = csv.reader(lines)
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as error:
+            yield reader.line_num, None, str(error)
+            continue
+        yield reader.line_num, row, None
+
+
 def parse_airdata(text: str, source: str = "<text>") -> TelemetryTrack:
     """An AirData flight-log CSV, one cue per row. ``start`` is seconds after the first row
     with ``isVideo`` 1 (the video start; the first row when the log has no video flag),
     from ``time(millisecond)``; ``timestamp`` is ``datetime(utc)`` (1 s resolution)."""
     lines = _normalise(text).split("\n")
-    reader = csv.reader(lines)
-    header = next(reader, [])
+    rows = _csv_rows(lines)
+    _, header, problem = next(rows, (1, [], None))
+    if header is None:
+        raise TelemetryError(f"{source}: line 1: unreadable header ({problem})")
     columns: dict[str, tuple[int, float]] = {}
     for position, cell in enumerate(header):
         match = _HEADER.fullmatch(cell.strip())
-        name, unit = match.groups() if match else (cell.strip(), "")
-        name, unit = name.lower(), (unit or "").lower()
+        name, unit = (match.group(1).rstrip(), match.group(2)) if match else (cell.strip(), "")
+        name, unit = name.lower(), unit.lower()
         scale = 1.0
         if name in ("height_above_takeoff", "altitude_above_sealevel"):
             if unit not in _LENGTH_UNITS:
@@ -392,8 +412,10 @@ def parse_airdata(text: str, source: str = "<text>") -> TelemetryTrack:
     records: list[tuple[int, float, dict[str, object]]] = []
     skipped: list[tuple[int, str]] = []
     video_ms: float | None = None
-    for row in reader:
-        line = reader.line_num
+    for line, row, problem in rows:
+        if row is None:
+            skipped.append((line, f"unreadable row ({problem})"))
+            continue
         if not any(cell.strip() for cell in row):
             continue
         if len(row) != len(header):
@@ -451,7 +473,7 @@ def read_telemetry(path: str | Path) -> TelemetryTrack:
     return parse_srt(text, str(path))
 
 
-def _cue_times(track: TelemetryTrack) -> tuple[np.ndarray, np.ndarray, list[Cue]]:
+def cue_times(track: TelemetryTrack) -> tuple[np.ndarray, np.ndarray, list[Cue]]:
     """(start, end or NaN) seconds of the cues that have a time, and those cues. Without
     timecodes, the time is the timestamp's offset from the first cue's."""
     if any(cue.start is not None for cue in track.cues):
@@ -473,7 +495,7 @@ def match_frames(track: TelemetryTrack, times: np.ndarray,
     nearest cue within ``tolerance`` seconds (its interval, or its start when it has no end),
     else None. The default tolerance is half the median cue spacing: 0.5 s in 1 Hz files.
     By time only: frame counters skip and start anywhere."""
-    starts, ends, timed = _cue_times(track)
+    starts, ends, timed = cue_times(track)
     order = np.argsort(starts, kind="stable")
     starts, ends = starts[order], ends[order]
     if tolerance is None:

@@ -8,6 +8,7 @@ another process holds it, the stage reads the snapshot and writes an inbox segme
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +19,7 @@ import pyarrow as pa
 
 from store import AppendBatch, ArtifactRef, ArtifactStore, StoreLockedError, uuid7, write_segment
 from wildlift import __version__
-from wildlift.errors import InputError
+from wildlift.errors import InputError, TelemetryError
 from wildlift.events import (
     DetectionsRecorded,
     DomainEvent,
@@ -31,8 +32,9 @@ from wildlift.events import (
     VideoRegistered,
     video_stream,
 )
+from wildlift.io import rle as rle_io
 from wildlift.io.cut3r import Cut3rLayout
-from wildlift.io.telemetry import match_frames, read_telemetry
+from wildlift.io.telemetry import cue_times, match_frames, read_telemetry
 from wildlift.registry import schema_registry
 from wildlift.rt.lift import LiftConfig, lift
 from wildlift.rt.track import Observation, TrackerConfig, track
@@ -116,10 +118,23 @@ def load_video(store_path: Path, video_id: str) -> VideoRecord:
 # --- ingest ------------------------------------------------------------------------------
 
 
+def check_prompt(prompt: Sequence[str]) -> None:
+    """Each species word of a prompt: letters (and spaces, hyphens), at most 64 long."""
+    for word in prompt:
+        text = word.strip()
+        if text and (len(text) > 64 or not _PROMPT_WORD.fullmatch(text)):
+            raise InputError(f"the prompt {text[:64]!r} is not a species name: letters, "
+                             "spaces, hyphens and apostrophes only, at most 64")
+
+
+_PROMPT_WORD = re.compile(r"[^\W\d_]+(?:[ '-][^\W\d_]+)*")
+
+
 def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
            prompt: Sequence[str] = (), fps: float | None = None,
            video_id: str | None = None) -> StageResult:
     """Register ``video``, sample its frames and match ``telemetry`` to them by time."""
+    check_prompt(prompt)
     info = probe(video)
     frames = sample(info, fps)
     vid = video_id or default_video_id(video)
@@ -141,6 +156,12 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
                 row[field] = None if cue is None else getattr(cue, field)
             rows.append(row)
         matched = sum(c is not None for c in cues)
+        if not matched:
+            starts = cue_times(parsed)[0]
+            span = f"{starts.min():.1f}-{starts.max():.1f} s" if starts.size else "untimed"
+            raise TelemetryError(
+                f"{telemetry}: none of its {len(parsed.cues)} cues ({span}) falls on a frame "
+                f"of {video} (0-{info.duration_s:.1f} s); is it this video's flight log?")
         events.append(TelemetryMatched(
             video_id=vid, source=str(Path(telemetry).resolve()), sha256=sha256_of(telemetry),
             family=parsed.family, n_cues=len(parsed.cues), n_skipped=len(parsed.skipped),
@@ -200,6 +221,11 @@ def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
             if list(d.rle["size"]) != [record.height, record.width]:
                 raise InputError(f"frame {found.frame}: a mask of size {d.rle['size']} in a "
                                  f"{record.width}x{record.height} video")
+            if not (np.isfinite(d.score) and np.isfinite(d.bbox).all()):
+                raise InputError(f"frame {found.frame}: detection {det_id} has a score or box "
+                                 "that is not finite")
+            if rle_io.area(d.rle) == 0:
+                raise InputError(f"frame {found.frame}: detection {det_id} has an empty mask")
             rows.append({"det_id": det_id, "class_name": d.class_name,
                          "score": min(max(float(d.score), 0.0), 1.0),
                          "bbox": [float(v) for v in d.bbox],
@@ -210,6 +236,11 @@ def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
     if len(events) != len(record.frames):
         raise InputError(f"the {backend.name} backend returned {len(events)} of "
                          f"{len(record.frames)} frames; nothing was recorded")
+    if not n_detections:
+        # Every later stage would run on nothing: most likely the prompt names no animal
+        # in this footage (a typo, another species, or a word the model does not know).
+        raise InputError(f"no {', '.join(classes)} found in any of the {len(record.frames)} "
+                         f"frames of {video_id!r}; nothing was recorded: check the prompt")
     events.append(SegmentationRan(video_id=video_id, run_id=run_id, backend=backend.name,
                                   prompt=list(classes), settings=backend.describe(),
                                   n_frames=len(record.frames), n_detections=n_detections))

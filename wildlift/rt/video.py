@@ -61,6 +61,7 @@ def probe(path: Path) -> VideoInfo:
         fps = float(capture.get(cv2.CAP_PROP_FPS))
         width = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
         height = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        listed = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
         n = 0
         # The container's frame count is an estimate for many codecs: count by grabbing.
         while capture.grab():
@@ -69,6 +70,10 @@ def probe(path: Path) -> VideoInfo:
         capture.release()
     if n == 0 or width <= 0 or height <= 0:
         raise InputError(f"{path}: the video has no decodable frames")
+    if listed > 0 and n < 0.9 * listed - 1:
+        # Far fewer than the container lists: damaged data, not an estimate off by a few.
+        raise InputError(f"{path}: only {n} of the {listed} frames it lists decode; frame {n} "
+                         "is damaged or the file is cut short")
     if not np.isfinite(fps) or fps <= 0:
         raise InputError(f"{path}: the video does not say its frame rate")
     return VideoInfo(path.resolve(), sha256_of(path), fps, n, width, height)

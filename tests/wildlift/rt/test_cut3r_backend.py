@@ -360,3 +360,15 @@ def test_focal_fit_shrugs_off_outliers():
     pts[0, 1] = [1.0, 1.0, -2.0]  # behind the camera
     assert estimate_focal(pts, (32, 24)) == pytest.approx(55.0, rel=1e-3)
     assert math.isnan(estimate_focal(np.full((4, 4, 3), -1.0), (2, 2)))
+
+
+def test_a_checkpoint_that_pickles_code_is_refused_unless_trusted(checkout, tmp_path):
+    import fractions
+
+    path = tmp_path / "odd.pth"
+    # any class beyond tensors and plain containers could run code when unpickled
+    torch.save({"model": fake_state_dict(), "args": fractions.Fraction(1, 3)}, path)
+    with pytest.raises(BackendError, match="--trust-checkpoint"):
+        Cut3rBackend(checkout, path, size=64)._state_dict(torch)
+    state = Cut3rBackend(checkout, path, size=64, trust_checkpoint=True)._state_dict(torch)
+    assert set(state) == set(fake_state_dict())

@@ -17,7 +17,8 @@ def _need(value: Path | None, option: str, backend: str) -> Path:
 
 def reconstruction_backend(name: str, *, input_dir: Path | None = None, index: str = "frame",
                            cut3r_src: Path | None = None, checkpoint: Path | None = None,
-                           seed: int = 0) -> ReconstructionBackend:
+                           seed: int = 0, trust_checkpoint: bool = False
+                           ) -> ReconstructionBackend:
     """The named reconstruction backend, configured from CLI-style options."""
     if name == "precomputed":
         from wildlift.rt.backends.precomputed import PrecomputedReconstruction
@@ -32,7 +33,8 @@ def reconstruction_backend(name: str, *, input_dir: Path | None = None, index: s
         from wildlift.rt.backends.cut3r import Cut3rBackend
 
         return Cut3rBackend(_need(cut3r_src, "--cut3r-src", name),
-                            _need(checkpoint, "--checkpoint", name))
+                            _need(checkpoint, "--checkpoint", name),
+                            trust_checkpoint=trust_checkpoint)
     raise InputError(f"unknown reconstruction backend {name!r}")
 
 

@@ -24,6 +24,7 @@ is loaded and ``dust3r.model`` is imported from there. The checkpoint may sit an
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import pickle
 import sys
@@ -65,8 +66,11 @@ class Cut3rBackend:
     name = "cut3r"
 
     def __init__(self, cut3r_src: Path, checkpoint: Path, *, device: str = "cpu",
-                 size: int = 512) -> None:
+                 size: int = 512, trust_checkpoint: bool = False) -> None:
         self.cut3r_src = Path(cut3r_src)
+        # A pickle may run code when loaded: only tensors and plain containers (and the
+        # release's argparse config) load, unless the user vouches for the file.
+        self.trust_checkpoint = trust_checkpoint
         self.checkpoint = Path(checkpoint)
         self.device = device
         self.size = int(size)
@@ -202,9 +206,18 @@ class Cut3rBackend:
                 from safetensors.torch import load_file
                 return load_file(path)
             try:
-                checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-            except pickle.UnpicklingError:  # a pickled config needs the full unpickler
+                with torch.serialization.safe_globals([argparse.Namespace]):
+                    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+            except pickle.UnpicklingError as refused:
+                if not self.trust_checkpoint:
+                    reason = str(refused).strip().splitlines()[0][:200]
+                    raise BackendError(
+                        f"{path}: the checkpoint pickles more than weights ({reason}); load it "
+                        "with --trust-checkpoint only if you trust its source, or convert it "
+                        "to .safetensors") from None
                 checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+        except BackendError:
+            raise
         except Exception as error:  # whatever makes the file unreadable, one error
             raise BackendError(f"{path}: unreadable CUT3R checkpoint: {error}") from None
         state = checkpoint.get("model", checkpoint) if isinstance(checkpoint, dict) else None
