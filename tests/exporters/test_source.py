@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from support.reliability import record
 
 from exporters.source import inside
 from wildlift.errors import ExportError
@@ -15,3 +16,4 @@ def test_names_from_the_data_never_leave_the_export_folder(tmp_path):
         with pytest.raises(ExportError, match="outside the export folder"):
             inside(tmp_path, escape)
     assert list(tmp_path.iterdir()) == []
+    record("security", "export paths that would leave the export folder", refused=5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 from support.events import messages
+from support.reliability import record
 
 from store import QueryError, ReadOnlyQueryError, check_read_only
 
@@ -34,6 +35,7 @@ WRITES = [
 
 @pytest.mark.parametrize("sql", WRITES)
 def test_statements_that_write_are_refused(store, sql):
+    record("security", "SQL that writes", sql=sql, refused=True)
     store.append("chat:a", messages(2))
     with pytest.raises(ReadOnlyQueryError):
         store.query(sql)
@@ -92,6 +94,7 @@ FILE_READS = [
 def test_reading_the_machines_files_is_refused(store, sql):
     with pytest.raises(ReadOnlyQueryError, match="tables and views only"):
         store.query(sql)
+    record("security", "SQL that reads the machine's files", sql=sql, refused=True)
 
 
 def test_row_making_table_functions_stay_allowed(store):

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import viser
+from support.reliability import record
 from support.sim import fitted_store
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
@@ -200,6 +201,8 @@ def test_cli_on_any_address_serves_behind_a_printed_token(tmp_path):
         assert status == 200 and f"wildlift_token={token}" in headers["Set-Cookie"]
         leaked = [p for p in store.rglob("*") if p.is_file() and token.encode() in p.read_bytes()]
         assert leaked == []
+        record("security", "annotate on 0.0.0.0: served behind a printed token",
+               without_token=403, with_token=status, token_in_store_files=len(leaked))
     finally:
         proc.send_signal(signal.SIGINT)
         try:

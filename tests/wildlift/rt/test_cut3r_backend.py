@@ -23,6 +23,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from support.reliability import record  # noqa: E402
+
 from wildlift.errors import BackendError  # noqa: E402
 from wildlift.geometry import is_rotation  # noqa: E402
 from wildlift.io.cut3r import Cut3rLayout  # noqa: E402
@@ -372,3 +374,5 @@ def test_a_checkpoint_that_pickles_code_is_refused_unless_trusted(checkout, tmp_
         Cut3rBackend(checkout, path, size=64)._state_dict(torch)
     state = Cut3rBackend(checkout, path, size=64, trust_checkpoint=True)._state_dict(torch)
     assert set(state) == set(fake_state_dict())
+    record("security", "a checkpoint that pickles more than weights", refused=True,
+           loads_with="--trust-checkpoint")
