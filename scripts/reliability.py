@@ -15,12 +15,15 @@ import collections
 import datetime as dt
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+LOAD = "tests/reliability/test_load.py::test_eight_clients_editing_for_a_minute_lose_nothing"
 TESTS = [
     "tests/reliability",
     "tests/wildlift/test_durability.py",
@@ -39,10 +42,14 @@ def _machine() -> str:
     return "unknown machine"
 
 
+_TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-\d+/(popen-gw\d+/)?[^/]+/")
+
+
 def _cell(value: object) -> str:
     if isinstance(value, list):
         return ", ".join(map(str, value)) if len(value) <= 6 else f"{len(value)} items"
-    return str(value).replace("|", "\\|")
+    # the tests' scratch folders say nothing: keep the file's own name
+    return _TMP.sub(".../", str(value)).replace("|", "\\|")
 
 
 def _table(rows: list[dict], columns: list[str]) -> list[str]:
@@ -112,11 +119,29 @@ def render(records: list[dict], *, seconds: float) -> str:
     detail = [r for r in by["faults"] if r.get("by_stage")]
     for r in detail:
         lines += ["", "Where the commits fell: " + "; ".join(r["by_stage"]) + "."]
-    lines += ["", "## Load", ""]
+    lines += ["", "## Load", "",
+              "Edits are acknowledged when the service call returns, as the server tells the "
+              "browser. They are served one at a time by the held store (one commit with its "
+              "fsync and one projection catch-up each), so when eight clients offer more than "
+              "it serves they queue, and the latency includes the wait. Nothing is lost or "
+              "doubled; raising the served rate needs group commit (several edits per "
+              "transaction), not yet built.", ""]
     lines += _table(by["load"], ["case", "acknowledged", "events", "lost", "duplicates",
                                  "offered_per_s", "served_per_s", "p50_ms", "p95_ms", "max_ms",
                                  "seconds"])
-    lines += ["", "## Security", ""]
+    lines += ["", "## Security", "",
+              "- `wildlift annotate` binds 127.0.0.1; any other host is served through a token "
+              "gate (403 without the token), viser itself staying on loopback.",
+              "- SQL: one read-only statement over the store's tables and views; writes and "
+              "file reads are refused by DuckDB's own parser and syntax tree.",
+              "- CUT3R checkpoints load with `weights_only=True` (the release's argparse config "
+              "allowed); anything more needs `--trust-checkpoint`. No string from a file or a "
+              "checkpoint is evaluated; `np.load` never unpickles.",
+              "- Exports resolve every data-named path inside their folder.",
+              "- `wildlift batch --engine ray` starts Ray with node address 127.0.0.1, but Ray "
+              "2.61's gRPC servers (GCS, raylet, workers) were seen listening on all interfaces "
+              "(`ss -ltnp`); use the local engine on shared networks.",
+              "- The token appears only in the URL printed at start, never in the store.", ""]
     seen = collections.Counter(r["case"] for r in by["security"])
     lines += _table([{"check": c, "cases": n} for c, n in sorted(seen.items())],
                     ["check", "cases"])
@@ -124,17 +149,20 @@ def render(records: list[dict], *, seconds: float) -> str:
 
 
 def main(extra: list[str]) -> int:
-    began = dt.datetime.now()
+    began = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="wildlift-reliability-") as out:
         env = dict(os.environ, WILDLIFT_RELIABILITY_OUT=out)
         code = subprocess.call([sys.executable, "-m", "pytest", "-q", "-n", "2", *TESTS,
-                                *extra], cwd=ROOT, env=env)
+                                "--deselect", LOAD, *extra], cwd=ROOT, env=env)
+        # The load test alone: other tests beside it would take the CPU it measures.
+        code = code or subprocess.call([sys.executable, "-m", "pytest", "-q", LOAD, *extra],
+                                       cwd=ROOT, env=env)
         if code:
             print("reliability tests failed; RELIABILITY.md left as it was", file=sys.stderr)
             return code
         path = Path(out) / "figures.jsonl"
         records = [json.loads(line) for line in path.read_text().splitlines()]
-    seconds = (dt.datetime.now() - began).total_seconds()
+    seconds = time.perf_counter() - began
     (ROOT / "RELIABILITY.md").write_text(render(records, seconds=seconds))
     print(f"RELIABILITY.md: {len(records)} records")
     return 0
