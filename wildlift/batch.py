@@ -70,7 +70,7 @@ from typing import Any
 import rich.markup
 import rich.table
 
-from wildlift.errors import InputError
+from wildlift.errors import InputError, shown
 
 ENGINES = ("local", "ray")
 RECONSTRUCT_BACKENDS = ("precomputed", "synthetic", "cut3r")
@@ -199,11 +199,6 @@ class BatchReport:
 _VIDEO_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
-def _quote(text: str, width: int = 40) -> str:
-    """``repr(text)`` cut to ``width`` characters: a message stays one short line."""
-    return repr(text if len(text) <= width else text[: width - 1] + "…")
-
-
 def _split_prompt(value: str) -> tuple[str, ...]:
     return tuple(p.strip() for p in value.replace(";", ",").split(",") if p.strip())
 
@@ -291,7 +286,7 @@ def _row(cells: dict[str, str], number: int, where: str, folder: Path,
         # RuntimeError: `~nosuchuser/...` (no such home) or a symlink loop; OSError and
         # ValueError: whatever else the system refuses in a name.
         except (OSError, RuntimeError, ValueError) as error:
-            raise InputError(f"{where}: {column} {_quote(value)} is not a usable path "
+            raise InputError(f"{where}: {column} {shown(value)} is not a usable path "
                              f"({error})") from None
 
     def number_of(column: str, kind: type, minimum: float | None = None) -> Any:
@@ -328,7 +323,7 @@ def _row(cells: dict[str, str], number: int, where: str, folder: Path,
         backends[column] = backend
     video_id = cells.get("video_id") or default_video_id(video)
     if not _VIDEO_ID.fullmatch(video_id):
-        raise InputError(f"{where}: video_id {_quote(video_id)} is not letters, digits, '_', "
+        raise InputError(f"{where}: video_id {shown(video_id)} is not letters, digits, '_', "
                          "'.' and '-' starting with a letter or digit")
     seed = number_of("seed", int)
     return ManifestRow(
@@ -506,7 +501,8 @@ class _RayEngine(_Engine):
         self.ray = ray
         self.started = not ray.is_initialized()
         if self.started:
-            # A local cluster listens on loopback only: nothing else should reach it.
+            # Loopback as the node's address; Ray 2.61's own gRPC servers still listen on
+            # every interface (RELIABILITY.md), so shared networks want the local engine.
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
                      _node_ip_address="127.0.0.1")
         self.cpu = ray.remote(num_cpus=1)(process_video)

@@ -44,3 +44,13 @@ class ExportError(WildliftError):
 
 USER_ERRORS: tuple[type[Exception], ...] = (WildliftError, StoreError)
 """What the CLI reports as one line and a non-zero exit instead of a traceback."""
+
+
+def shown(value: object, width: int = 40) -> str:
+    """``repr(value)`` cut to ``width`` characters, for quoting bad input in a message
+    that must stay one short line."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int of over 4300 digits has no repr
+        text = f"<a {type(value).__name__} too large to show>"
+    return text if len(text) <= width else text[: width - 1] + "…"

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wildlift.errors import InputError
+from wildlift.errors import InputError, shown
 from wildlift.io import rle
 
 RESULTS_SUFFIX = "_results.json"
@@ -65,26 +65,17 @@ def write_results(path: Path, results: FrameResults) -> None:
     Path(path).write_text(json.dumps(document, indent=4) + "\n", encoding="utf-8")
 
 
-def _short(value: object, width: int = 40) -> str:
-    """``repr(value)`` cut to ``width`` characters: a message stays one short line."""
-    try:
-        text = repr(value)
-    except ValueError:  # an int of over 4300 digits has no repr
-        text = f"<a {type(value).__name__} too large to show>"
-    return text if len(text) <= width else text[: width - 1] + "…"
-
-
 def _finite(value: object, what: str, where: str) -> float:
     """``value`` as a finite float; bools, strings and NaN/inf (which Python's json reads
     from ``NaN``/``Infinity``/``1e999``) are refused."""
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InputError(f"{where}: {what} must be a number, got {_short(value)}")
+        raise InputError(f"{where}: {what} must be a number, got {shown(value)}")
     try:
         number = float(value)
     except OverflowError:  # an int past the float range
-        raise InputError(f"{where}: {what} {_short(value)} is out of range") from None
+        raise InputError(f"{where}: {what} {shown(value)} is out of range") from None
     if not math.isfinite(number):
-        raise InputError(f"{where}: {what} {_short(value)} is not a finite number")
+        raise InputError(f"{where}: {what} {shown(value)} is not a finite number")
     return number
 
 
@@ -94,7 +85,7 @@ def _dimension(document: dict, key: str, path: Path) -> int:
         raise InputError(f"{path}: missing or malformed field: no {key!r}")
     number = _finite(document[key], key, str(path))
     if number < 0 or not number.is_integer():
-        raise InputError(f"{path}: {key} {_short(document[key])} is not a whole number >= 0")
+        raise InputError(f"{path}: {key} {shown(document[key])} is not a whole number >= 0")
     return int(number)
 
 
@@ -122,7 +113,7 @@ def _detection(item: object, where: str, height: int, width: int) -> Detection:
     segmentation = _field(item, "segmentation", dict, where)
     size = _field(segmentation, "size", list, where)
     if size != [height, width]:
-        raise InputError(f"{where}: mask size {_short(size)} is not the image's "
+        raise InputError(f"{where}: mask size {shown(size)} is not the image's "
                          f"[{height}, {width}]")
     if "counts" not in segmentation:
         raise InputError(f"{where}: missing or malformed field: no 'counts'")
@@ -164,13 +155,13 @@ def read_results(path: Path) -> FrameResults:
                          f"{rle.MAX_PIXELS}-pixel limit")
     box_format = document.get("box_format", "xyxy")
     if box_format != "xyxy":
-        raise InputError(f"{path}: box_format {_short(box_format)} is not xyxy")
+        raise InputError(f"{path}: box_format {shown(box_format)} is not xyxy")
     annotations = _field(document, "annotations", list, str(path))
     detections = tuple(_detection(item, f"{path}: annotation {i}", height, width)
                        for i, item in enumerate(annotations))
     image_path = document.get("image_path", "")
     if not isinstance(image_path, str):
-        raise InputError(f"{path}: image_path must be a string, got {_short(image_path)}")
+        raise InputError(f"{path}: image_path must be a string, got {shown(image_path)}")
     return FrameResults(image_path, width, height, detections)
 
 

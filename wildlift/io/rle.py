@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from wildlift.errors import InputError
+from wildlift.errors import InputError, shown
 
 _OFFSET = 48  # '0': the compressed alphabet is chr(48) .. chr(111)
 _MORE = 0x20  # continuation bit: another group of the same value follows
@@ -183,11 +183,11 @@ def _parse(rle: Mapping[str, Any]) -> tuple[tuple[int, int], np.ndarray]:
         or not all(isinstance(s, int | np.integer) and not isinstance(s, bool) for s in size)
         or min(size) < 0
     ):
-        raise InputError(f"RLE size must be two non-negative ints [H, W], got {_short(size)}")
+        raise InputError(f"RLE size must be two non-negative ints [H, W], got {shown(size)}")
     height, width = int(size[0]), int(size[1])
     # The sides too: an empty [0, 10**30] mask still could not be reshaped.
     if max(height, width) > MAX_PIXELS or height * width > MAX_PIXELS:
-        raise InputError(f"RLE size {_short(size)} is over the {MAX_PIXELS}-pixel limit")
+        raise InputError(f"RLE size {shown(size)} is over the {MAX_PIXELS}-pixel limit")
     if isinstance(counts, str):
         try:
             counts = counts.encode("ascii")
@@ -209,15 +209,6 @@ def _parse(rle: Mapping[str, Any]) -> tuple[tuple[int, int], np.ndarray]:
     if total != n_pixels:
         raise InputError(f"RLE runs sum to {total}, a {height}x{width} mask has {n_pixels}")
     return (height, width), runs
-
-
-def _short(value: object, width: int = 40) -> str:
-    """``repr(value)`` cut to ``width`` characters: a message stays one short line."""
-    try:
-        text = repr(value)
-    except ValueError:  # an int of over 4300 digits has no repr
-        text = f"<a {type(value).__name__} too large to show>"
-    return text if len(text) <= width else text[: width - 1] + "…"
 
 
 def _uncompressed(counts: list[Any] | tuple[Any, ...]) -> np.ndarray:
