@@ -95,16 +95,24 @@ def _check_frames(store_path: Path, video_id: str) -> int:
     return int(rows["n"])
 
 
-def _images(store_path: Path, video_id: str):  # noqa: ANN202 (frame -> BGR image)
-    import cv2
+class _Frames:
+    """Frame f of a video as BGR, asked for in order (as a tracker does, once per frame):
+    one frame in memory at a time, never the whole video."""
 
-    from wildlift.rt.service import load_video
-    from wildlift.rt.video import read_frames
+    def __init__(self, store_path: Path, video_id: str) -> None:
+        from wildlift.rt.service import load_video
+        from wildlift.rt.video import read_frames
 
-    record = load_video(store_path, video_id)
-    frames = [cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)
-              for f in read_frames(record.path, record.frames)]
-    return frames.__getitem__
+        record = load_video(store_path, video_id)
+        self._frames = iter(read_frames(record.path, record.frames))
+
+    def __call__(self, frame: int) -> np.ndarray:
+        import cv2
+
+        got = next(self._frames, None)
+        if got is None or got.frame != frame:
+            raise InputError(f"frame {frame} asked for out of order")
+        return cv2.cvtColor(got.rgb, cv2.COLOR_RGB2BGR)
 
 
 def _tracker_config(store_path: Path, video_id: str) -> TrackerConfig:
@@ -149,10 +157,10 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
                                             dataclasses.replace(config, scale_mode=other))
         ids[NN3D] = bl.nearest_neighbour_3d(detections, gate=config.delta_max,
                                             lifetime=config.k_miss + config.k_dormant)
-        images = _images(store_path, video_id)
         for tracker in bl.TRACKERS_2D:
             for setting in bl.SETTINGS:
                 kwargs = bl.settings_for(tracker, setting, fps=detections.fps, config=config)
+                images = _Frames(store_path, video_id) if tracker == "botsort" else None
                 ids[f"{tracker}:{setting}"] = bl.run_2d(detections, tracker, kwargs,
                                                         images=images)
     for method, method_ids in ids.items():
