@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from wildlift.geometry import OrientedBoxes  # noqa: E402
+from wildlift.machine import cpu_model  # noqa: E402
 from wildlift.viewpoint.occlusion import face_occlusion  # noqa: E402
 
 ANIMALS = 7
@@ -44,15 +45,6 @@ GRID = 8
 BOTTOM = 5
 EPS = 1e-9
 
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def herd(rng: np.random.Generator) -> tuple[np.ndarray, OrientedBoxes]:

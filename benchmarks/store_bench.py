@@ -28,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 from store import AppendBatch, DuckDBRecorder, NewEvent, Store, write_segment  # noqa: E402
 from store.events import LOG_SCHEMA  # noqa: E402
 from wildlift.events import NoteAdded, video_stream  # noqa: E402
+from wildlift.machine import cpu_model  # noqa: E402, F401 (the other benchmarks import it from here)
 from wildlift.registry import schema_registry  # noqa: E402
 from wildlift.views import projectors  # noqa: E402
 
@@ -170,15 +171,6 @@ def bench_rebuild(work: Path, n: int) -> dict[str, float]:
     assert rows == n
     return {"seconds": seconds, "rate": n / seconds}
 
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def write_section(name: str, text: str) -> None:

@@ -56,7 +56,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from exporters.source import ExportResult, inside, prepare_out_dir
+from exporters.source import ExportResult, inside, known_videos, prepare_out_dir
 from wildlift.errors import InputError
 from wildlift.service import open_for_reading
 from wildlift.views import projectors
@@ -293,11 +293,7 @@ def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = (
     ``videos``) to ``out_dir`` (new or empty). ``n_boxes`` counts the exported ``boxes``
     rows."""
     with open_for_reading(Path(store_path)) as opened:
-        known = [r["video_id"] for r in opened.query(
-            "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
-        missing = sorted(set(videos) - set(known))
-        if missing:
-            raise InputError(f"videos not in the store: {', '.join(missing)}")
+        known = known_videos(opened, videos)
         tables = {name: _read(opened, name, videos) for name in EXPORTED_TABLES}
         position = opened.head_position()
     out = prepare_out_dir(out_dir)

@@ -102,6 +102,16 @@ def _where(predicate: str | None) -> str:
             f"WHERE {predicate})")
 
 
+def known_videos(opened: Any, wanted: Sequence[str] = ()) -> list[str]:
+    """The store's video ids, sorted; an `InputError` names any of ``wanted`` it lacks."""
+    known = [r["video_id"] for r in opened.query(
+        "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
+    missing = sorted(set(wanted) - set(known))
+    if missing:
+        raise InputError(f"videos not in the store: {', '.join(missing)}")
+    return known
+
+
 def load_export(store_path: Path, video_ids: Sequence[str] = (), *, where: str | None = None,
                 only_reviewed: bool = False) -> ExportSet:
     """The boxes to export: every video (or ``video_ids``), boxes matching ``where`` (a SQL
@@ -114,11 +124,7 @@ def load_export(store_path: Path, video_ids: Sequence[str] = (), *, where: str |
     filters += _where(where)
     out = []
     with open_for_reading(Path(store_path)) as opened:
-        known = [r["video_id"] for r in opened.query(
-            "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
-        missing = sorted(set(video_ids) - set(known))
-        if missing:
-            raise InputError(f"videos not in the store: {', '.join(missing)}")
+        known = known_videos(opened, video_ids)
         has_viewpoints = bool(opened.query(
             "SELECT count(*) AS n FROM frame_viewpoints").to_pylist()[0]["n"])
         for video_id in video_ids or known:

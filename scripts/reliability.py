@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from wildlift.machine import describe as describe_machine
+
 ROOT = Path(__file__).resolve().parents[1]
 LOAD = "tests/reliability/test_load.py::test_eight_clients_editing_for_a_minute_lose_nothing"
 TESTS = [
@@ -34,12 +36,6 @@ TESTS = [
     "tests/exporters/test_source.py",
 ]
 
-
-def _machine() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return f"{os.cpu_count()} cores of {line.split(':', 1)[1].strip()}"
-    return "unknown machine"
 
 
 _TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-\d+/(popen-gw\d+/)?[^/]+/")
@@ -71,7 +67,7 @@ def render(records: list[dict], *, seconds: float) -> str:
         "What WildLIFT does with bad input, faults and load, as figures recorded by the tests",
         "that prove it. Regenerate with `.venv/bin/python scripts/reliability.py` (it runs "
         "them and rewrites this file);",
-        f"this run took {seconds / 60:.1f} minutes on {_machine()}, "
+        f"this run took {seconds / 60:.1f} minutes on {describe_machine()}, "
         f"{dt.datetime.now(dt.UTC):%Y-%m-%d}.",
         "",
         "## Summary",

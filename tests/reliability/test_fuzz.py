@@ -59,6 +59,17 @@ class Tally:
         self.accepted += 1
         return result
 
+    def text_or_file(self, case: tuple[str, str | bytes], parse_text: Callable[[str], object],
+                     folder: Path, name: str) -> None:
+        """A ("text", str) case through the text parser, a ("bytes", data) one written to
+        ``folder / name`` and read back by `read_telemetry`, as a user's file would be."""
+        kind, value = case
+        if kind == "text":
+            self.check(lambda: parse_text(value), value)
+        else:
+            path = _write(folder, name, value)
+            self.check(lambda: read_telemetry(path), value)
+
     def record(self) -> None:
         # Every case either returned or raised a WildliftError, or the test failed above.
         assert self.cases and self.cases == self.rejected + self.accepted
@@ -157,12 +168,8 @@ def test_srt_parser_never_crashes():
         @settings(max_examples=500, **FUZZ)
         @given(srt_input)
         def fuzz(case: tuple[str, str | bytes]) -> None:
-            kind, value = case
-            if kind == "text":
-                tally.check(lambda: parse_srt(value, "fuzz.SRT"), value)
-            else:
-                path = _write(Path(folder), "fuzz.SRT", value)
-                tally.check(lambda: read_telemetry(path), value)
+            tally.text_or_file(case, lambda t: parse_srt(t, "fuzz.SRT"), Path(folder),
+                               "fuzz.SRT")
 
         fuzz()
     tally.record()
@@ -192,12 +199,8 @@ def test_airdata_parser_never_crashes():
         @settings(max_examples=300, **FUZZ)
         @given(airdata_input)
         def fuzz(case: tuple[str, str | bytes]) -> None:
-            kind, value = case
-            if kind == "text":
-                tally.check(lambda: parse_airdata(value, "fuzz.csv"), value)
-            else:
-                path = _write(Path(folder), "fuzz.csv", value)
-                tally.check(lambda: read_telemetry(path), value)
+            tally.text_or_file(case, lambda t: parse_airdata(t, "fuzz.csv"), Path(folder),
+                               "fuzz.csv")
 
         fuzz()
     tally.record()

@@ -43,11 +43,25 @@ class WildliftGroup(click.Group):
         load_plugins()
         return super().get_command(ctx, name)
 
+    def add_command(self, cmd: click.Command, name: str | None = None) -> None:
+        _settle(cmd)
+        super().add_command(cmd, name)
+
     def invoke(self, ctx: click.Context) -> object:
         try:
             return super().invoke(ctx)
         except USER_ERRORS as error:
             raise click.ClickException(str(error)) from None
+
+
+def _settle(command: click.Command) -> None:
+    """Give a command (and a group's own) the CLI's help options and width, so that its
+    help reads the same run under ``wildlift`` or on its own: click builds a command's help
+    option once, from the first context that asks."""
+    command.context_settings = {**CONTEXT_SETTINGS, **command.context_settings}
+    if isinstance(command, click.Group):
+        for sub in command.commands.values():
+            _settle(sub)
 
 
 @click.group(cls=WildliftGroup, context_settings=CONTEXT_SETTINGS)

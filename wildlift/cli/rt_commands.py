@@ -2,11 +2,26 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import click
 
 from wildlift.cli.store_commands import store_option
+
+
+def cut3r_options(command: Callable) -> Callable:
+    """--cut3r-src, --checkpoint and --trust-checkpoint, shared by reconstruct and run."""
+    for option in reversed((
+            click.option("--cut3r-src", type=click.Path(file_okay=False, path_type=Path),
+                         help="cut3r: the user's CUT3R checkout."),
+            click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path),
+                         help="cut3r: the model checkpoint (.pth or .safetensors)."),
+            click.option("--trust-checkpoint", is_flag=True,
+                         help="cut3r: load a checkpoint that pickles more than weights (runs "
+                              "its pickled code: only for a file from a source you trust)."))):
+        command = option(command)
+    return command
 
 
 def _say(result, what: str) -> None:
@@ -55,13 +70,7 @@ def ingest(store_path: Path, video: Path, telemetry: Path | None, prompt: str | 
 @click.option("--index", type=click.Choice(["frame", "source_frame"]), default="frame",
               show_default=True,
               help="precomputed: whether view numbers count sampled frames or video frames.")
-@click.option("--cut3r-src", type=click.Path(file_okay=False, path_type=Path),
-              help="cut3r: the user's CUT3R checkout.")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path),
-              help="cut3r: the model checkpoint (.pth or .safetensors).")
-@click.option("--trust-checkpoint", is_flag=True,
-              help="cut3r: load a checkpoint that pickles more than weights (runs its "
-                   "pickled code: only for a file from a source you trust).")
+@cut3r_options
 @click.option("--seed", type=int, default=0, show_default=True, help="synthetic: emulator seed.")
 def reconstruct(store_path: Path, video_id: str, backend: str, input_dir: Path | None, index: str,
                 cut3r_src: Path | None, checkpoint: Path | None, trust_checkpoint: bool,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from wildlift.cli.rt_commands import cut3r_options
 from wildlift.cli.store_commands import store_option
 from wildlift.errors import USER_ERRORS
 
@@ -34,13 +35,7 @@ def _prompt(value: str) -> list[str]:
 @click.option("--reconstruct-input", type=click.Path(file_okay=False, path_type=Path),
               help="precomputed: a CUT3R demo output folder; synthetic: a `wildlift sim` "
                    "folder (default: the video's folder).")
-@click.option("--cut3r-src", type=click.Path(file_okay=False, path_type=Path),
-              help="cut3r: the user's CUT3R checkout.")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path),
-              help="cut3r: the model checkpoint (.pth or .safetensors).")
-@click.option("--trust-checkpoint", is_flag=True,
-              help="cut3r: load a checkpoint that pickles more than weights (runs its "
-                   "pickled code: only for a file from a source you trust).")
+@cut3r_options
 @click.option("--segment", "segment_backend",
               type=click.Choice(["precomputed", "synthetic", "grounded-sam2"]),
               default="synthetic", show_default=True, help="Where the instance masks come from.")

@@ -256,6 +256,21 @@ def heading_dots(box_rotations: np.ndarray, true_rotations: np.ndarray) -> np.nd
     return np.sum(a * b, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
 
 
+def yaw_error_deg(box_rotation: np.ndarray, true_rotation: np.ndarray) -> np.ndarray:
+    """Angle (N,) in [0, 90] degrees between the box's length axis and the true one,
+    both projected onto the plane normal to the true up (the true box's z axis); the
+    sign of the axis is ignored. Rotations (N, 3, 3) box-local to one frame."""
+    a = np.asarray(box_rotation, dtype=float)[..., :, 0]
+    b = np.asarray(true_rotation, dtype=float)[..., :, 0]
+    up = np.asarray(true_rotation, dtype=float)[..., :, 2]
+    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    a = a - np.sum(a * up, axis=-1, keepdims=True) * up
+    b = b - np.sum(b * up, axis=-1, keepdims=True) * up
+    cos = np.abs(np.sum(a * b, axis=-1)) / np.maximum(
+        np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
 def flip_rate(box_rotations: np.ndarray, true_rotations: np.ndarray) -> float:
     """Share of boxes whose length axis points against the true front (cosine < 0).
     A box whose length lies along the true width counts by the sign of a small cosine:
@@ -271,7 +286,8 @@ class BoxScores:
     """Per fitted box (the ``boxes`` view's automatic rows matched to a true animal):
     ``frame``, ``track_id`` (the tracker's), ``true_track_id``, ``iou`` 3D IoU with the
     true box, ``dot_raw`` / ``dot_fitted`` the cosine between the length axis and the true
-    front before (PCA's signs) and after the heading proposal, ``purity`` of the
+    front before (PCA's signs) and after the heading proposal, ``yaw_deg`` the sign-free
+    yaw error (`yaw_error_deg`), ``purity`` of the
     detection's mask, ``range_m`` the true distance from the camera to the animal's
     centre (metres). ``unmatched`` counts boxes whose mask touches no true animal."""
 
@@ -281,12 +297,33 @@ class BoxScores:
     iou: np.ndarray
     dot_raw: np.ndarray
     dot_fitted: np.ndarray
+    yaw_deg: np.ndarray
     purity: np.ndarray
     range_m: np.ndarray
     unmatched: int
 
     def __len__(self) -> int:
         return len(self.iou)
+
+
+def matched_boxes(store_path: Path, video_id: str, flight_dir: Path, *,
+                  source: str | None = None) -> list[tuple[dict[str, Any], TruthMatch]]:
+    """The video's rows of the ``boxes`` view that have a detection (only ``source``'s when
+    given), by track and frame, each with the true animal its mask shows."""
+    from wildlift.rt.service import _read
+
+    where = "" if source is None else " AND b.source = ?"
+    boxes = _read(store_path, "SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, "
+                  "b.qw, b.qx, b.qy, b.qz, d.rle FROM boxes b JOIN detections d ON "
+                  "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.track_id "
+                  f"WHERE b.video_id = ?{where} ORDER BY b.track_id, b.frame",
+                  [video_id] if source is None else [video_id, source]).to_pylist()
+    size = _read(store_path, "SELECT height, width FROM videos WHERE video_id = ?",
+                 [video_id]).to_pylist()[0]
+    matches = match_detections_to_truth(flight_dir, [
+        {"frame": b["frame"], "rle": b["rle"], "size": [size["height"], size["width"]]}
+        for b in boxes])
+    return list(zip(boxes, matches, strict=True))
 
 
 def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
@@ -296,21 +333,11 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
     ``depth_median``) against the flight's truth carried into the reconstruction
     ``truth`` describes."""
     from wildlift.geometry.iou import iou_3d
-    from wildlift.rt.service import _read
 
-    boxes = _read(store_path, "SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, "
-                  "b.qw, b.qx, b.qy, b.qz, d.rle FROM boxes b JOIN detections d ON "
-                  "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.track_id "
-                  "WHERE b.video_id = ? AND b.source = 'auto' ORDER BY b.track_id, b.frame",
-                  [video_id]).to_pylist()
-    size = _read(store_path, "SELECT height, width FROM videos WHERE video_id = ?",
-                 [video_id]).to_pylist()[0]
+    boxes = matched_boxes(store_path, video_id, flight_dir, source="auto")
     raw = {(r.frame, r.track_id): r.box
            for r in raw_fits(store_path, video_id, trim=trim, depth_median=depth_median)}
-    matches = match_detections_to_truth(flight_dir, [
-        {"frame": b["frame"], "rle": b["rle"], "size": [size["height"], size["width"]]}
-        for b in boxes])
-    kept = [(b, m) for b, m in zip(boxes, matches, strict=True) if m.track_id is not None]
+    kept = [(b, m) for b, m in boxes if m.track_id is not None]
     if not kept:
         raise InputError(f"video {video_id!r}: no box matches a true animal")
     fitted = OrientedBoxes(np.array([[b["cx"], b["cy"], b["cz"]] for b, _ in kept]),
@@ -338,6 +365,7 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
         iou=iou_3d(fitted, true_boxes),
         dot_raw=heading_dots(np.array(raw_rot), true_boxes.rotation),
         dot_fitted=heading_dots(fitted.rotation, true_boxes.rotation),
+        yaw_deg=yaw_error_deg(fitted.rotation, true_boxes.rotation),
         purity=np.array([m.purity for _, m in kept]),
         range_m=np.array(range_m),
         unmatched=len(boxes) - len(kept))

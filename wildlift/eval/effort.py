@@ -23,26 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from wildlift.errors import InputError
+from wildlift.eval.boxes import matched_boxes, true_boxes_in_recon, yaw_error_deg
 from wildlift.geometry import OrientedBoxes
 from wildlift.sim.emulate import ReconstructionTruth
 
 ACCEPT_IOU = 0.5
 ACCEPT_YAW_DEG = 15.0
-
-
-def yaw_error_deg(box_rotation: np.ndarray, true_rotation: np.ndarray) -> np.ndarray:
-    """Angle (N,) in [0, 90] degrees between the box's length axis and the true one,
-    both projected onto the plane normal to the true up (the true box's z axis); the
-    sign of the axis is ignored. Rotations (N, 3, 3) box-local to one frame."""
-    a = np.asarray(box_rotation, dtype=float)[..., :, 0]
-    b = np.asarray(true_rotation, dtype=float)[..., :, 0]
-    up = np.asarray(true_rotation, dtype=float)[..., :, 2]
-    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
-    a = a - np.sum(a * up, axis=-1, keepdims=True) * up
-    b = b - np.sum(b * up, axis=-1, keepdims=True) * up
-    cos = np.abs(np.sum(a * b, axis=-1)) / np.maximum(
-        np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
-    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 
 def acceptable(iou: np.ndarray, yaw_deg: np.ndarray, *, min_iou: float = ACCEPT_IOU,
@@ -73,25 +59,11 @@ class TrackEffort:
 
 def _track_frames(store_path: Path, video_id: str, flight_dir: Path
                   ) -> dict[int, list[tuple[int, int]]]:
-    """track -> [(frame, true animal)] for the automatic boxes whose detection shows an
-    animal."""
-    from wildlift.eval.boxes import match_detections_to_truth
-    from wildlift.service import open_for_reading
-
-    with open_for_reading(store_path) as opened:
-        rows = opened.query(
-            "SELECT b.frame, b.track_id, d.rle FROM boxes b JOIN detections d ON "
-            "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.track_id "
-            "WHERE b.video_id = ? ORDER BY b.track_id, b.frame", [video_id]).to_pylist()
-        size = opened.query("SELECT height, width FROM videos WHERE video_id = ?",
-                            [video_id]).to_pylist()[0]
-    matches = match_detections_to_truth(flight_dir, [
-        {"frame": r["frame"], "rle": r["rle"], "size": [size["height"], size["width"]]}
-        for r in rows])
+    """track -> [(frame, true animal)] for the boxes whose detection shows an animal."""
     out: dict[int, list[tuple[int, int]]] = {}
-    for r, m in zip(rows, matches, strict=True):
-        if m.track_id is not None:
-            out.setdefault(r["track_id"], []).append((r["frame"], m.track_id))
+    for row, match in matched_boxes(store_path, video_id, flight_dir):
+        if match.track_id is not None:
+            out.setdefault(row["track_id"], []).append((row["frame"], match.track_id))
     return out
 
 
@@ -118,7 +90,6 @@ def simulate_annotator(store_path: Path, video_id: str, flight_dir: Path, *,
     ``species`` maps a true animal to its species (a track takes its first frame's).
     The store keeps the edits, as a person's would be kept."""
     from wildlift.annotate import service as annotate
-    from wildlift.eval.boxes import true_boxes_in_recon
     from wildlift.geometry.iou import iou_3d
     from wildlift.service import holding, is_held
 

@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 
 from wildlift.errors import InputError
 from wildlift.eval import baselines as bl
-from wildlift.eval.effort import ACCEPT_IOU, ACCEPT_YAW_DEG, acceptable, yaw_error_deg
+from wildlift.eval.effort import ACCEPT_IOU, ACCEPT_YAW_DEG, acceptable
 from wildlift.rt.track import SCALE_MODES, TrackerConfig
 
 PROTOCOLS = ("detections", "visible")
@@ -195,11 +195,11 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
 def _retracked(store_path: Path, video_id: str, config: TrackerConfig) -> np.ndarray:
     """Our tracker's ids (per detection, in `load_detections` order) with ``config``,
     tracked on a scratch copy of the store."""
+    from wildlift.rt.lift import LiftConfig
     from wildlift.rt.service import track_video
 
     lift = _query(store_path, "SELECT settings FROM rt_runs WHERE video_id = ? AND stage = "
                   "'track' ORDER BY global_position DESC LIMIT 1", [video_id])[0]
-    from wildlift.rt.lift import LiftConfig
 
     with tempfile.TemporaryDirectory(prefix="wildlift-retrack-") as tmp:
         copy = scratch_copy(store_path, Path(tmp))
@@ -210,21 +210,11 @@ def _retracked(store_path: Path, video_id: str, config: TrackerConfig) -> np.nda
 
 def _box_material(store_path: Path, video_id: str, flight_dir: Path, truth: Any,
                   species_of: Mapping[int, str]) -> dict[str, list]:
-    from wildlift.eval.boxes import score_video, true_boxes_in_recon
+    from wildlift.eval.boxes import score_video
 
     scores = score_video(store_path, video_id, flight_dir, truth=truth)
-    rows = _query(store_path, "SELECT frame, track_id, qw, qx, qy, qz FROM boxes WHERE "
-                  "video_id = ? AND source = 'auto'", [video_id])
-    quats = {(r["frame"], r["track_id"]): [r["qw"], r["qx"], r["qy"], r["qz"]] for r in rows}
-    from wildlift.geometry.rotations import quat_to_matrix
-
-    fitted = quat_to_matrix(np.array([quats[(int(f), int(k))] for f, k in
-                                      zip(scores.frame, scores.track_id, strict=True)]))
-    true = np.concatenate([true_boxes_in_recon(flight_dir, int(f), [int(k)], truth=truth
-                                               ).rotation
-                           for f, k in zip(scores.frame, scores.true_track_id, strict=True)])
     return {"species": [species_of[int(k)] for k in scores.true_track_id],
-            "iou": scores.iou.tolist(), "yaw_deg": yaw_error_deg(fitted, true).tolist(),
+            "iou": scores.iou.tolist(), "yaw_deg": scores.yaw_deg.tolist(),
             "dot_raw": scores.dot_raw.tolist(), "dot_fitted": scores.dot_fitted.tolist(),
             "unmatched": scores.unmatched}
 

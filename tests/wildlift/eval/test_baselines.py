@@ -59,8 +59,8 @@ def test_two_walkers_keep_one_id_each_whatever_the_order(name, setting):
     dets = _detections([("zebra", range(40), *a), ("zebra", range(40), *b)], 40,
                        shuffle=True)
     kwargs = settings_for(name, setting, fps=30.0)
-    kwargs["enable_cmc"] = False if name == "botsort" else None
-    kwargs = {k: v for k, v in kwargs.items() if v is not None}
+    if name == "botsort":
+        kwargs["enable_cmc"] = False  # no frames here to compensate camera motion with
     ids = run_2d(dets, name, kwargs)
     by_object = _ids_by_object(dets, ids)
     assert len(by_object) == 2
