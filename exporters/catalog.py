@@ -70,12 +70,12 @@ STORAGE_VERSION = "v1.0.0"
 """DuckDB storage format of ``catalog.duckdb``: the oldest DuckDB 2 can write, so any
 DuckDB from 1.0 on can open the catalog."""
 
-INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "track_ids")
+INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews")
 """Projector tables that only feed other views; not exported."""
 
 EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)
 """notes, videos, frames, detections, tracklets, rt_runs, boxes, face_labels, history,
-face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
+track_lineage, face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
 viewpoint_suggestions, viewpoint_runs."""
 
 SORT_KEY = ("video_id", "track_id", "frame", "face", "rank", "det_id", "stage",
@@ -189,6 +189,14 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "keyframe": "none, full or semantic",
         "reviewed": "accepted, rejected or NULL",
         "last_position": "log position of the last event that changed the box",
+        "det_track_id": "the tracker's track whose detection the box was fitted to (differs "
+                        "from track_id after a merge or split; NULL without a detection)",
+    },
+    "track_lineage": {
+        "origin_track_id": "the tracker's track this track descends from (itself unless "
+                           "split from another)",
+        "parent_track_id": "the track it was split from (NULL if none)",
+        "split_frame": "the frame the split starts at (NULL if none)",
     },
     "face_labels": {
         **{f: f"the box axis (+x, -x, +y, -y, +z, -z) that is the {f} face"

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from wildlift.annotate.fit import up_world
+from wildlift.annotate.service import track_classes
 from wildlift.errors import ExportError, InputError
 from wildlift.geometry import OrientedBoxes
 from wildlift.io.cut3r import Cut3rLayout
@@ -159,22 +160,22 @@ def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
                  if has_viewpoints else "NULL")
     rows = opened.query(f"""
         SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy, b.qz,
-               b.source, b.reviewed, l.front, l."left", l.top, t.class,
+               b.source, b.reviewed, l.front, l."left", l.top,
                (SELECT d.rle FROM detections d WHERE d.video_id = b.video_id
-                  AND d.frame = b.frame AND d.track_id = b.track_id AND d.dropped IS NULL
+                  AND d.frame = b.frame AND d.track_id = b.det_track_id AND d.dropped IS NULL
                   ORDER BY d.det_id LIMIT 1) AS rle,
                (SELECT [d.x1, d.y1, d.x2, d.y2, d.score] FROM detections d
                   WHERE d.video_id = b.video_id AND d.frame = b.frame
-                  AND d.track_id = b.track_id AND d.dropped IS NULL
+                  AND d.track_id = b.det_track_id AND d.dropped IS NULL
                   ORDER BY d.det_id LIMIT 1) AS det,
                {occlusion} AS occlusion_pct
         FROM boxes b
         JOIN face_labels l ON l.video_id = b.video_id AND l.track_id = b.track_id
              AND l.frame = b.frame
-        LEFT JOIN tracklets t ON t.video_id = b.video_id AND t.track_id = b.track_id
         WHERE b.video_id = ?{filters}
         ORDER BY b.frame, b.track_id""", [video_id]).to_pylist()
     rows = [r for r in rows if r["frame"] in cameras]
+    species = track_classes(opened, video_id)
     n = len(rows)
     col = {k: [r[k] for r in rows] for k in (rows[0] if rows else ())}
     if n:
@@ -192,7 +193,7 @@ def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
         fps=v["fps"], layout=layout, cameras=cameras,
         frames=np.array(col.get("frame", []), dtype=np.int64),
         track_ids=np.array(col.get("track_id", []), dtype=np.int64),
-        classes=[c or "animal" for c in col.get("class", [])], boxes=boxes,
+        classes=[species.get(t, "animal") for t in col.get("track_id", [])], boxes=boxes,
         sources=col.get("source", []), reviewed=col.get("reviewed", []),
         rles=col.get("rle", []), bbox2d=det[:, :4], scores=det[:, 4],
         occlusion_pct=np.array([np.nan if o is None else o

@@ -20,6 +20,7 @@ from store.errors import QueryError as QueryError
 from store.errors import ReadOnlyQueryError as ReadOnlyQueryError
 from store.errors import SchemaError as SchemaError
 from store.errors import SegmentError as SegmentError
+from store.errors import SegmentRejectedError as SegmentRejectedError
 from store.errors import StoreError as StoreError
 from store.errors import StoreFormatError as StoreFormatError
 from store.errors import StoreLockedError as StoreLockedError
@@ -28,6 +29,7 @@ from store.events import AppendResult as AppendResult
 from store.events import NewEvent as NewEvent
 from store.events import RecordedEvent as RecordedEvent
 from store.ids import uuid7 as uuid7
+from store.inbox import await_segment as await_segment
 from store.inbox import write_segment as write_segment
 from store.memory import MemoryRecorder as MemoryRecorder
 from store.projections import Projector as Projector

@@ -69,3 +69,12 @@ class QueryError(StoreError):
 
 class SegmentError(StoreError):
     """An inbox segment cannot be written or read."""
+
+
+class SegmentRejectedError(StoreError):
+    """The writer set an inbox segment aside instead of committing it (see its reason)."""
+
+    def __init__(self, name: str, reason: str) -> None:
+        self.name = name
+        self.reason = reason
+        super().__init__(f"the writer set {name} aside: {reason}")

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from store.base import EVENT_COLUMNS, PreparedBatch, prepare_batch
-from store.errors import SchemaError, SegmentError
+from store.errors import SchemaError, SegmentError, SegmentRejectedError
 from store.events import AppendBatch, check_stream_id
 from store.fsutil import atomic_writer
 from store.schemas import SchemaRegistry
@@ -206,3 +206,24 @@ def pending_segments(inbox: Path) -> list[Path]:
     if not inbox.is_dir():
         return []
     return sorted(p for p in inbox.glob("seg-*.parquet") if p.is_file())
+
+
+def await_segment(path: Path, timeout_s: float, *, poll_s: float = 0.05) -> bool:
+    """Wait for the writer to take the published segment at ``path``: True once it has
+    committed it, False while it is still pending after ``timeout_s``.
+
+    Raises:
+        SegmentRejectedError: the writer set it aside; the error carries its reason.
+    """
+    reason = path.parent / "rejected" / f"{path.name}.reason"
+    deadline = time.monotonic() + timeout_s
+    while True:
+        # The writer writes the reason before it moves a segment aside, so a segment that
+        # has left the inbox without one was committed.
+        if not path.exists():
+            if reason.exists():
+                raise SegmentRejectedError(path.name, reason.read_text(encoding="utf-8").strip())
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)

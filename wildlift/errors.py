@@ -6,6 +6,8 @@ track), which is what the CLI prints.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from store.errors import ArtifactError as ArtifactError
 from store.errors import ConcurrencyError as ConcurrencyError
 from store.errors import DuplicateEventError as DuplicateEventError
@@ -14,6 +16,7 @@ from store.errors import QueryError as QueryError
 from store.errors import ReadOnlyQueryError as ReadOnlyQueryError
 from store.errors import SchemaError as SchemaError
 from store.errors import SegmentError as SegmentError
+from store.errors import SegmentRejectedError as SegmentRejectedError
 from store.errors import StoreError as StoreError
 from store.errors import StoreFormatError as StoreFormatError
 from store.errors import StoreLockedError as StoreLockedError
@@ -54,3 +57,18 @@ def shown(value: object, width: int = 40) -> str:
     except ValueError:  # an int of over 4300 digits has no repr
         text = f"<a {type(value).__name__} too large to show>"
     return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def frame_ranges(frames: Sequence[int], most: int = 6) -> str:
+    """``0-93, 95, 97-99`` for ascending frame numbers, cut after ``most`` runs, so that a
+    message can name the frames it is about and stay one line."""
+    runs: list[list[int]] = []
+    for f in frames:
+        if runs and f == runs[-1][1] + 1:
+            runs[-1][1] = f
+        else:
+            runs.append([f, f])
+    shown_runs = [f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:most]]
+    more = len(runs) - most
+    return ", ".join(shown_runs) + (f" and {more} more run{'s' * (more > 1)}" if more > 0
+                                    else "")

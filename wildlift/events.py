@@ -18,7 +18,7 @@ EVENT_CLASSES: dict[str, type[DomainEvent]] = {}
 """``{event_type: class}`` of every domain event."""
 
 UPCASTERS: dict[tuple[str, int], Any] = {}
-"""``{(event_type, from_version): payload -> payload}``; empty while all types are at v1."""
+"""``{(event_type, from_version): payload -> payload}``, filled beside the event classes."""
 
 
 def video_stream(video_id: str) -> str:
@@ -123,6 +123,22 @@ class VideoRegistered(DomainEvent):
     species_prompt: list[str]
     frames: list[dict[str, Any]]
     """``[{frame, source_frame, t}]``: sampled frame number, index in the file, seconds."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class VideoReplaced(DomainEvent):
+    """A person asked for another file under a video id the store had (``--replace``);
+    the ``VideoRegistered`` after it in the same batch makes that file the video."""
+
+    EVENT_TYPE: ClassVar[str] = "VideoReplaced"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    previous_path: str
+    previous_sha256: str
+    path: str
+    sha256: str
 
 
 @register
@@ -364,11 +380,24 @@ class TracksMerged(DomainEvent):
     """A person said two tracks are one animal: ``merged_track_id`` joins ``track_id``."""
 
     EVENT_TYPE: ClassVar[str] = "TracksMerged"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     video_id: str
     track_id: int
     merged_track_id: int
+    prefer: str
+    """Whose box joins the merged track at a frame where both tracks have one (``kept`` or
+    ``merged``), unless exactly one of the two is rejected: the other box stays on
+    ``merged_track_id``, so a merge never drops a box."""
+
+
+def _merged_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
+    # v1 kept the first track's box where both had one (and lost the other): v2 keeps the
+    # same winner and leaves the other box on its own track.
+    return {**payload, "prefer": "kept"}
+
+
+UPCASTERS["TracksMerged", 1] = _merged_v1_v2
 
 
 @register

@@ -67,12 +67,19 @@ class StageReport:
     """The new run, or the existing run that made the stage's work unnecessary."""
     detail: str
     """What the run made ("1,066 boxes on 7 tracks"), or why it was skipped."""
+    warnings: tuple[str, ...] = ()
+    """What the stage accepted but the user should know (one line each)."""
 
 
 @dataclass(frozen=True)
 class RunReport:
     video_id: str
     stages: list[StageReport]
+
+    @property
+    def warnings(self) -> list[str]:
+        """Every stage's warnings, in order."""
+        return [w for s in self.stages for w in s.warnings]
 
     def stage(self, name: str) -> StageReport:
         """The report of one stage."""
@@ -190,6 +197,39 @@ def _backend_config(backend: Any) -> dict[str, Any]:
 _PATH_OPTIONS = ("input_dir", "cut3r_src", "checkpoint", "models")
 
 
+_SELECTED_BY = {
+    # stage: [(backend, the option of the stage's factory that only that backend takes)]
+    "reconstruct": [("precomputed", "input_dir"), ("cut3r", "checkpoint"), ("cut3r", "cut3r_src")],
+    "segment": [("precomputed", "input_dir"), ("grounded-sam2", "models")],
+}
+_WAYS = {
+    "reconstruct": ("its reconstruction", "--reconstruct cut3r --cut3r-src CHECKOUT "
+                    "--checkpoint FILE, or --reconstruct precomputed --reconstruct-input "
+                    "CUT3R_OUTPUT"),
+    "segment": ("its masks", "--segment grounded-sam2 --models DIR, or --segment precomputed "
+                "--segment-input GSAM2_OUTPUT"),
+}
+
+
+def choose_backend(stage: str, options: Mapping[str, Any], video: Path) -> str:
+    """The backend of ``stage`` (``reconstruct`` or ``segment``) when none is named: the
+    one whose input is given (an input folder: precomputed, or the emulator when it is a
+    `wildlift sim` flight; model files: the model), else the emulator when the video is a
+    simulated flight's (``scene.json`` beside it), else an `InputError` that says what to
+    pass."""
+    for backend, key in _SELECTED_BY[stage]:
+        given = options.get(key)
+        if given is not None:
+            # An input folder is a CUT3R / Grounded-SAM-2 output, or a simulated flight.
+            simulated = key == "input_dir" and (Path(given) / "scene.json").is_file()
+            return "synthetic" if simulated else backend
+    if (Path(video).parent / "scene.json").is_file():
+        return "synthetic"
+    what, ways = _WAYS[stage]
+    raise InputError(f"{video} is not a `wildlift sim` flight, so say where {what} come "
+                     f"from: {ways}")
+
+
 def _options(options: Mapping[str, Any], backend: str, video: Path) -> dict[str, Any]:
     """Factory keyword arguments with paths made absolute (they are part of the settings
     the run records, so the same folder reached from elsewhere stays the same); the
@@ -224,25 +264,29 @@ def _progress(console: rich.console.Console) -> rich.progress.Progress:
 
 def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
               telemetry: Path | None = None, video_id: str | None = None,
-              fps: float | None = None, reconstruct: str = "synthetic",
+              fps: float | None = None, reconstruct: str | None = None,
               reconstruct_options: Mapping[str, Any] = {},  # noqa: B006 - read only
-              segment: str = "synthetic",
+              segment: str | None = None,
               segment_options: Mapping[str, Any] = {},  # noqa: B006 - read only
               force: Collection[str] = (), progress: bool = False,
               console: rich.console.Console | None = None,
-              settings: PipelineSettings | None = None) -> RunReport:
+              settings: PipelineSettings | None = None,
+              partial_telemetry: bool = False) -> RunReport:
     """Run every stage of ``video`` into the store at ``store_path`` (made when missing),
     skipping each stage whose latest run had the same inputs and configuration.
 
-    ``reconstruct_options`` / ``segment_options`` are the keyword arguments of
+    ``reconstruct`` / ``segment`` name the backends (None: `choose_backend` picks one from
+    the input); ``reconstruct_options`` / ``segment_options`` are the keyword arguments of
     `reconstruction_backend` / `segmentation_backend` (``input_dir`` defaults to the
     video's folder for the synthetic backends). ``force`` names stages to run again
-    as new runs (every later stage then runs too). ``settings`` configures tracking,
-    fitting and viewpoints (default: the commands' defaults).
+    as new runs (every later stage then runs too; a forced ingest may replace another file
+    under the video id). ``settings`` configures tracking, fitting and viewpoints (default:
+    the commands' defaults). ``partial_telemetry`` accepts a log that covers only part of
+    the video (`wildlift.rt.service.ingest`).
     """
     from wildlift import service
     from wildlift.rt.backends import reconstruction_backend, segmentation_backend
-    from wildlift.rt.video import default_video_id
+    from wildlift.rt.service import choose_video_id
 
     unknown = sorted(set(force) - set(STAGES))
     if unknown:
@@ -259,16 +303,18 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
         if not telemetry.is_file():
             raise InputError(f"{telemetry}: no such telemetry file")
     settings = settings or PipelineSettings()
-    vid = video_id or default_video_id(video)
+    reconstruct = reconstruct or choose_backend("reconstruct", reconstruct_options, video)
+    segment = segment or choose_backend("segment", segment_options, video)
     recon_backend = reconstruction_backend(
         reconstruct, **_options(reconstruct_options, reconstruct, video))
     seg_backend = segmentation_backend(segment, **_options(segment_options, segment, video))
     store_path = Path(store_path)
     if not store_path.exists() or (store_path.is_dir() and not any(store_path.iterdir())):
         service.init_store(store_path)
+    vid = video_id or choose_video_id(store_path, video)
 
     plan = _Plan(store_path, vid, video, telemetry, fps, classes, recon_backend, seg_backend,
-                 settings, frozenset(force))
+                 settings, frozenset(force), partial_telemetry)
     console = console or rich.console.Console(stderr=True)
     reports: list[StageReport] = []
     with _held(store_path), (_progress(console) if progress
@@ -294,7 +340,8 @@ class _Plan:
 
     def __init__(self, store_path: Path, video_id: str, video: Path, telemetry: Path | None,
                  fps: float | None, prompt: list[str], recon_backend: Any, seg_backend: Any,
-                 settings: PipelineSettings, force: frozenset[str]) -> None:
+                 settings: PipelineSettings, force: frozenset[str],
+                 partial_telemetry: bool) -> None:
         self.store_path = store_path
         self.video_id = video_id
         self.video = video
@@ -305,6 +352,8 @@ class _Plan:
         self.seg_backend = seg_backend
         self.settings = settings
         self.force = force
+        self.partial_telemetry = partial_telemetry
+        self.warnings: list[str] = []
         self.current: dict[str, str | None] = {}
         """Each finished stage's run (new or reused): the inputs of the stages after it."""
         self.ran: list[str] = []
@@ -320,12 +369,14 @@ class _Plan:
             self.current[stage] = decision.existing
             return StageReport(stage, "skipped", time.perf_counter() - started,
                                decision.existing, decision.reason)
+        self.warnings = []
         run_id, detail = self._run(stage)
         self.current[stage] = run_id
         self.ran.append(stage)
         if decision.reason:
             detail = f"{detail} ({decision.reason})"
-        return StageReport(stage, "ran", time.perf_counter() - started, run_id, detail)
+        return StageReport(stage, "ran", time.perf_counter() - started, run_id, detail,
+                           tuple(self.warnings))
 
     # -- deciding --------------------------------------------------------------------------
 
@@ -356,8 +407,8 @@ class _Plan:
         if p["sha256"] != sha and "ingest" not in self.force:
             raise InputError(
                 f"video id {self.video_id!r} is {p['path']} (sha256 {p['sha256'][:12]}), not "
-                f"{self.video} (sha256 {sha[:12]}); pass another video id, or force ingest to "
-                "replace it")
+                f"{self.video} (sha256 {sha[:12]}); pass another --video-id, or --force "
+                "ingest to replace it")
         if not Path(p["path"]).is_file():
             return _Decision(True, f"{p['path']} is gone")
         matched = log.latest("TelemetryMatched")
@@ -443,7 +494,9 @@ class _Plan:
         path, vid = self.store_path, self.video_id
         if stage == "ingest":
             r = rt.ingest(path, self.video, telemetry=self.telemetry, prompt=self.prompt,
-                          fps=self.fps, video_id=vid)
+                          fps=self.fps, video_id=vid, replace="ingest" in self.force,
+                          partial_telemetry=self.partial_telemetry)
+            self.warnings.extend(r.warnings)
             c = r.counts
             detail = f"{c['frames']:,} frames"
             if "matched" in c:

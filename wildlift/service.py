@@ -14,7 +14,7 @@ import datetime as dt
 import getpass
 import threading
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from store import (
     StoreError,
     StoreLockedError,
     VerifyReport,
+    await_segment,
     write_segment,
 )
 from store.base import UTC
@@ -205,13 +206,39 @@ def read_jsonl(file: Path) -> list[NewEvent]:
     return events
 
 
+INBOX_WAIT_S = 5.0
+"""How long an edit waits for the process holding the store to take its inbox segment
+(the box tool takes the inbox every second)."""
+
+
 @dataclasses.dataclass(frozen=True, slots=True)
 class AppendOutcome:
-    result: AppendResult | None
-    """What the append did, when the database was free."""
+    """Where an append went."""
+
+    results: list[AppendResult] | None
+    """What each batch did, when this process could write the database."""
     segment: Path | None = None
     """The inbox segment written instead, when another process held the database."""
     held_by: int | None = None
+    ingested: bool = False
+    """Whether the holder committed the segment within the wait."""
+
+
+def append(path: Path, batches: Sequence[AppendBatch], *, wait_s: float = 0.0
+           ) -> AppendOutcome:
+    """Append ``batches`` in one transaction, or, while another process holds the database,
+    as one inbox segment that the holder commits in one transaction; waits up to
+    ``wait_s`` for that (a `SegmentRejectedError` when the holder sets it aside, e.g. a
+    stream moved past the expected version)."""
+    try:
+        store = open_store(path)
+    except StoreLockedError as locked:
+        segment = write_segment(Path(path) / "inbox", batches, schema_registry(),
+                                default_actor=default_actor())
+        ingested = await_segment(segment, wait_s) if wait_s > 0 else False
+        return AppendOutcome(None, segment, locked.pid, ingested)
+    with store:
+        return AppendOutcome(store.append_batches(batches))
 
 
 def append_file(
@@ -223,15 +250,7 @@ def append_file(
         batch = AppendBatch(stream_id=stream_id, events=events, expected_version=expected_version)
     except ValueError as error:
         raise InputError(str(error)) from None
-    try:
-        store = open_store(path)
-    except StoreLockedError as locked:
-        segment = write_segment(
-            path / "inbox", [batch], schema_registry(), default_actor=default_actor()
-        )
-        return AppendOutcome(None, segment, locked.pid)
-    with store:
-        return AppendOutcome(store.append_batches([batch])[0])
+    return append(path, [batch])
 
 
 def parse_as_of(value: str | None) -> dict[str, Any]:

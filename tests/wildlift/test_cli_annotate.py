@@ -74,3 +74,28 @@ def test_refused_edits_are_one_line_and_write_nothing(store):
     usage = run("edit", "set-box", "--store", store, "v", "1", "2", "--center", "1,2", code=2)
     assert "has 2 numbers, not 3" in usage.stderr
     assert len(run("history", "--store", store).stdout.strip().splitlines()) == 1
+
+
+def test_split_names_the_new_track_and_merge_refuses_shared_frames(store):
+    out = run("edit", "split", "--store", store, "v", "1", "6").stdout.strip()
+    assert out == "track:v:1: now at version 1; frames 6 on are track 2"
+    run("edit", "merge", "--store", store, "v", "1", "2")  # back together: no shared frame
+    other = BoxesFitted(video_id="v", run_id="f", track_run_id="t", track_id=7, up="none",
+                        boxes=[{"frame": f, "center": [f, 5.0, 0.0], "dims": [2.0, 1.0, 1.0],
+                                "quat": [1.0, 0, 0, 0], "heading_confidence": 0.5,
+                                "n_points": 50} for f in range(8, 13)])
+    with store_service.open_store(store) as opened:
+        opened.append(video_stream("v"), [other.to_new_event(actor="pipeline:fit@0")])
+    result = run("edit", "merge", "--store", store, "v", "1", "7", code=1)
+    assert result.stderr.strip().splitlines() == [
+        "Error: tracks 1 and 7 both have a box at 2 frames (8-9): two boxes in one frame are "
+        "two animals. Say whose box joins the merged track there (--prefer 1 or --prefer 7; "
+        "the other stays on track 7), or reject the wrong boxes first"]
+    result = run("edit", "merge", "--store", store, "v", "1", "7", "--prefer", "3", code=1)
+    assert "give one of the two tracks, 1 or 7" in result.stderr
+    run("edit", "merge", "--store", store, "v", "1", "7", "--prefer", "7")
+    rows = json.loads(run("query", "--store", store, "--format", "json",
+                          "SELECT track_id, frame, cy FROM boxes ORDER BY frame, cy").stdout)
+    assert [(r["track_id"], r["frame"], r["cy"]) for r in rows] == [
+        *((1, f, 0.0) for f in range(8)), (7, 8, 0.0), (1, 8, 5.0), (7, 9, 0.0), (1, 9, 5.0),
+        *((1, f, 5.0) for f in range(10, 13))]

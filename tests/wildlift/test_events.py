@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from store import MemoryRecorder
+from store import MemoryRecorder, NewEvent
 from wildlift import events as ev
 from wildlift.events import EVENT_CLASSES, NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_dir, schema_registry
@@ -21,6 +21,9 @@ EXAMPLES = {
         width=1280, height=720, duration_s=10.01, sample_fps=10.0, species_prompt=["zebra"],
         frames=[{"frame": 0, "source_frame": 0, "t": 0.0}, {"frame": 1, "source_frame": 3,
                                                             "t": 0.1001}]),
+    "VideoReplaced": ev.VideoReplaced(video_id="v1", previous_path="/data/a/DJI_0001.MP4",
+                                      previous_sha256="ab" * 32, path="/data/b/DJI_0001.MP4",
+                                      sha256="cd" * 32),
     "TelemetryMatched": ev.TelemetryMatched(
         video_id="v1", source="DJI_0068.SRT", sha256="cd" * 32, family="dji-srt-brackets",
         n_cues=300, n_skipped=0, frames=[{"frame": 0, "cue_index": 0, "lat": 0.3, "lon": 36.9,
@@ -56,7 +59,8 @@ EXAMPLES = {
     "FacesLabelled": ev.FacesLabelled(video_id="v1", track_id=1, frame=3, front="-x",
                                       top="+z", left="-y"),
     "BoxReviewed": ev.BoxReviewed(video_id="v1", track_id=1, frame=3, verdict="accepted"),
-    "TracksMerged": ev.TracksMerged(video_id="v1", track_id=1, merged_track_id=4),
+    "TracksMerged": ev.TracksMerged(video_id="v1", track_id=1, merged_track_id=4,
+                                    prefer="merged"),
     "TrackSplit": ev.TrackSplit(video_id="v1", track_id=1, frame=30, new_track_id=9),
     "TrackingRan": ev.TrackingRan(video_id="v1", run_id=RUN, seg_run_id=RUN, recon_run_id=RUN,
                                   lift={"iqr_factor": 1.5}, tracker={"delta_max": 8.0},
@@ -106,6 +110,16 @@ def test_events_are_frozen_and_round_trip_through_the_store(name):
     stored = recorder.read()[0]
     assert stored.actor == "user:ana"
     assert type(event).from_recorded(stored) == event
+
+
+def test_a_v1_merge_reads_as_v2_keeping_the_first_tracks_boxes():
+    recorder = MemoryRecorder(schema_registry())
+    recorder.append(track_stream("v1", 1), [NewEvent(
+        event_type="TracksMerged", schema_version=1, actor="user:ana",
+        payload={"video_id": "v1", "track_id": 1, "merged_track_id": 4})])
+    stored = recorder.read()[0]
+    assert ev.TracksMerged.from_recorded(stored) == ev.TracksMerged(
+        video_id="v1", track_id=1, merged_track_id=4, prefer="kept")
 
 
 def test_schema_files_are_strict_documents():

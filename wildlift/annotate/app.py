@@ -66,23 +66,24 @@ import numpy as np
 import orjson
 import viser
 
-from store import AppendBatch, ArtifactStore, StoreLockedError, write_segment
+from store import AppendBatch, ArtifactStore, StoreLockedError
 from wildlift.annotate import service as edits
 from wildlift.annotate.faces import AXES
 from wildlift.annotate.fit import up_world
 from wildlift.annotate.service import EditResult
 from wildlift.errors import ConcurrencyError, InputError, StoreError, WildliftError
-from wildlift.events import BoxSet, NoteAdded, track_stream, video_stream
+from wildlift.events import NoteAdded, video_stream
 from wildlift.geometry import matrix_to_quat, quat_normalize
 from wildlift.io import rle as rle_io
-from wildlift.registry import schema_registry
 from wildlift.rt.service import _load, _reconstructions, load_video
 from wildlift.rt.types import Reconstruction
-from wildlift.service import default_actor, open_for_reading, open_store
+from wildlift.service import append, default_actor, open_for_reading, open_store
 
 _log = logging.getLogger(__name__)
 
 SNAP_METHODS = ("ransac", "percentile", "track")
+MERGE_CHOICES = ("refuse the merge", "this track's box joins", "the other track's box joins")
+"""*Where both have a box*: what a merge does at a frame where both tracks have a box."""
 EDITED_SOURCES = ("edited", "copied", "snapped", "proportions", "propagated")
 FRONT_RGB, TOP_RGB = (255, 140, 0), (30, 120, 255)
 FRONT_LIGHT_RGB, TOP_LIGHT_RGB = (255, 200, 140), (150, 190, 255)
@@ -144,8 +145,10 @@ changed the track first the edit is refused ("Edit refused") and the view refres
   previous* / *Copy from next* copy the neighbouring box; *Snap method* + *Snap to
   ground*; *Species proportions* (l : w : h of the species, same scale); *Propagate dims
   and orientation* to every frame of the track; *Accept* / *Reject*.
-- **Tracks**: *Other track* + *Merge* joins that track into this one; *Split here* makes
-  this frame onwards a new track.
+- **Tracks**: *Other track* + *Merge* joins that track into this one; where both have a
+  box in a frame (two animals, unless one is rejected) the merge is refused unless
+  *Where both have a box* says whose box joins (the other box stays on the other
+  track); *Split here* makes this frame onwards a new track (its number is in the notice).
 - *Undo my last edit* appends the compensating event (the old box, keyframe mode, face
   labels or verdict), never deletes; merges, splits and edits that made something new
   cannot be undone this way, and an edit someone else has built on is refused.
@@ -439,8 +442,7 @@ class AnnotationApp:
                 WHERE b.video_id = ? ORDER BY b.track_id, b.frame""", [self.video_id])
             streams = opened.query("SELECT stream_id, version FROM streams WHERE "
                                    "starts_with(stream_id, ?)", [prefix]).to_pylist()
-            classes = opened.query("SELECT track_id, class FROM tracklets WHERE video_id = ?",
-                                   [self.video_id]).to_pylist()
+            classes = edits.track_classes(opened, self.video_id)
         n = table.num_rows
         col = {name: table.column(name).to_numpy(zero_copy_only=False)
                for name in table.column_names}
@@ -464,7 +466,7 @@ class AnnotationApp:
         with self._cache_lock:
             self._masks.clear()  # merges and splits move masks between tracks
         return ViewState(head, rows, {f: tuple(v) for f, v in by_frame.items()}, by_track,
-                         versions, {c["track_id"]: c["class"] for c in classes})
+                         versions, classes)
 
     def frame_data(self, frame: int) -> FrameData:
         """The frame's cloud, colours and camera: cached (LRU), computed on a miss."""
@@ -528,9 +530,12 @@ class AnnotationApp:
         with self._cache_lock:
             known = self._masks.get(frame)
         if known is None:
-            rows = self._query("SELECT track_id, rle FROM detections WHERE video_id = ? AND "
-                               "frame = ? AND track_id IS NOT NULL AND dropped IS NULL "
-                               "ORDER BY det_id", [self.video_id, frame])
+            # Through the box's detection: after a merge or split a track's masks are
+            # those of the tracker's tracks its boxes were fitted to.
+            rows = self._query("SELECT b.track_id, d.rle FROM boxes b JOIN detections d ON "
+                               "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id "
+                               "= b.det_track_id WHERE b.video_id = ? AND b.frame = ? AND "
+                               "d.dropped IS NULL ORDER BY d.det_id", [self.video_id, frame])
             known = {}
             for r in rows:
                 known.setdefault(r["track_id"], r["rle"])
@@ -648,30 +653,15 @@ class AnnotationApp:
     def append_box_sets(self, track: int, boxes: list[dict[str, Any]],
                         expected_version: int) -> EditResult:
         """Several `BoxSet` on one track as one atomic batch (the undo of a propagate)."""
-        stream = track_stream(self.video_id, track)
-        events = [BoxSet(video_id=self.video_id, track_id=track, frame=int(b["frame"]),
-                         center=list(b["center"]), dims=list(b["dims"]),
-                         quat=list(b["quat"]), source="edited").to_new_event(
-                             actor=default_actor()) for b in boxes]
-        with open_store(self.store_path) as store:
-            result = store.append_batches([AppendBatch(stream_id=stream, events=events,
-                                                       expected_version=expected_version)])[0]
-        return EditResult(stream, result.stream_version)
+        return edits.set_boxes(self.store_path, self.video_id, track, boxes,
+                               expected_version=expected_version)
 
     def add_note(self, text: str, track: int | None, frame: int | None, actor: str) -> None:
         """Append a `NoteAdded` to the video's stream (the inbox when another process
         holds the store, as ``wildlift store append`` does)."""
         event = NoteAdded(video_id=self.video_id, text=text, track_id=track, frame=frame)
-        batch = AppendBatch(stream_id=video_stream(self.video_id),
-                            events=[event.to_new_event(actor=actor)])
-        try:
-            store = open_store(self.store_path)
-        except StoreLockedError:
-            write_segment(self.store_path / "inbox", [batch], schema_registry(),
-                          default_actor=actor)
-            return
-        with store:
-            store.append_batches([batch])
+        append(self.store_path, [AppendBatch(stream_id=video_stream(self.video_id),
+                                             events=[event.to_new_event(actor=actor)])])
 
 
 # --- one client -------------------------------------------------------------------------------
@@ -803,6 +793,8 @@ class ClientSession:
                 h[label] = gui.add_button(label)
         with self._folder("Tracks"):
             h["Other track"] = gui.add_number("Other track", 0, min=0, step=1)
+            h["Where both have a box"] = gui.add_dropdown(
+                "Where both have a box", MERGE_CHOICES, initial_value=MERGE_CHOICES[0])
             h["Merge"] = gui.add_button("Merge")
             h["Split here"] = gui.add_button("Split here")
         h["Undo my last edit"] = gui.add_button("Undo my last edit")
@@ -1249,18 +1241,26 @@ class ClientSession:
     def reject(self) -> EditResult | None:
         return self.review("rejected")
 
-    def merge(self, other: int | None = None) -> EditResult | None:
-        """Join ``other`` (default: the *Other track* number) into the selected track."""
+    def merge(self, other: int | None = None, overlap: str | None = None
+              ) -> EditResult | None:
+        """Join ``other`` (default: the *Other track* number) into the selected track;
+        ``overlap`` (default: *Where both have a box*) is one of `MERGE_CHOICES`."""
         other = int(self.handles["Other track"].value if other is None else other)
+        overlap = self.handles["Where both have a box"].value if overlap is None else overlap
         store, video = self._service()
         return self._edit(f"Merge track {other}", lambda t, v: edits.merge(
-            store, video, t, other, expected_version=v))
+            store, video, t, other, expected_version=v,
+            prefer={MERGE_CHOICES[1]: t, MERGE_CHOICES[2]: other}.get(overlap)))
 
     def split(self) -> EditResult | None:
         store, video = self._service()
         frame = self.frame
-        return self._edit("Split here", lambda t, v: edits.split(
+        result = self._edit("Split here", lambda t, v: edits.split(
             store, video, t, frame, expected_version=v))
+        if result is not None:
+            self.notify("Split", f"from frame {frame} on, the animal is track "
+                        f"{result.new_track_id}")
+        return result
 
     def undo(self) -> EditResult | None:
         """Append the compensating event(s) of this session's last edit, built from the

@@ -136,3 +136,103 @@ def affected_label_frames(state: TrackState, frame: int, first: int, last: int
     before = [f for f in others if f < frame]
     after = [f for f in others if f > frame]
     return (before[-1] if before else first, after[0] if after else last)
+
+
+# --- merging two tracks -------------------------------------------------------------------
+
+PREFER = ("kept", "merged")
+"""Which box wins at a frame both tracks of a merge have: the kept track's or the merged
+track's (``TracksMerged.prefer``)."""
+
+
+@dataclass(frozen=True)
+class MergePlan:
+    """How merging track B into track A treats the frames where both have a box.
+
+    Two boxes in one frame are two animals, so neither is ever dropped: at each such
+    frame one box goes into the merged track and the other stays on (or moves to) B,
+    which keeps the frames it lost. A rejected box gives way to one that is not;
+    otherwise ``prefer`` decides.
+    """
+
+    overlap: tuple[int, ...]
+    """Frames where both tracks have a box, ascending."""
+    kept_wins: tuple[int, ...]
+    """Overlap frames where A's box stays in A and B's stays on B."""
+    merged_wins: tuple[int, ...]
+    """Overlap frames where B's box joins A and A's box moves to B."""
+    unresolved: tuple[int, ...]
+    """Overlap frames that neither a rejection nor ``prefer`` decided (``prefer`` None)."""
+
+
+def plan_merge(kept: dict[int, bool], merged: dict[int, bool], prefer: str | None
+               ) -> MergePlan:
+    """The plan for merging ``merged`` into ``kept``: each maps the frames where that track
+    has a box to whether the box is rejected; ``prefer`` is one of `PREFER` or None."""
+    if prefer is not None and prefer not in PREFER:
+        raise ValueError(f"prefer must be one of {PREFER} or None, got {prefer!r}")
+    overlap = sorted(set(kept) & set(merged))
+    kept_wins, merged_wins, unresolved = [], [], []
+    for f in overlap:
+        if kept[f] != merged[f]:
+            (merged_wins if kept[f] else kept_wins).append(f)
+        elif prefer is None:
+            unresolved.append(f)
+        else:
+            (kept_wins if prefer == "kept" else merged_wins).append(f)
+    return MergePlan(tuple(overlap), tuple(kept_wins), tuple(merged_wins), tuple(unresolved))
+
+
+def split_inputs(kept: dict[int, object], merged: dict[int, object], plan: MergePlan
+                 ) -> tuple[dict[int, object], dict[int, object]]:
+    """One input table of both tracks (frame -> row) after the merge: B's row at a frame
+    joins A unless A's box wins there or A already has a row of its own there (then it
+    stays on B); A's row at a frame where B's box wins moves to B. Nothing is lost:
+    the two results hold every row of the two inputs."""
+    to_b = set(plan.merged_wins)
+    stays = set(plan.kept_wins)
+    a = {f: row for f, row in kept.items() if f not in to_b}
+    b = {f: row for f, row in kept.items() if f in to_b}
+    for f, row in merged.items():
+        if f in stays or f in a:
+            b[f] = row
+        else:
+            a[f] = row
+    return a, b
+
+
+def merged_states(kept: TrackState, merged: TrackState, plan: MergePlan
+                  ) -> tuple[TrackState, TrackState]:
+    """Both tracks' inputs after the merge (see `split_inputs`)."""
+    parts = {name: split_inputs(getattr(kept, name), getattr(merged, name), plan)
+             for name in ("fits", "edits", "keyframes", "labels")}
+    return (TrackState(**{name: a for name, (a, _) in parts.items()}),  # type: ignore[arg-type]
+            TrackState(**{name: b for name, (_, b) in parts.items()}))  # type: ignore[arg-type]
+
+
+def merge_changes(kept: TrackState, merged: TrackState, plan: MergePlan) -> tuple[int, ...]:
+    """Frames whose box the merge would change or make appear, ascending: a merge only
+    moves boxes between the two tracks, but a full keyframe that joins A interpolates
+    over A's frames between it and A's own keyframes (and over B's, the other way)."""
+    after = {"A": {}, "B": {}}
+    new_a, new_b = merged_states(kept, merged, plan)
+    for name, state in (("A", new_a), ("B", new_b)):
+        after[name] = {b.frame: b for b in effective_boxes(state)}
+    expected: dict[tuple[str, int], EffectiveBox] = {}
+    for b in effective_boxes(kept):
+        expected["B" if b.frame in plan.merged_wins else "A", b.frame] = b
+    for b in effective_boxes(merged):
+        expected["B" if b.frame in plan.kept_wins else "A", b.frame] = b
+    changed = set()
+    for name in ("A", "B"):
+        for frame, box in after[name].items():
+            want = expected.get((name, frame))
+            if want is None or not _same_box(want, box):
+                changed.add(frame)
+    changed |= {frame for name, frame in expected if frame not in after[name]}
+    return tuple(sorted(changed))
+
+
+def _same_box(a: EffectiveBox, b: EffectiveBox) -> bool:
+    return bool(np.allclose(a.center, b.center) and np.allclose(a.dims, b.dims)
+                and abs(abs(float(np.dot(a.quat_wxyz, b.quat_wxyz))) - 1.0) < 1e-9)

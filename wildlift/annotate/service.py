@@ -16,11 +16,12 @@ from typing import Any
 import numpy as np
 
 from store import AppendBatch, ArtifactStore, uuid7
+from wildlift.annotate.effective import merge_changes, plan_merge
 from wildlift.annotate.faces import complete_labels
 from wildlift.annotate.fit import Box, apply_heading, fit_obb, propose_heading, up_world
 from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
 from wildlift.annotate.proportions import apply_proportions, species_ratios
-from wildlift.errors import InputError
+from wildlift.errors import InputError, frame_ranges
 from wildlift.events import (
     BoxesFitted,
     BoxReviewed,
@@ -36,7 +37,14 @@ from wildlift.events import (
 from wildlift.geometry import matrix_to_quat, quat_normalize
 from wildlift.rt.lift import LiftConfig, lift
 from wildlift.rt.service import _append, _load, _read, _reconstructions, load_video
-from wildlift.service import default_actor, open_store
+from wildlift.service import (
+    INBOX_WAIT_S,
+    append,
+    default_actor,
+    open_for_reading,
+    parse_as_of,
+)
+from wildlift.views.annotate import track_state
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5
@@ -128,6 +136,10 @@ def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02,
 
 
 # --- edits -------------------------------------------------------------------------------
+# Every edit reads what it checks in one go, with the version of the track's stream it
+# read; the append expects that version (or the one the caller saw), so an edit is never
+# written over a state it did not check. While another process holds the store (the box
+# tool), the reads come from its snapshot and the edit goes through the inbox.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,36 +147,69 @@ class EditResult:
     stream_id: str
     version: int
     """The track stream's version after the edit (pass it with the next one)."""
+    held_by: int | None = None
+    """The process that holds the store, when the edit went through its inbox."""
+    pending: Path | None = None
+    """The inbox segment, when the holder had not taken it within `INBOX_WAIT_S`: it is
+    applied at ``version`` unless the track changes first."""
+    new_track_id: int | None = None
+    """A split's new track."""
 
 
-def _box(store_path: Path, video_id: str, track_id: int, frame: int, *,
+def _missing_track(opened: Any, video_id: str, track_id: int) -> InputError:
+    """Why a track has no boxes: the video is unknown, or it has no boxes (not fitted), or
+    the track is not one of them."""
+    has_boxes = opened.query("SELECT count(*) AS n FROM boxes WHERE video_id = ?",
+                             [video_id]).to_pylist()[0]["n"]
+    if has_boxes:
+        return InputError(f"video {video_id!r} has no boxes for track {track_id}; its tracks "
+                          f"are {frame_ranges(_tracks(opened, video_id))}")
+    videos = [r["video_id"] for r in opened.query(
+        "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
+    if video_id in videos:
+        return InputError(f"video {video_id!r} has no boxes yet; run `wildlift fit` first")
+    known = f"it has {', '.join(videos[:8])}" if videos else "it has no videos yet"
+    return InputError(f"video {video_id!r} is not in the store ({known})")
+
+
+def _box(opened: Any, video_id: str, track_id: int, frame: int, *,
          nearest: bool = False) -> dict[str, Any]:
     """The effective box of the track at ``frame``; with ``nearest``, the box of the
     nearest frame that has one (to start a box in a gap of the track)."""
     order = "abs(frame - ?)" if nearest else "frame"
     condition = "TRUE" if nearest else "frame = ?"
-    rows = _read(store_path, f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
-                 f"{condition} ORDER BY {order} LIMIT 1", [video_id, track_id, frame]
-                 ).to_pylist()
+    rows = opened.query(f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
+                        f"{condition} ORDER BY {order} LIMIT 1",
+                        [video_id, track_id, frame]).to_pylist()
     if rows:
         return rows[0]
-    known = _read(store_path, "SELECT count(*) AS n FROM boxes WHERE video_id = ? AND "
-                  "track_id = ?", [video_id, track_id]).to_pylist()[0]["n"]
-    if not known:
-        raise InputError(f"video {video_id!r} has no boxes for track {track_id}; run "
-                         "`wildlift fit` first or check the track")
+    if not opened.query("SELECT count(*) AS n FROM boxes WHERE video_id = ? AND track_id = ?",
+                        [video_id, track_id]).to_pylist()[0]["n"]:
+        raise _missing_track(opened, video_id, track_id)
     raise InputError(f"track {track_id} of {video_id!r} has no box at frame {frame}")
 
 
+def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent], expected: int, *,
+            checks: Sequence[tuple[str, int]] = (), new_track_id: int | None = None
+            ) -> EditResult:
+    """Append ``events`` to ``stream`` at ``expected``, with the version ``checks`` of other
+    streams in the same transaction; through the holder's inbox while the store is held."""
+    batches = [AppendBatch(stream_id=stream, expected_version=expected,
+                           events=[e.to_new_event(actor=default_actor()) for e in events])]
+    batches += [AppendBatch(stream_id=s, events=[], expected_version=v) for s, v in checks]
+    outcome = append(store_path, batches, wait_s=INBOX_WAIT_S)
+    if outcome.results is not None:
+        return EditResult(stream, outcome.results[0].stream_version,
+                          new_track_id=new_track_id)
+    return EditResult(stream, expected + len(events), held_by=outcome.held_by,
+                      pending=None if outcome.ingested else outcome.segment,
+                      new_track_id=new_track_id)
+
+
 def _edit(store_path: Path, video_id: str, track_id: int, event: DomainEvent,
-          expected_version: int | None) -> EditResult:
-    stream = track_stream(video_id, track_id)
-    store = open_store(store_path)
-    with store:
-        result = store.append_batches([AppendBatch(
-            stream_id=stream, events=[event.to_new_event(actor=default_actor())],
-            expected_version=expected_version)])[0]
-    return EditResult(stream, result.stream_version)
+          expected_version: int | None, read_version: int) -> EditResult:
+    return _commit(store_path, track_stream(video_id, track_id), [event],
+                   read_version if expected_version is None else expected_version)
 
 
 def set_box(store_path: Path, video_id: str, track_id: int, frame: int, *,
@@ -173,12 +218,13 @@ def set_box(store_path: Path, video_id: str, track_id: int, frame: int, *,
             source: str = "edited") -> EditResult:
     """Set any of the box's centre, dims and rotation (wxyz) at a frame (6-DOF); in a gap
     of the track, what is not given comes from the nearest box."""
-    box = _box(store_path, video_id, track_id, frame, nearest=True)
-    if box["frame"] != frame:
-        known = _read(store_path, "SELECT count(*) AS n FROM frames WHERE video_id = ? AND "
-                      "frame = ?", [video_id, frame]).to_pylist()[0]["n"]
-        if not known:
+    with open_for_reading(store_path) as opened:
+        box = _box(opened, video_id, track_id, frame, nearest=True)
+        if box["frame"] != frame and not opened.query(
+                "SELECT count(*) AS n FROM frames WHERE video_id = ? AND frame = ?",
+                [video_id, frame]).to_pylist()[0]["n"]:
             raise InputError(f"video {video_id!r} has no frame {frame}")
+        version = opened.stream_version(track_stream(video_id, track_id))
     c = list(center) if center is not None else [box["cx"], box["cy"], box["cz"]]
     d = list(dims) if dims is not None else [box["l"], box["w"], box["h"]]
     if quat is not None:
@@ -191,7 +237,24 @@ def set_box(store_path: Path, video_id: str, track_id: int, frame: int, *,
         raise InputError(f"box dims must be positive, got {d}")
     return _edit(store_path, video_id, track_id,
                  BoxSet(video_id=video_id, track_id=track_id, frame=frame, center=c, dims=d,
-                        quat=q, source=source), expected_version)
+                        quat=q, source=source), expected_version, version)
+
+
+def set_boxes(store_path: Path, video_id: str, track_id: int, boxes: Sequence[dict[str, Any]],
+              *, expected_version: int) -> EditResult:
+    """Several boxes (``{frame, center, dims, quat}``) of one track set as one atomic
+    batch of edits, at the version the caller saw (the undo of a propagate)."""
+    events = [BoxSet(video_id=video_id, track_id=track_id, frame=int(b["frame"]),
+                     center=list(b["center"]), dims=list(b["dims"]), quat=list(b["quat"]),
+                     source="edited") for b in boxes]
+    return _commit(store_path, track_stream(video_id, track_id), events, expected_version)
+
+
+def _checked(store_path: Path, video_id: str, track_id: int, frame: int) -> int:
+    """The track's stream version, once its box at ``frame`` is known to exist."""
+    with open_for_reading(store_path) as opened:
+        _box(opened, video_id, track_id, frame)
+        return opened.stream_version(track_stream(video_id, track_id))
 
 
 def keyframe(store_path: Path, video_id: str, track_id: int, frame: int, mode: str, *,
@@ -199,10 +262,10 @@ def keyframe(store_path: Path, video_id: str, track_id: int, frame: int, mode: s
     """Mark (``full``, ``semantic``) or unmark (``none``) a keyframe."""
     if mode not in ("full", "semantic", "none"):
         raise InputError(f"keyframe mode must be full, semantic or none, got {mode!r}")
-    _box(store_path, video_id, track_id, frame)
+    version = _checked(store_path, video_id, track_id, frame)
     return _edit(store_path, video_id, track_id,
                  KeyframeSet(video_id=video_id, track_id=track_id, frame=frame, mode=mode),
-                 expected_version)
+                 expected_version, version)
 
 
 def label_faces(store_path: Path, video_id: str, track_id: int, frame: int, *, front: str,
@@ -210,10 +273,10 @@ def label_faces(store_path: Path, video_id: str, track_id: int, frame: int, *, f
     """Say which of the frame's box axes are the front, top and left faces; back, bottom
     and right follow as the opposite ones."""
     complete_labels(front, top, left)  # refuses an impossible labelling before writing
-    _box(store_path, video_id, track_id, frame)
+    version = _checked(store_path, video_id, track_id, frame)
     return _edit(store_path, video_id, track_id,
                  FacesLabelled(video_id=video_id, track_id=track_id, frame=frame, front=front,
-                               top=top, left=left), expected_version)
+                               top=top, left=left), expected_version, version)
 
 
 def review(store_path: Path, video_id: str, track_id: int, frame: int, verdict: str, *,
@@ -221,17 +284,16 @@ def review(store_path: Path, video_id: str, track_id: int, frame: int, verdict: 
     """Accept a box as it is, or reject it (not an animal)."""
     if verdict not in ("accepted", "rejected"):
         raise InputError(f"verdict must be accepted or rejected, got {verdict!r}")
-    _box(store_path, video_id, track_id, frame)
+    version = _checked(store_path, video_id, track_id, frame)
     return _edit(store_path, video_id, track_id,
                  BoxReviewed(video_id=video_id, track_id=track_id, frame=frame,
-                             verdict=verdict), expected_version)
+                             verdict=verdict), expected_version, version)
 
 
 def history(store_path: Path, *, video_id: str | None = None, track_id: int | None = None,
             frame: int | None = None, as_of: str | None = None) -> list[dict[str, Any]]:
-    """Every event that touched a box, oldest first, optionally as of an earlier point."""
-    from wildlift.service import open_for_reading, parse_as_of
-
+    """Every event that touched a box, oldest first, optionally as of an earlier point; a
+    video or track the store does not have is an `InputError`, not an empty history."""
     where, params = [], []
     for column, value in (("video_id", video_id), ("track_id", track_id), ("frame", frame)):
         if value is not None:
@@ -241,7 +303,23 @@ def history(store_path: Path, *, video_id: str | None = None, track_id: int | No
            "after, recorded_at FROM history" + (" WHERE " + " AND ".join(where) if where
                                                 else "") + " ORDER BY global_position")
     with open_for_reading(store_path) as store:
-        return store.query(sql, params, **parse_as_of(as_of)).to_pylist()
+        rows = store.query(sql, params, **parse_as_of(as_of)).to_pylist()
+        if not rows and video_id is not None:
+            _check_known(store, video_id, track_id)
+        return rows
+
+
+def _check_known(opened: Any, video_id: str, track_id: int | None) -> None:
+    """Refuse a video (or track of it) the store has never had."""
+    known = opened.query("SELECT count(*) AS n FROM (SELECT video_id FROM videos WHERE "
+                         "video_id = ? UNION ALL SELECT video_id FROM track_lineage WHERE "
+                         "video_id = ?)", [video_id, video_id]).to_pylist()[0]["n"]
+    if not known:
+        raise _missing_track(opened, video_id, track_id or 0)
+    if track_id is not None and not opened.query(
+            "SELECT count(*) AS n FROM track_lineage WHERE video_id = ? AND track_id = ?",
+            [video_id, track_id]).to_pylist()[0]["n"]:
+        raise _missing_track(opened, video_id, track_id)
 
 
 # --- tools that compute a box, then set it -------------------------------------------------
@@ -252,10 +330,10 @@ def _box_value(row: dict[str, Any]) -> Box:
                          [row["qw"], row["qx"], row["qy"], row["qz"]])
 
 
-def _frame_points(store_path: Path, video_id: str, track_id: int, frame: int
+def _frame_points(store_path: Path, video_id: str, box: dict[str, Any], frame: int
                   ) -> tuple[np.ndarray, np.ndarray | None]:
-    """The frame's whole pointmap (M, 3) and the track's own lifted points (N, 3) there
-    (None when the track has no detection at the frame)."""
+    """The frame's whole pointmap (M, 3) and the points of the detection that ``box`` (a
+    ``boxes`` row) was fitted to (N, 3; None when it has none)."""
     record = load_video(store_path, video_id)
     _, recon_rows, layout = _reconstructions(store_path, video_id, record)
     if frame not in recon_rows:
@@ -264,7 +342,8 @@ def _frame_points(store_path: Path, video_id: str, track_id: int, frame: int
     scene = recon.points_world().reshape(-1, 3)
     scene = scene[np.isfinite(scene).all(axis=1)]
     det = _read(store_path, "SELECT rle FROM detections WHERE video_id = ? AND frame = ? AND "
-                "track_id = ?", [video_id, frame, track_id]).to_pylist()
+                "track_id = ? AND dropped IS NULL ORDER BY det_id LIMIT 1",
+                [video_id, frame, box["det_track_id"]]).to_pylist()
     if not det:
         return scene, None
     cluster = lift(recon, [{"size": [record.height, record.width], "counts": det[0]["rle"]}],
@@ -277,20 +356,22 @@ def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, meth
     """Stand the box on the ground: ``ransac`` (a plane through nearby scene points),
     ``percentile`` (the low percentile of nearby points) or ``track`` (the animal's own
     lowest points, its feet)."""
-    box = _box_value(_box(store_path, video_id, track_id, frame))
-    scene, animal = _frame_points(store_path, video_id, track_id, frame)
+    if method not in ("ransac", "percentile", "track"):
+        raise InputError(f"snapping method must be ransac, percentile or track, got {method!r}")
+    with open_for_reading(store_path) as opened:
+        row = _box(opened, video_id, track_id, frame)
+    box = _box_value(row)
+    scene, animal = _frame_points(store_path, video_id, row, frame)
     if method == "track":
         if animal is None:
             raise InputError(f"track {track_id} has no lifted points at frame {frame}")
         center = snap_track(box, animal)
-    elif method in ("ransac", "percentile"):
+    else:
         around = scene[nearby(scene, box)]
         if animal is not None:
             # The animal's own points are not ground.
             around = around[~box_contains(box, around)]
         center = snap_ransac(box, around) if method == "ransac" else snap_percentile(box, around)
-    else:
-        raise InputError(f"snapping method must be ransac, percentile or track, got {method!r}")
     return set_box(store_path, video_id, track_id, frame, center=[float(v) for v in center],
                    expected_version=expected_version, source="snapped")
 
@@ -301,16 +382,24 @@ def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
     return (np.abs(local) <= box.dims / 2).all(axis=1)
 
 
+def track_classes(opened: Any, video_id: str) -> dict[int, str]:
+    """``{track_id: class}`` of the video's tracks as people left them: a split's new
+    track has the class of the tracker's track it descends from (``track_lineage``)."""
+    return {r["track_id"]: r["class"] for r in opened.query(
+        "SELECT l.track_id, t.class FROM track_lineage l JOIN tracklets t ON "
+        "t.video_id = l.video_id AND t.track_id = l.origin_track_id WHERE l.video_id = ? AND "
+        "t.class IS NOT NULL", [video_id]).to_pylist()}
+
+
 def proportions(store_path: Path, video_id: str, track_id: int, frame: int, *,
                 species: str | None = None, expected_version: int | None = None
                 ) -> EditResult:
     """Give the box the species' l : w : h ratios, keeping its scale (see
     `apply_proportions`); the species defaults to the track's class."""
-    box = _box(store_path, video_id, track_id, frame)
-    if species is None:
-        rows = _read(store_path, "SELECT class FROM tracklets WHERE video_id = ? AND "
-                     "track_id = ?", [video_id, track_id]).to_pylist()
-        species = rows[0]["class"] if rows and rows[0]["class"] else "generic"
+    with open_for_reading(store_path) as opened:
+        box = _box(opened, video_id, track_id, frame)
+        if species is None:
+            species = track_classes(opened, video_id).get(track_id, "generic")
     dims = apply_proportions(np.array([box["l"], box["w"], box["h"]]), species_ratios(species))
     return set_box(store_path, video_id, track_id, frame, dims=[float(v) for v in dims],
                    expected_version=expected_version, source="proportions")
@@ -322,12 +411,14 @@ def copy_box(store_path: Path, video_id: str, track_id: int, frame: int, directi
     if direction not in ("prev", "next"):
         raise InputError(f"--from must be prev or next, got {direction!r}")
     op, order = ("<", "DESC") if direction == "prev" else (">", "ASC")
-    rows = _read(store_path, f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
-                 f"frame {op} ? ORDER BY frame {order} LIMIT 1",
-                 [video_id, track_id, frame]).to_pylist()
-    if not rows:
-        raise InputError(f"track {track_id} has no box before/after frame {frame} "
-                         f"({direction})")
+    with open_for_reading(store_path) as opened:
+        rows = opened.query(f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
+                            f"frame {op} ? ORDER BY frame {order} LIMIT 1",
+                            [video_id, track_id, frame]).to_pylist()
+        if not rows:
+            _box(opened, video_id, track_id, frame, nearest=True)  # names an unknown track
+            raise InputError(f"track {track_id} has no box before/after frame {frame} "
+                             f"({direction})")
     r = rows[0]
     return set_box(store_path, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
                    dims=[r["l"], r["w"], r["h"]], quat=[r["qw"], r["qx"], r["qy"], r["qz"]],
@@ -338,56 +429,97 @@ def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int, *
               expected_version: int | None = None) -> EditResult:
     """Give every frame of the track the dims and orientation of ``from_frame``'s box,
     keeping each frame's centre: one atomic batch of edits."""
-    source = _box(store_path, video_id, track_id, from_frame)
-    rows = _read(store_path, "SELECT frame, cx, cy, cz FROM boxes WHERE video_id = ? AND "
-                 "track_id = ? ORDER BY frame", [video_id, track_id]).to_pylist()
+    with open_for_reading(store_path) as opened:
+        source = _box(opened, video_id, track_id, from_frame)
+        rows = opened.query("SELECT frame, cx, cy, cz FROM boxes WHERE video_id = ? AND "
+                            "track_id = ? ORDER BY frame", [video_id, track_id]).to_pylist()
+        version = opened.stream_version(track_stream(video_id, track_id))
     dims = [source["l"], source["w"], source["h"]]
     quat = [source["qw"], source["qx"], source["qy"], source["qz"]]
     events = [BoxSet(video_id=video_id, track_id=track_id, frame=r["frame"],
                      center=[r["cx"], r["cy"], r["cz"]], dims=dims, quat=quat,
                      source="propagated") for r in rows]
-    stream = track_stream(video_id, track_id)
-    with open_store(store_path) as store:
-        result = store.append_batches([AppendBatch(
-            stream_id=stream, events=[e.to_new_event(actor=default_actor()) for e in events],
-            expected_version=expected_version)])[0]
-    return EditResult(stream, result.stream_version)
+    return _commit(store_path, track_stream(video_id, track_id), events,
+                   version if expected_version is None else expected_version)
 
 
-def _tracks(store_path: Path, video_id: str) -> set[int]:
-    return {r["track_id"] for r in _read(store_path, "SELECT DISTINCT track_id FROM boxes "
-                                         "WHERE video_id = ?", [video_id]).to_pylist()}
+def _tracks(opened: Any, video_id: str) -> list[int]:
+    return [r["track_id"] for r in opened.query(
+        "SELECT DISTINCT track_id FROM boxes WHERE video_id = ? ORDER BY 1",
+        [video_id]).to_pylist()]
+
+
+def _box_frames(opened: Any, video_id: str, track_id: int) -> dict[int, bool]:
+    """``{frame: rejected}`` of the track's boxes."""
+    return {r["frame"]: r["reviewed"] == "rejected" for r in opened.query(
+        "SELECT frame, reviewed FROM boxes WHERE video_id = ? AND track_id = ?",
+        [video_id, track_id]).to_pylist()}
 
 
 def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *,
-          expected_version: int | None = None) -> EditResult:
-    """Join ``other_track_id`` into ``track_id`` (where both have a frame, the first's
-    box and labels stay)."""
-    tracks = _tracks(store_path, video_id)
-    for t in (track_id, other_track_id):
-        if t not in tracks:
-            raise InputError(f"video {video_id!r} has no boxes for track {t}")
+          prefer: int | None = None, expected_version: int | None = None) -> EditResult:
+    """Join ``other_track_id`` into ``track_id``: they are one animal.
+
+    Two boxes in one frame are two animals, so where both tracks have a box the merge is
+    refused, naming the frames, unless it is decided: a rejected box gives way to one that
+    is not, and ``prefer`` (one of the two track ids) says whose box joins the merged
+    track at the other such frames. The box that does not join stays on
+    ``other_track_id``: a merge drops no box. A merge that would change a box (a full
+    keyframe that joins interpolates over the other track's frames) is refused too."""
     if track_id == other_track_id:
         raise InputError("a track cannot be merged with itself")
-    return _edit(store_path, video_id, track_id,
-                 TracksMerged(video_id=video_id, track_id=track_id,
-                              merged_track_id=other_track_id), expected_version)
+    if prefer is not None and prefer not in (track_id, other_track_id):
+        raise InputError(f"--prefer {prefer}: give one of the two tracks, {track_id} or "
+                         f"{other_track_id}")
+    stream, other = track_stream(video_id, track_id), track_stream(video_id, other_track_id)
+    with open_for_reading(store_path) as opened:
+        for t in (track_id, other_track_id):
+            if t not in _tracks(opened, video_id):
+                raise _missing_track(opened, video_id, t)
+        choice = None if prefer is None else "kept" if prefer == track_id else "merged"
+        plan = plan_merge(_box_frames(opened, video_id, track_id),
+                          _box_frames(opened, video_id, other_track_id), choice)
+        if plan.unresolved:
+            raise InputError(
+                f"tracks {track_id} and {other_track_id} both have a box at "
+                f"{len(plan.unresolved)} frames ({frame_ranges(plan.unresolved)}): two boxes in "
+                f"one frame are two animals. Say whose box joins the merged track there "
+                f"(--prefer {track_id} or --prefer {other_track_id}; the other stays on "
+                f"track {other_track_id}), or reject the wrong boxes first")
+        states = [track_state(opened.query, video_id, t) for t in (track_id, other_track_id)]
+        versions = opened.stream_version(stream), opened.stream_version(other)
+    changed = merge_changes(*states, plan)
+    if changed:
+        raise InputError(
+            f"merging tracks {track_id} and {other_track_id} would change or add boxes at "
+            f"frames {frame_ranges(changed)}: full keyframes of the two would interpolate across "
+            "them; unset the keyframes at the ends first (wildlift edit keyframe --unset)")
+    return _commit(store_path, stream, [TracksMerged(
+        video_id=video_id, track_id=track_id, merged_track_id=other_track_id,
+        prefer=choice or "kept")],
+        versions[0] if expected_version is None else expected_version,
+        checks=[(other, versions[1])])
 
 
 def split(store_path: Path, video_id: str, track_id: int, frame: int, *,
           expected_version: int | None = None) -> EditResult:
-    """From ``frame`` on, the track is a new animal with a new track id."""
-    tracks = _tracks(store_path, video_id)
-    rows = _read(store_path, "SELECT min(frame) AS first FROM boxes WHERE video_id = ? AND "
-                 "track_id = ?", [video_id, track_id]).to_pylist()
-    if track_id not in tracks:
-        raise InputError(f"video {video_id!r} has no boxes for track {track_id}")
-    if frame <= rows[0]["first"]:
-        raise InputError(f"track {track_id} starts at frame {rows[0]['first']}; split after it")
-    # A fresh id, above every id the video's tracks ever had.
-    used = _read(store_path, "SELECT max(t) AS t FROM (SELECT max(track_id) AS t FROM "
-                 "track_ids WHERE video_id = ? UNION ALL SELECT max(track_id) FROM tracklets "
-                 "WHERE video_id = ?)", [video_id] * 2).to_pylist()[0]["t"]
-    return _edit(store_path, video_id, track_id,
-                 TrackSplit(video_id=video_id, track_id=track_id, frame=frame,
-                            new_track_id=int(used) + 1), expected_version)
+    """From ``frame`` on, the track is a new animal with a new track id (in the result)."""
+    with open_for_reading(store_path) as opened:
+        first = opened.query("SELECT min(frame) AS first FROM boxes WHERE video_id = ? AND "
+                             "track_id = ?", [video_id, track_id]).to_pylist()[0]["first"]
+        if first is None:
+            raise _missing_track(opened, video_id, track_id)
+        if frame <= first:
+            raise InputError(f"track {track_id} starts at frame {first}; split after it")
+        # A fresh id, above every id the video's tracks ever had.
+        used = opened.query("SELECT max(t) AS t FROM (SELECT max(track_id) AS t FROM "
+                            "track_lineage WHERE video_id = ? UNION ALL SELECT max(track_id) "
+                            "FROM tracklets WHERE video_id = ?)", [video_id] * 2
+                            ).to_pylist()[0]["t"]
+        version = opened.stream_version(track_stream(video_id, track_id))
+    new = int(used) + 1
+    return _commit(store_path, track_stream(video_id, track_id),
+                   [TrackSplit(video_id=video_id, track_id=track_id, frame=frame,
+                               new_track_id=new)],
+                   version if expected_version is None else expected_version,
+                   new_track_id=new)

@@ -31,8 +31,16 @@ _version = click.option("--expected-version", type=int,
                              "edit (default: whatever it is now).")
 
 
-def _done(result) -> None:
-    click.echo(f"{result.stream_id}: now at version {result.version}")
+def _done(result, also: str = "") -> None:
+    holder = f"process {result.held_by}, which holds the store"
+    if result.pending is not None:
+        click.echo(f"{result.stream_id}: queued for {holder} ({result.pending}); it is "
+                   f"applied at version {result.version} unless the track changes first{also}")
+    elif result.held_by is not None:
+        click.echo(f"{result.stream_id}: now at version {result.version} (applied by "
+                   f"{holder}){also}")
+    else:
+        click.echo(f"{result.stream_id}: now at version {result.version}{also}")
 
 
 @click.command()
@@ -243,19 +251,28 @@ def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int,
 @click.argument("video_id")
 @click.argument("track_a", type=int)
 @click.argument("track_b", type=int)
+@click.option("--prefer", type=int, metavar="TRACK",
+              help="Where both tracks have a box, this track's box joins the merged track "
+                   "(the other box stays on TRACK_B). Without it such frames refuse the "
+                   "merge, unless one of the two boxes there is rejected.")
 @_version
-def merge(store_path: Path, video_id: str, track_a: int, track_b: int,
+def merge(store_path: Path, video_id: str, track_a: int, track_b: int, prefer: int | None,
           expected_version: int | None) -> None:
     """Join TRACK_B into TRACK_A: they are one animal (the version is TRACK_A's).
+
+    Two boxes in one frame are two animals, so a merge never drops one: frames where both
+    tracks have a box are named and the merge refused, unless you reject the wrong boxes
+    first or say with --prefer whose box joins (the other then stays on TRACK_B).
 
     Example:
 
     \b
         wildlift edit merge --store ./survey DJI_0068 3 7
+        wildlift edit merge --store ./survey DJI_0068 3 7 --prefer 7
     """
     from wildlift.annotate import service
 
-    _done(service.merge(store_path, video_id, track_a, track_b,
+    _done(service.merge(store_path, video_id, track_a, track_b, prefer=prefer,
                         expected_version=expected_version))
 
 
@@ -267,7 +284,8 @@ def merge(store_path: Path, video_id: str, track_a: int, track_b: int,
 @_version
 def split(store_path: Path, video_id: str, track_id: int, frame: int,
           expected_version: int | None) -> None:
-    """From FRAME on, TRACK_ID is another animal with a new track id.
+    """From FRAME on, TRACK_ID is another animal with a new track id (printed; it keeps
+    the class of TRACK_ID).
 
     Example:
 
@@ -276,8 +294,9 @@ def split(store_path: Path, video_id: str, track_id: int, frame: int,
     """
     from wildlift.annotate import service
 
-    _done(service.split(store_path, video_id, track_id, frame,
-                        expected_version=expected_version))
+    result = service.split(store_path, video_id, track_id, frame,
+                           expected_version=expected_version)
+    _done(result, f"; frames {frame} on are track {result.new_track_id}")
 
 
 def _review_command(verdict: str, help_text: str):

@@ -29,6 +29,8 @@ def _say(result, what: str) -> None:
     where = (f"; the store is held by process {result.held_by}, so the events wait in "
              f"{result.segment}" if result.segment else "")
     click.echo(f"{result.video_id}: {what} run {result.run_id}: {counts}{where}")
+    for warning in result.warnings:
+        click.echo(f"warning: {warning}", err=True)
 
 
 def _prompt(value: str | None) -> list[str]:
@@ -42,9 +44,17 @@ def _prompt(value: str | None) -> list[str]:
               help="DJI SRT or AirData CSV flight log, matched to frames by time.")
 @click.option("--prompt", help="Species to look for, comma-separated (e.g. 'zebra, giraffe').")
 @click.option("--fps", type=float, help="Frames per second to sample (default: every frame).")
-@click.option("--video-id", help="Name of the video in the store (default: the file name).")
+@click.option("--video-id", help="Name of the video in the store (default: the file name, or "
+                                 "the name and the start of its hash when another file has it).")
+@click.option("--replace", is_flag=True,
+              help="Make VIDEO the video of --video-id although the store has another file "
+                   "under it (recorded; the earlier file's runs stay in the history).")
+@click.option("--partial-telemetry", is_flag=True,
+              help="Use telemetry that has cues for under 90 % of the frames (refused "
+                   "otherwise; frames without a cue are named either way).")
 def ingest(store_path: Path, video: Path, telemetry: Path | None, prompt: str | None,
-           fps: float | None, video_id: str | None) -> None:
+           fps: float | None, video_id: str | None, replace: bool,
+           partial_telemetry: bool) -> None:
     """Register VIDEO: its hash, frame rate, size and frames; sample frames and match
     the telemetry to them by timestamp (never by frame counter).
 
@@ -57,7 +67,8 @@ def ingest(store_path: Path, video: Path, telemetry: Path | None, prompt: str | 
     from wildlift.rt import service
 
     _say(service.ingest(store_path, video, telemetry=telemetry, prompt=_prompt(prompt), fps=fps,
-                        video_id=video_id), "ingest")
+                        video_id=video_id, replace=replace,
+                        partial_telemetry=partial_telemetry), "ingest")
 
 
 @click.command()

@@ -27,18 +27,23 @@ def _prompt(value: str) -> list[str]:
               help="DJI SRT or AirData CSV flight log, matched to frames by time.")
 @click.option("--prompt", required=True,
               help="Species to look for, comma-separated (e.g. 'zebra, giraffe').")
-@click.option("--video-id", help="Name of the video in the store (default: the file name).")
+@click.option("--video-id", help="Name of the video in the store (default: the file name, or "
+                                 "the name and the start of its hash when another file has it).")
 @click.option("--fps", type=float, help="Frames per second to sample (default: every frame).")
 @click.option("--reconstruct", "reconstruct_backend",
-              type=click.Choice(["precomputed", "synthetic", "cut3r"]), default="synthetic",
-              show_default=True, help="Where the reconstruction comes from.")
+              type=click.Choice(["precomputed", "synthetic", "cut3r"]),
+              help="Where the reconstruction comes from  [default: from what is given: "
+                   "precomputed with --reconstruct-input, cut3r with --checkpoint, synthetic "
+                   "for a `wildlift sim` flight].")
 @click.option("--reconstruct-input", type=click.Path(file_okay=False, path_type=Path),
               help="precomputed: a CUT3R demo output folder; synthetic: a `wildlift sim` "
                    "folder (default: the video's folder).")
 @cut3r_options
 @click.option("--segment", "segment_backend",
               type=click.Choice(["precomputed", "synthetic", "grounded-sam2"]),
-              default="synthetic", show_default=True, help="Where the instance masks come from.")
+              help="Where the instance masks come from  [default: from what is given: "
+                   "precomputed with --segment-input, grounded-sam2 with --models, synthetic "
+                   "for a `wildlift sim` flight].")
 @click.option("--segment-input", type=click.Path(file_okay=False, path_type=Path),
               help="precomputed: a folder of Grounded-SAM-2 *_results.json; synthetic: a "
                    "`wildlift sim` folder (default: the video's folder).")
@@ -48,12 +53,17 @@ def _prompt(value: str) -> list[str]:
 @click.option("--seed", type=int, default=0, show_default=True,
               help="synthetic: seed of both emulators.")
 @click.option("--force", "force", type=click.Choice(STAGE_NAMES), multiple=True,
-              help="Run this stage again as a new run, and every stage after it (repeatable).")
+              help="Run this stage again as a new run, and every stage after it (repeatable); "
+                   "--force ingest also replaces another file under --video-id.")
+@click.option("--partial-telemetry", is_flag=True,
+              help="Use telemetry that has cues for under 90 % of the frames (refused "
+                   "otherwise; frames without a cue are named either way).")
 def run(store_path: Path, video: Path, telemetry: Path | None, prompt: str,
-        video_id: str | None, fps: float | None, reconstruct_backend: str,
+        video_id: str | None, fps: float | None, reconstruct_backend: str | None,
         reconstruct_input: Path | None, cut3r_src: Path | None, checkpoint: Path | None,
-        trust_checkpoint: bool, segment_backend: str, segment_input: Path | None,
-        models: Path | None, tile: int | None, seed: int, force: tuple[str, ...]) -> None:
+        trust_checkpoint: bool, segment_backend: str | None, segment_input: Path | None,
+        models: Path | None, tile: int | None, seed: int, force: tuple[str, ...],
+        partial_telemetry: bool) -> None:
     """Run VIDEO through every stage: ingest, reconstruct, segment, track, fit and
     viewpoints. A stage whose latest run had the same inputs and settings is skipped;
     a stage that runs makes every stage after it run. Prints a summary table and, last,
@@ -87,8 +97,11 @@ def run(store_path: Path, video: Path, telemetry: Path | None, prompt: str,
             segment=segment_backend,
             segment_options={"input_dir": segment_input, "models": models, "tile": tile,
                              "seed": seed},
-            force=force, progress=True, console=Console(stderr=True))
+            force=force, progress=True, console=Console(stderr=True),
+            partial_telemetry=partial_telemetry)
     except USER_ERRORS as error:
         raise click.ClickException(str(error)) from None
     out.print(report.table())
+    for warning in report.warnings:
+        click.echo(f"warning: {warning}", err=True)
     click.echo(report.video_id)

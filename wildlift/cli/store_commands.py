@@ -107,8 +107,8 @@ def append(store_path: Path, stream_id: str, expected_version: int | None, file:
     "payload": {"video_id": "v1", "text": "zebra limps"}}.
     """
     outcome = service.append_file(store_path, stream_id, file, expected_version)
-    if outcome.result is not None:
-        r = outcome.result
+    if outcome.results is not None:
+        r = outcome.results[0]
         if r.duplicate:
             click.echo(
                 f"already stored: {r.n_events} events at positions "

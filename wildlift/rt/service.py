@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from store import AppendBatch, ArtifactRef, ArtifactStore, StoreLockedError, uuid7, write_segment
+from store import AppendBatch, ArtifactRef, ArtifactStore, uuid7
 from wildlift import __version__
-from wildlift.errors import InputError, TelemetryError
+from wildlift.errors import InputError, TelemetryError, frame_ranges
 from wildlift.events import (
     DetectionsRecorded,
     DomainEvent,
@@ -30,17 +30,17 @@ from wildlift.events import (
     TelemetryMatched,
     TrackingRan,
     VideoRegistered,
+    VideoReplaced,
     video_stream,
 )
 from wildlift.io import rle as rle_io
 from wildlift.io.cut3r import Cut3rLayout
 from wildlift.io.telemetry import cue_times, match_frames, read_telemetry
-from wildlift.registry import schema_registry
 from wildlift.rt.lift import LiftConfig, lift
 from wildlift.rt.track import Observation, TrackerConfig, track
 from wildlift.rt.types import Reconstruction, ReconstructionBackend, SegmentationBackend
 from wildlift.rt.video import SampledFrame, default_video_id, probe, read_frames, sample, sha256_of
-from wildlift.service import default_actor, open_for_reading, open_store
+from wildlift.service import append, open_for_reading
 
 _TELEMETRY_FIELDS = ("lat", "lon", "rel_alt", "abs_alt", "focal_len", "dzoom_ratio",
                      "gimbal_pitch", "gimbal_roll", "gimbal_yaw", "drone_pitch", "drone_roll",
@@ -56,6 +56,8 @@ class StageResult:
     counts: dict[str, int]
     segment: Path | None = None
     held_by: int | None = None
+    warnings: tuple[str, ...] = ()
+    """What the stage accepted but the user should know (one line each)."""
 
 
 def _actor(stage: str) -> str:
@@ -68,15 +70,8 @@ def _append(store_path: Path, video_id: str, events: list[DomainEvent], stage: s
     batch = AppendBatch(
         stream_id=video_stream(video_id),
         events=[e.to_new_event(actor=_actor(stage), correlation_id=run_id) for e in events])
-    try:
-        store = open_store(store_path)
-    except StoreLockedError as locked:
-        segment = write_segment(store_path / "inbox", [batch], schema_registry(),
-                                default_actor=default_actor())
-        return segment, locked.pid
-    with store:
-        store.append_batches([batch])
-    return None, None
+    outcome = append(store_path, [batch])
+    return outcome.segment, outcome.held_by
 
 
 def _read(store_path: Path, sql: str, params: Sequence[Any]) -> pa.Table:
@@ -130,21 +125,67 @@ def check_prompt(prompt: Sequence[str]) -> None:
 _PROMPT_WORD = re.compile(r"[^\W\d_]+(?:[ '-][^\W\d_]+)*")
 
 
+TELEMETRY_MIN_SHARE = 0.9
+"""Below this share of sampled frames with a telemetry cue, ingest refuses the telemetry
+unless asked (``partial_telemetry``): one cue per frame is what a DJI SRT of the flight
+gives, so fewer is most likely another flight's log or a cut one."""
+
+
+def choose_video_id(store_path: Path, video: Path, sha256: str | None = None) -> str:
+    """The default id of ``video`` in the store: its file name (`default_video_id`), unless
+    the store has another file under that name (every `wildlift sim` flight is
+    ``video.mp4``; DJI cards restart at DJI_0001): then the name and the first 8 hex digits
+    of the file's sha256. The file is hashed only when its name is taken."""
+    stem = default_video_id(video)
+    known = _known_videos(store_path)
+    if stem not in known or known[stem]["sha256"] == (sha := sha256 or sha256_of(video)):
+        return stem
+    return f"{stem}-{sha[:8]}"
+
+
+def _known_videos(store_path: Path) -> dict[str, dict[str, Any]]:
+    """``{video_id: {path, sha256}}`` of the store's videos ({} for a store not made yet)."""
+    if not (Path(store_path) / "store.json").exists():
+        return {}
+    return {r.pop("video_id"): r for r in _read(
+        store_path, "SELECT video_id, path, sha256 FROM videos", []).to_pylist()}
+
+
 def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
            prompt: Sequence[str] = (), fps: float | None = None,
-           video_id: str | None = None) -> StageResult:
-    """Register ``video``, sample its frames and match ``telemetry`` to them by time."""
+           video_id: str | None = None, replace: bool = False,
+           partial_telemetry: bool = False) -> StageResult:
+    """Register ``video``, sample its frames and match ``telemetry`` to them by time.
+
+    A different file under a video id the store has is refused unless ``replace`` (then
+    recorded as `VideoReplaced`); without ``video_id`` one is chosen that does not collide
+    (`choose_video_id`). Telemetry that covers under `TELEMETRY_MIN_SHARE` of the frames is
+    refused unless ``partial_telemetry``; any frame without a cue is named in a warning.
+    """
     check_prompt(prompt)
     info = probe(video)
     frames = sample(info, fps)
-    vid = video_id or default_video_id(video)
-    events: list[DomainEvent] = [VideoRegistered(
+    vid = video_id or choose_video_id(store_path, video, info.sha256)
+    events: list[DomainEvent] = []
+    previous = _known_videos(store_path).get(vid)
+    if previous is not None and previous["sha256"] != info.sha256:
+        if not replace:
+            raise InputError(
+                f"video id {vid!r} is already {previous['path']} (sha256 "
+                f"{previous['sha256'][:12]}), not {info.path} (sha256 {info.sha256[:12]}): give "
+                "this file another --video-id, or --replace to make it that video (the "
+                "earlier file's runs and edits stay in the history)")
+        events.append(VideoReplaced(video_id=vid, previous_path=previous["path"],
+                                    previous_sha256=previous["sha256"], path=str(info.path),
+                                    sha256=info.sha256))
+    events.append(VideoRegistered(
         video_id=vid, path=str(info.path), sha256=info.sha256, fps=info.fps,
         n_frames=info.n_frames, width=info.width, height=info.height,
         duration_s=info.duration_s, sample_fps=fps if fps and fps < info.fps else info.fps,
         species_prompt=[p.strip() for p in prompt if p.strip()],
-        frames=[{"frame": f.frame, "source_frame": f.source_frame, "t": f.t} for f in frames])]
+        frames=[{"frame": f.frame, "source_frame": f.source_frame, "t": f.t} for f in frames]))
     counts = {"frames": len(frames)}
+    warnings: list[str] = []
     if telemetry is not None:
         parsed = read_telemetry(telemetry)
         cues = match_frames(parsed, np.array([f.t for f in frames]))
@@ -156,12 +197,22 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
                 row[field] = None if cue is None else getattr(cue, field)
             rows.append(row)
         matched = sum(c is not None for c in cues)
+        starts = cue_times(parsed)[0]
+        span = f"{starts.min():.1f}-{starts.max():.1f} s" if starts.size else "untimed"
         if not matched:
-            starts = cue_times(parsed)[0]
-            span = f"{starts.min():.1f}-{starts.max():.1f} s" if starts.size else "untimed"
             raise TelemetryError(
                 f"{telemetry}: none of its {len(parsed.cues)} cues ({span}) falls on a frame "
                 f"of {video} (0-{info.duration_s:.1f} s); is it this video's flight log?")
+        if matched < len(frames):
+            missing = [f.frame for f, c in zip(frames, cues, strict=True) if c is None]
+            gap = (f"{telemetry}: only {matched} of the {len(frames)} frames have a telemetry "
+                   f"cue (its {len(parsed.cues)} cues span {span} of a "
+                   f"{info.duration_s:.1f} s video); frames {frame_ranges(missing)} have none")
+            if matched < TELEMETRY_MIN_SHARE * len(frames) and not partial_telemetry:
+                raise TelemetryError(f"{gap}; is it this video's whole flight log? Pass "
+                                     "--partial-telemetry to use it anyway")
+            warnings.append(f"{gap}, so the fit and viewpoints of this video go without the "
+                            "gimbal (vertical, bearings) for all its frames")
         events.append(TelemetryMatched(
             video_id=vid, source=str(Path(telemetry).resolve()), sha256=sha256_of(telemetry),
             family=parsed.family, n_cues=len(parsed.cues), n_skipped=len(parsed.skipped),
@@ -169,7 +220,7 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
         counts.update(cues=len(parsed.cues), matched=matched, skipped=len(parsed.skipped))
     run_id = str(uuid7())
     segment, held = _append(store_path, vid, events, "ingest", run_id)
-    return StageResult(vid, run_id, counts, segment, held)
+    return StageResult(vid, run_id, counts, segment, held, tuple(warnings))
 
 
 # --- reconstruction ----------------------------------------------------------------------

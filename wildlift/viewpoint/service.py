@@ -92,7 +92,7 @@ def load_scene(store_path: Path, video_id: str) -> Scene:
             JOIN face_labels l USING (video_id, track_id, frame)
             JOIN frames f USING (video_id, frame)
             LEFT JOIN detections d ON d.video_id = b.video_id AND d.frame = b.frame
-                 AND d.track_id = b.track_id AND d.dropped IS NULL
+                 AND d.track_id = b.det_track_id AND d.dropped IS NULL
             WHERE b.video_id = ? AND b.reviewed IS DISTINCT FROM 'rejected'
             ORDER BY b.frame, b.track_id""", [video_id]).to_pylist()
         position = opened.head_position()
@@ -101,12 +101,6 @@ def load_scene(store_path: Path, video_id: str) -> Scene:
     if any(r["cam2world"] is None or r["K"] is None for r in rows):
         raise InputError(f"video {video_id!r}: some boxed frames have no camera; run "
                          "`wildlift reconstruct` first")
-    # A merge can leave two tracked masks of one track in a frame; the box is one: keep
-    # the first mask.
-    first: dict[tuple[int, int], dict[str, Any]] = {}
-    for r in rows:
-        first.setdefault((r["frame"], r["track_id"]), r)
-    rows = list(first.values())
     n = len(rows)
     col = {k: [r[k] for r in rows] for k in rows[0]}
     fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),

@@ -5,11 +5,17 @@ Inputs are kept in their own tables (``box_fits``, ``box_edits``, ``keyframes``,
 An event only recomputes the frames it can change: an edit its own frame, a keyframe the
 span to its neighbouring keyframes, a face label the span to its neighbouring labelled
 frames. So one edit on a 10,000-frame track touches one row, not the track.
+
+Merges and splits move a track's inputs to another track id; each fit keeps the id of the
+tracker's track it was fitted to (``det_track_id``, on ``boxes`` too), which is how a box
+finds its detection afterwards, and ``track_lineage`` records where every track id came
+from (a split's new track descends from its parent's tracker track, whose class it has).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import duckdb
@@ -25,6 +31,7 @@ from wildlift.annotate.effective import (
     affected_label_frames,
     effective_boxes,
     effective_labels,
+    plan_merge,
 )
 from wildlift.annotate.faces import complete_labels
 
@@ -36,9 +43,9 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(Projector):
     name = "annotate"
-    version = 1
+    version = 2
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
-              "face_labels", "history", "track_ids")
+              "face_labels", "history", "track_lineage")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
                    "BoxReviewed", "TracksMerged", "TrackSplit")
 
@@ -47,7 +54,7 @@ class AnnotateProjector(Projector):
         faces = ", ".join(f'"{c}" VARCHAR' for c in _FACE_COLUMNS)
         con.execute(f"CREATE TABLE box_fits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], heading_confidence DOUBLE, n_points BIGINT, "
-                    "fit_run_id VARCHAR)")
+                    "fit_run_id VARCHAR, det_track_id BIGINT)")
         con.execute(f"CREATE TABLE box_edits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], source VARCHAR, global_position BIGINT)")
         con.execute(f"CREATE TABLE keyframes ({key}, mode VARCHAR)")
@@ -55,10 +62,14 @@ class AnnotateProjector(Projector):
         con.execute(f"CREATE TABLE reviews ({key}, verdict VARCHAR)")
         con.execute(f"""CREATE TABLE boxes ({key}, cx DOUBLE, cy DOUBLE, cz DOUBLE,
             l DOUBLE, w DOUBLE, h DOUBLE, qw DOUBLE, qx DOUBLE, qy DOUBLE, qz DOUBLE,
-            source VARCHAR, keyframe VARCHAR, reviewed VARCHAR, last_position BIGINT)""")
+            source VARCHAR, keyframe VARCHAR, reviewed VARCHAR, last_position BIGINT,
+            det_track_id BIGINT)""")
         con.execute(f"CREATE TABLE face_labels ({key}, {faces}, source VARCHAR)")
-        # Every id a track of the video ever had, so a split never hands out an old one.
-        con.execute("CREATE TABLE track_ids (video_id VARCHAR NOT NULL, track_id BIGINT)")
+        # Every id a track of the video ever had (so a split never hands out an old one),
+        # the tracker's track it descends from, and the split that made it.
+        con.execute("""CREATE TABLE track_lineage (video_id VARCHAR NOT NULL,
+            track_id BIGINT NOT NULL, origin_track_id BIGINT NOT NULL, parent_track_id BIGINT,
+            split_frame BIGINT, PRIMARY KEY (video_id, track_id))""")
         con.execute("""CREATE TABLE history (video_id VARCHAR NOT NULL, track_id BIGINT,
             frame BIGINT, global_position BIGINT, actor VARCHAR, event_type VARCHAR,
             before VARCHAR, after VARCHAR, recorded_at TIMESTAMPTZ)""")
@@ -77,40 +88,50 @@ class AnnotateProjector(Projector):
 # --- reading a track's state -------------------------------------------------------------
 
 
-def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
-           fit_frames: tuple[int, int] | None) -> TrackState:
-    """The track's inputs; fits only within ``fit_frames`` (inclusive), plus those at its
-    keyframes and labelled frames, which interpolation and label transfer read."""
+Fetch = Callable[[str, list[Any]], pa.Table]
+"""Runs one SELECT with parameters: a connection's or a store's ``query``."""
+
+
+def track_state(fetch: Fetch, video: str, track: int,
+                fit_frames: tuple[int, int] | None = None) -> TrackState:
+    """The track's inputs; fits only within ``fit_frames`` (inclusive; None: all), plus
+    those at its keyframes and labelled frames, which interpolation and label transfer
+    read. Works on the projector's connection and on an opened store alike."""
     state = TrackState()
     args = [video, track]
-    for frame, mode in con.execute("SELECT frame, mode FROM keyframes WHERE video_id = ? AND "
-                                   "track_id = ?", args).fetchall():
-        state.keyframes[frame] = mode
-    for row in con.execute(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE "
-                           "video_id = ? AND track_id = ?", args).fetchall():
-        state.labels[row[0]] = dict(zip(_FACE_COLUMNS, row[1:], strict=True))
-    for frame, c, d, q, source in con.execute(
-            "SELECT frame, center, dims, quat, source FROM box_edits WHERE video_id = ? AND "
-            "track_id = ?", args).fetchall():
-        state.edits[frame] = ((np.array(c), np.array(d), np.array(q)), source)
+    keys = fetch("SELECT frame, mode FROM keyframes WHERE video_id = ? AND track_id = ?",
+                 args).to_pydict()
+    state.keyframes.update(zip(keys["frame"], keys["mode"], strict=True))
+    labels = fetch(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE video_id = ? AND "
+                   "track_id = ?", args).to_pylist()
+    for row in labels:
+        state.labels[row.pop("frame")] = row
+    edits = fetch("SELECT frame, center, dims, quat, source FROM box_edits WHERE "
+                  "video_id = ? AND track_id = ?", args).to_pylist()
+    for r in edits:
+        state.edits[r["frame"]] = ((np.array(r["center"]), np.array(r["dims"]),
+                                    np.array(r["quat"])), r["source"])
     anchors = sorted(set(state.keyframes) | set(state.labels))
-    where = "frame IN (SELECT unnest(?::BIGINT[]))"
-    params: list[Any] = [video, track, anchors]
     if fit_frames is None:
-        where = "TRUE"
-        params = [video, track]
+        where, params = "TRUE", args
     else:
-        where = f"({where} OR frame BETWEEN ? AND ?)"
-        params += list(fit_frames)
-    fits = con.sql(f"SELECT frame, center, dims, quat FROM box_fits WHERE video_id = ? AND "
-                   f"track_id = ? AND {where}", params=params).to_arrow_table()
+        where = "(frame IN (SELECT unnest(?::BIGINT[])) OR frame BETWEEN ? AND ?)"
+        params = [*args, anchors, *fit_frames]
+    fits = fetch(f"SELECT frame, center, dims, quat FROM box_fits WHERE video_id = ? AND "
+                 f"track_id = ? AND {where}", params)
     # Whole columns at once: a keyframe span holds about a thousand fits.
     frames = fits.column("frame").to_pylist()
-    arrays = [np.asarray(fits.column(name).combine_chunks().flatten()).reshape(len(frames), -1)
-              for name in ("center", "dims", "quat")]
+    arrays = [np.asarray(fits.column(name).combine_chunks().flatten()).reshape(len(frames), n)
+              for name, n in (("center", 3), ("dims", 3), ("quat", 4))]
     for i, frame in enumerate(frames):
         state.fits[frame] = (arrays[0][i], arrays[1][i], arrays[2][i])
     return state
+
+
+def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
+           fit_frames: tuple[int, int] | None) -> TrackState:
+    return track_state(lambda sql, params: con.sql(sql, params=params).to_arrow_table(),
+                       video, track, fit_frames)
 
 
 def _rewrite(con: duckdb.DuckDBPyConnection, video: str, track: int, state: TrackState,
@@ -142,6 +163,11 @@ def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
               boxes: list[EffectiveBox], position: int) -> pa.Table:
     reviews = dict(con.execute("SELECT frame, verdict FROM reviews WHERE video_id = ? AND "
                                "track_id = ?", [video, track]).fetchall())
+    frames = [b.frame for b in boxes]
+    detected = dict(con.execute(
+        "SELECT frame, det_track_id FROM box_fits WHERE video_id = ? AND track_id = ? AND "
+        "frame BETWEEN ? AND ?", [video, track, min(frames, default=0),
+                                  max(frames, default=-1)]).fetchall())
     c = np.array([b.center for b in boxes]).reshape(-1, 3)
     d = np.array([b.dims for b in boxes]).reshape(-1, 3)
     q = np.array([b.quat_wxyz for b in boxes]).reshape(-1, 4)
@@ -152,7 +178,8 @@ def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
         "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
         "source": [b.source for b in boxes], "keyframe": [b.keyframe for b in boxes],
         "reviewed": pa.array([reviews.get(b.frame) for b in boxes], pa.string()),
-        "last_position": [position] * n})
+        "last_position": [position] * n,
+        "det_track_id": pa.array([detected.get(b.frame) for b in boxes], pa.int64())})
 
 
 def _replace(con: duckdb.DuckDBPyConnection, table: str, video: str, track: int,
@@ -209,10 +236,12 @@ def _fitted(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> N
         "dims": pa.array([b["dims"] for b in boxes], _LIST),
         "quat": pa.array([b["quat"] for b in boxes], _LIST),
         "heading_confidence": [float(b["heading_confidence"]) for b in boxes],
-        "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n})
+        "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n,
+        "det_track_id": [track] * n})
     with registered(con, "_annotate_batch", rows):
         con.execute("INSERT INTO box_fits SELECT * FROM _annotate_batch")
-    con.execute("INSERT INTO track_ids VALUES (?, ?)", [video, track])
+    con.execute("INSERT INTO track_lineage VALUES (?, ?, ?, NULL, NULL) ON CONFLICT DO NOTHING",
+                [video, track, track])
     _rewrite(con, video, track, _state(con, video, track, None), None, None, meta[0])
 
 
@@ -299,33 +328,43 @@ def _reviewed(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) ->
 _INPUTS = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews")
 
 
-def _move(con: duckdb.DuckDBPyConnection, video: str, source: int, target: int,
-          from_frame: int) -> None:
-    """Give ``target`` the inputs of ``source`` from ``from_frame`` on; where both have a
-    row for a frame, the target's stays."""
-    for table in _INPUTS:
-        con.execute(f"""DELETE FROM {table} WHERE video_id = ? AND track_id = ? AND frame >= ?
-            AND frame IN (SELECT frame FROM {table} WHERE video_id = ? AND track_id = ?)""",
-                    [video, source, from_frame, video, target])
-        con.execute(f"UPDATE {table} SET track_id = ? WHERE video_id = ? AND track_id = ? AND "
-                    "frame >= ?", [target, video, source, from_frame])
-    for track in (source, target):
-        con.execute("DELETE FROM boxes WHERE video_id = ? AND track_id = ?", [video, track])
-        con.execute("DELETE FROM face_labels WHERE video_id = ? AND track_id = ?",
-                    [video, track])
+def _box_frames(con: duckdb.DuckDBPyConnection, video: str, track: int) -> dict[int, bool]:
+    """``{frame: rejected}`` of the track's boxes."""
+    return {f: verdict == "rejected" for f, verdict in con.execute(
+        "SELECT frame, reviewed FROM boxes WHERE video_id = ? AND track_id = ?",
+        [video, track]).fetchall()}
 
 
 def _merged(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
     video, kept, gone = p["video_id"], p["track_id"], p["merged_track_id"]
-    _move(con, video, gone, kept, 0)
-    _rewrite(con, video, kept, _state(con, video, kept, None), None, None, meta[0])
-    _history(con, p, meta, "TracksMerged", {"tracks": [kept, gone]}, {"track": kept})
+    plan = plan_merge(_box_frames(con, video, kept), _box_frames(con, video, gone),
+                      p["prefer"])
+    for table in _INPUTS:
+        # The rule of `split_inputs`, in SQL; -1 holds A's rows on their way to B.
+        con.execute(f"UPDATE {table} SET track_id = -1 WHERE video_id = ? AND track_id = ? "
+                    "AND frame IN (SELECT unnest(?::BIGINT[]))",
+                    [video, kept, list(plan.merged_wins)])
+        con.execute(f"""UPDATE {table} SET track_id = ? WHERE video_id = ? AND track_id = ?
+            AND frame NOT IN (SELECT unnest(?::BIGINT[])) AND frame NOT IN
+            (SELECT frame FROM {table} WHERE video_id = ? AND track_id = ?)""",
+                    [kept, video, gone, list(plan.kept_wins), video, kept])
+        con.execute(f"UPDATE {table} SET track_id = ? WHERE video_id = ? AND track_id = -1",
+                    [gone, video])
+    for t in (kept, gone):
+        _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
+    # Where both had a box, the other one stays on ``gone``: the history says which frames.
+    _history(con, p, meta, "TracksMerged", {"tracks": [kept, gone]},
+             {"track": kept, "prefer": p["prefer"], "overlap_frames": list(plan.overlap)})
 
 
 def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
     video, track, new, frame = p["video_id"], p["track_id"], p["new_track_id"], p["frame"]
-    _move(con, video, track, new, frame)
-    con.execute("INSERT INTO track_ids VALUES (?, ?)", [video, new])
+    for table in _INPUTS:
+        con.execute(f"UPDATE {table} SET track_id = ? WHERE video_id = ? AND track_id = ? AND "
+                    "frame >= ?", [new, video, track, frame])
+    con.execute("""INSERT INTO track_lineage SELECT video_id, ?, origin_track_id, track_id, ?
+        FROM track_lineage WHERE video_id = ? AND track_id = ? ON CONFLICT DO NOTHING""",
+                [new, frame, video, track])
     for t in (track, new):
         _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
     _history(con, p, meta, "TrackSplit", {"track": track}, {"tracks": [track, new]})

@@ -25,7 +25,7 @@ from support.sim import fitted_store
 from store import AppendBatch, write_segment
 from wildlift import service as store_service
 from wildlift.annotate import service as annotate
-from wildlift.annotate.app import DASHES, AnnotationApp, _box_edges
+from wildlift.annotate.app import DASHES, MERGE_CHOICES, AnnotationApp, _box_edges
 from wildlift.cli import app_commands
 from wildlift.events import NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_registry
@@ -418,10 +418,18 @@ def test_cloud_is_float32_recentred(app):
 @pytest.mark.slow
 def test_merge_and_split_cannot_be_undone(app, session):
     kept, gone = app.view.tracks[-2], app.view.tracks[-1]
+    shared = sorted(set(app.view.by_track[kept]) & set(app.view.by_track[gone]))
     session.select_track(kept)
     session.handles["Other track"].value = gone
+    head = app.head_now()
+    if shared:  # two boxes in one frame: refused until someone says whose box joins
+        session.handles["Merge"].value = True
+        assert session.notices[-1][0] == "Edit refused" and "both have a box" in (
+            session.notices[-1][1]) and app.head_now() == head
+        session.handles["Where both have a box"].value = MERGE_CHOICES[1]
     session.handles["Merge"].value = True
-    assert gone not in app.view.by_track and str(gone) not in session.handles["Track"].options
+    assert sorted(app.view.by_track.get(gone, {})) == shared
+    assert (str(gone) in session.handles["Track"].options) == bool(shared)
     head = app.head_now()
     session.undo()
     assert session.notices[-1][0] == "Undo refused" and "merge" in session.notices[-1][1]

@@ -211,3 +211,120 @@ def test_merge_and_split_move_a_tracks_boxes(store):
         service.merge(store, VIDEO, 2, 2)
     with pytest.raises(InputError, match="split after"):
         service.split(store, VIDEO, 2, 0)
+
+
+def _all_boxes(path) -> list[tuple]:
+    """Every box of the store, whatever its track: (frame, centre, dims, quat)."""
+    with store_service.open_for_reading(path) as opened:
+        return sorted(tuple(r.values()) for r in opened.query(
+            "SELECT frame, cx, cy, cz, l, w, h, qw, qx, qy, qz FROM boxes").to_pylist())
+
+
+def _head(path) -> int:
+    with store_service.open_for_reading(path) as opened:
+        return opened.head_position()
+
+
+def test_merging_tracks_that_share_frames_is_refused_naming_them(store):
+    head, before = _head(store), _all_boxes(store)
+    with pytest.raises(InputError, match=r"both have a box at 40 frames \(0-39\).*--prefer"):
+        service.merge(store, VIDEO, TRACK, 2)
+    assert _head(store) == head and _all_boxes(store) == before
+
+
+def test_a_merge_with_a_preference_keeps_every_box(store):
+    service.set_box(store, VIDEO, 2, 5, center=[9.0, 9.0, 9.0])
+    before = _all_boxes(store)
+    theirs = {r["frame"]: r for r in _rows(store, "boxes", track=2)}
+    service.merge(store, VIDEO, TRACK, 2, prefer=2)
+    assert _all_boxes(store) == before  # moved between tracks, none lost or changed
+    kept = {r["frame"]: r for r in _rows(store, "boxes", track=TRACK)}
+    assert kept[5]["cx"] == 9.0 and kept[5]["source"] == "edited"
+    assert all(kept[f]["cx"] == theirs[f]["cx"] for f in kept)
+    assert [r["frame"] for r in _rows(store, "boxes", track=2)] == list(range(N))
+    after = service.history(store, video_id=VIDEO, track_id=TRACK)[-1]
+    assert after["event_type"] == "TracksMerged" and '"overlap_frames":[0,1,' in after["after"]
+
+
+def test_a_rejected_box_gives_way_without_a_preference(store):
+    # Track 3 is track 2's frames 20 on; track 1 is rejected there, so track 3's boxes win.
+    service.split(store, VIDEO, 2, 20)
+    for f in range(20, N):
+        service.review(store, VIDEO, TRACK, f, "rejected")
+    before = _all_boxes(store)
+    service.merge(store, VIDEO, TRACK, 3)
+    assert _all_boxes(store) == before
+    kept = _rows(store, "boxes", track=TRACK)
+    assert [r["frame"] for r in kept] == list(range(N))
+    assert {r["reviewed"] for r in kept[20:]} == {None}
+    residue = _rows(store, "boxes", track=3)
+    assert [r["frame"] for r in residue] == list(range(20, N))
+    assert {r["reviewed"] for r in residue} == {"rejected"}
+
+
+def test_a_merge_that_would_interpolate_over_boxes_is_refused(store):
+    service.split(store, VIDEO, 2, 20)  # track 3: frames 20-39
+    service.split(store, VIDEO, TRACK, 10)  # track 4: frames 10-39 of track 1
+    service.split(store, VIDEO, 4, 30)  # track 5: frames 30-39
+    for f in (0, 9):
+        service.keyframe(store, VIDEO, TRACK, f, "full")
+    service.keyframe(store, VIDEO, 5, 39, "full")
+    service.merge(store, VIDEO, 5, 3, prefer=5)  # 3's frames 20-29 join 5, 30-39 stay
+    head = _head(store)
+    # Track 1 (0-9, full keyframes at 0 and 9) and 5 (20-39, a full keyframe at 39): the
+    # joined keyframes 9 and 39 would fill the gap 10-19 and interpolate over 5's 20-38.
+    with pytest.raises(InputError, match="would change or add boxes at frames 10-38"):
+        service.merge(store, VIDEO, TRACK, 5)
+    assert _head(store) == head
+
+
+def test_a_merge_checks_the_other_tracks_version_too(store):
+    service.split(store, VIDEO, 2, 20)
+    service.split(store, VIDEO, TRACK, 20)  # 1: 0-19, 4: 20-39; 2: 0-19, 3: 20-39
+    with store_service.open_for_reading(store) as opened:
+        seen = opened.stream_version("track:v1:3")
+    service.set_box(store, VIDEO, 3, 25, center=[1.0, 1.0, 1.0])
+    # A merge that read track 3 before that edit is refused as a whole.
+    with pytest.raises(ConcurrencyError):
+        with store_service.open_store(store) as opened:
+            from store import AppendBatch
+            from wildlift.events import TracksMerged
+
+            opened.append_batches([
+                AppendBatch(stream_id="track:v1:1", expected_version=1, events=[TracksMerged(
+                    video_id=VIDEO, track_id=1, merged_track_id=3,
+                    prefer="kept").to_new_event()]),
+                AppendBatch(stream_id="track:v1:3", expected_version=seen, events=[])])
+    assert service.merge(store, VIDEO, TRACK, 3).version == 2
+
+
+def test_a_split_track_keeps_its_detections_and_lineage(store):
+    result = service.split(store, VIDEO, 2, 20)
+    assert result.new_track_id == 3 and result.version == 1
+    moved = _rows(store, "boxes", track=3)
+    assert {r["det_track_id"] for r in moved} == {2}
+    with store_service.open_for_reading(store) as opened:
+        lineage = opened.query("SELECT * FROM track_lineage WHERE track_id = 3").to_pylist()
+    assert lineage == [{"video_id": VIDEO, "track_id": 3, "origin_track_id": 2,
+                        "parent_track_id": 2, "split_frame": 20}]
+    service.split(store, VIDEO, 3, 30)  # a split of a split descends from the tracker's 2
+    with store_service.open_for_reading(store) as opened:
+        assert opened.query("SELECT origin_track_id FROM track_lineage WHERE track_id = 4"
+                            ).to_pylist() == [{"origin_track_id": 2}]
+
+
+def test_merges_and_splits_rebuild_to_the_same_views(store):
+    service.split(store, VIDEO, 2, 20)
+    service.merge(store, VIDEO, TRACK, 3, prefer=3)
+    service.split(store, VIDEO, TRACK, 30)
+    tables = ("boxes", "face_labels", "track_lineage")
+
+    def read():
+        with store_service.open_for_reading(store) as opened:
+            return {t: sorted(map(str, opened.query(f"SELECT * FROM {t}").to_pylist()))
+                    for t in tables}
+
+    before = read()
+    with store_service.open_store(store) as opened:
+        opened.rebuild("annotate")
+    assert read() == before
