@@ -74,7 +74,7 @@ class SegmentError(StoreError):
 class SegmentRejectedError(StoreError):
     """The writer set an inbox segment aside instead of committing it (see its reason)."""
 
-    def __init__(self, name: str, reason: str) -> None:
+    def __init__(self, name: str, reason: str, writer: str = "the writer") -> None:
         self.name = name
         self.reason = reason
-        super().__init__(f"the writer set {name} aside: {reason}")
+        super().__init__(f"{writer} refused it ({reason}); it is kept as inbox/rejected/{name}")

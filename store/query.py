@@ -76,11 +76,27 @@ def _nodes(value: Any) -> Iterator[dict[str, Any]]:
             yield from _nodes(child)
 
 
+# Keywords that read like names (face or side columns): bare, outside a join or a call,
+# they are the usual reason a query does not parse.
+_NAME_LIKE_KEYWORDS = re.compile(
+    r"(?<![.\w])(left|right)(?!\s*\(|\s+(join|outer|semi|anti)\b)(?!\w)", re.IGNORECASE)
+_QUOTED = re.compile(r"'(?:[^']|'')*'|\"(?:[^\"]|\"\")*\"")
+
+
 def _parse(sql: str) -> list[Any]:
     try:
         return list(duckdb.extract_statements(sql))
     except duckdb.Error as error:
-        raise QueryError(f"SQL does not parse: {str(error).splitlines()[0]}") from None
+        message = f"SQL does not parse: {str(error).splitlines()[0]}"
+        bare = sorted({m.group(1).lower() for m in _NAME_LIKE_KEYWORDS.finditer(
+            _QUOTED.sub("''", sql))})
+        if bare:
+            words = " and ".join(bare)
+            verb = "is an SQL keyword" if len(bare) == 1 else "are SQL keywords"
+            quoted = " and ".join(f'"{w}"' for w in bare)
+            message += (f" ({words} {verb}: quote {quoted} to name a column, or write "
+                        f"'{bare[0]}' for the text)")
+        raise QueryError(message) from None
 
 
 def run_query(

@@ -25,6 +25,7 @@ from store import (
     AppendResult,
     IngestReport,
     NewEvent,
+    SegmentRejectedError,
     Store,
     StoreError,
     StoreLockedError,
@@ -235,7 +236,11 @@ def append(path: Path, batches: Sequence[AppendBatch], *, wait_s: float = 0.0
     except StoreLockedError as locked:
         segment = write_segment(Path(path) / "inbox", batches, schema_registry(),
                                 default_actor=default_actor())
-        ingested = await_segment(segment, wait_s) if wait_s > 0 else False
+        try:
+            ingested = await_segment(segment, wait_s) if wait_s > 0 else False
+        except SegmentRejectedError as rejected:
+            raise SegmentRejectedError(rejected.name, rejected.reason,
+                                       f"process {locked.pid}, which holds the store,") from None
         return AppendOutcome(None, segment, locked.pid, ingested)
     with store:
         return AppendOutcome(store.append_batches(batches))

@@ -100,3 +100,18 @@ def test_reading_the_machines_files_is_refused(store, sql):
 def test_row_making_table_functions_stay_allowed(store):
     assert store.query("SELECT count(*) AS n FROM range(5)").to_pylist() == [{"n": 5}]
     assert store.query("SELECT * FROM unnest([1, 2]) t(x)").num_rows == 2
+
+
+def test_a_bare_left_or_right_gets_a_hint_to_quote_it():
+    with pytest.raises(QueryError, match=r'at or near "FROM" \(left is an SQL keyword: quote '
+                                         r'"left" to name a column, or write \'left\' for the '
+                                         r'text\)'):
+        check_read_only("SELECT left FROM face_labels")
+    with pytest.raises(QueryError, match='quote "left" and "right"'):
+        check_read_only("SELECT left, right, FROM t")
+    # Joins, calls, quoted names and strings are not what is wrong.
+    for sql in ("SELECT a FROM b LEFT JOIN c ON x RIGHT OUTER JOIN d ON y WHERE (",
+                "SELECT left(s, 2), \"left\", 'right' FROM t WHERE"):
+        with pytest.raises(QueryError) as error:
+            check_read_only(sql)
+        assert "keyword" not in str(error.value)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import time
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from support.holder import holding
 
 from wildlift import service as store_service
 from wildlift.cli import main
@@ -99,3 +102,42 @@ def test_split_names_the_new_track_and_merge_refuses_shared_frames(store):
     assert [(r["track_id"], r["frame"], r["cy"]) for r in rows] == [
         *((1, f, 0.0) for f in range(8)), (7, 8, 0.0), (1, 8, 5.0), (7, 9, 0.0), (1, 9, 5.0),
         *((1, f, 5.0) for f in range(10, 13))]
+
+
+@pytest.mark.slow
+def test_edits_go_through_the_process_that_holds_the_store(store):
+    setup = f"""
+        from pathlib import Path
+        from wildlift import service
+        held = service.holding(Path({store!r}))
+        held.__enter__()
+    """
+    with holding(setup, "held.__exit__(None, None, None)") as holder:
+        manifest = Path(store) / "views" / "manifest.json"
+        deadline = time.monotonic() + 30
+        while not manifest.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)  # the holder's first snapshot, which the edit reads
+        out = run("edit", "accept", "--store", store, "v", "1", "3").stdout.strip()
+        assert out == (f"track:v:1: now at version 1 (applied by process {holder.pid}, which "
+                       "holds the store)")
+        # An edit made on a version the track has moved past is refused, in one line.
+        result = run("edit", "reject", "--store", store, "v", "1", "4",
+                     "--expected-version", "0", code=1)
+        assert result.stderr.startswith(f"Error: process {holder.pid}, which holds the store, "
+                                        "refused it (stream 'track:v:1' is at version 1")
+        assert len(result.stderr.strip().splitlines()) == 1
+    assert (_box(store, 3)["reviewed"], _box(store, 4)["reviewed"]) == ("accepted", None)
+    assert len(list((Path(store) / "inbox" / "rejected").glob("*.parquet"))) == 1
+
+
+def test_an_unknown_video_or_track_is_named_not_sent_to_fit(store):
+    result = run("edit", "accept", "--store", store, "nosuch", "3", "4", code=1)
+    assert result.stderr.strip() == ("Error: video 'nosuch' is not in the store (it has no "
+                                     "videos yet)")
+    result = run("edit", "accept", "--store", store, "v", "3", "4", code=1)
+    assert result.stderr.strip() == "Error: video 'v' has no boxes for track 3; its tracks are 1"
+    result = run("history", "--store", store, "--video", "nosuch", code=1)
+    assert "video 'nosuch' is not in the store" in result.stderr
+    result = run("history", "--store", store, "--video", "v", "--track", "9", code=1)
+    assert "no boxes for track 9" in result.stderr
+    assert run("history", "--store", store, "--video", "v").stdout == ""  # known, no edits yet

@@ -69,3 +69,82 @@ def test_bad_requests_are_one_line_errors(tmp_path, args, message):
 def test_unknown_backends_are_usage_errors(tmp_path):
     result = run("reconstruct", "--store", str(tmp_path), "v", "--backend", "colmap", code=2)
     assert "colmap" in result.stderr
+
+
+def _videos(store: str) -> list[dict]:
+    return json.loads(run("query", "--store", store, "--format", "json",
+                          "SELECT video_id, path, sha256 FROM videos ORDER BY 1").stdout)
+
+
+def test_another_file_under_a_known_id_is_refused_unless_replaced(tmp_path, flight):
+    store = str(tmp_path / "s")
+    run("store", "init", "--store", store)
+    run("ingest", "--store", store, str(flight / "video.mp4"), "--video-id", "z")
+    other = tmp_path / "second" / "video.mp4"
+    other.parent.mkdir()
+    other.write_bytes((flight / "video.mp4").read_bytes() + b"\0")  # another file
+    before = _videos(store)
+    result = run("ingest", "--store", store, str(other), "--video-id", "z", code=1)
+    assert "video id 'z' is already" in result.stderr and "--replace" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and _videos(store) == before
+    run("ingest", "--store", store, str(other), "--video-id", "z", "--replace")
+    assert [v["path"] for v in _videos(store)] == [str(other.resolve())]
+    replaced = json.loads(run("query", "--store", store, "--format", "json",
+                              "SELECT payload FROM events WHERE event_type = 'VideoReplaced'"
+                              ).stdout)
+    assert len(replaced) == 1 and json.loads(replaced[0]["payload"])["previous_sha256"] == (
+        before[0]["sha256"])
+    # The same file again under its id is a re-ingest, not a replacement.
+    run("ingest", "--store", store, str(other), "--video-id", "z")
+
+
+def test_default_video_ids_do_not_collide(tmp_path, flight):
+    store = str(tmp_path / "s")
+    run("store", "init", "--store", store)
+    other = tmp_path / "second" / "video.mp4"
+    other.parent.mkdir()
+    other.write_bytes((flight / "video.mp4").read_bytes() + b"\0")
+    first = run("ingest", "--store", store, str(flight / "video.mp4")).stdout
+    second = run("ingest", "--store", store, str(other)).stdout
+    again = run("ingest", "--store", store, str(other)).stdout
+    ids = [v["video_id"] for v in _videos(store)]
+    assert first.startswith("video: ") and len(ids) == 2 and ids[0] == "video"
+    assert ids[1].startswith("video-") and len(ids[1]) == len("video-") + 8
+    assert second.startswith(f"{ids[1]}: ") and again.startswith(f"{ids[1]}: ")
+
+
+def _cut_srt(flight, tmp_path, keep: int):
+    """The flight's SRT with only its first ``keep`` cues."""
+    blocks = (flight / "video.SRT").read_text().strip().split("\n\n")
+    cut = tmp_path / f"cut{keep}.SRT"
+    cut.write_text("\n\n".join(blocks[:keep]) + "\n")
+    return cut
+
+
+def test_telemetry_for_part_of_the_video_is_named_and_refused_under_the_share(tmp_path,
+                                                                              flight):
+    store = str(tmp_path / "s")
+    run("store", "init", "--store", store)
+    video = str(flight / "video.mp4")
+    result = run("ingest", "--store", store, video, "--telemetry",
+                 str(_cut_srt(flight, tmp_path, 3)), code=1)
+    message = result.stderr.strip()
+    # The 4th frame is within half a cue spacing of the 3rd cue's end, so it matches it.
+    assert len(message.splitlines()) == 1 and "only 4 of the 8 frames" in message
+    assert "frames 4-7 have none" in message and "--partial-telemetry" in message
+    assert _videos(store) == []
+    result = run("ingest", "--store", store, video, "--telemetry",
+                 str(_cut_srt(flight, tmp_path, 3)), "--partial-telemetry")
+    assert "4 matched" in result.stdout
+    assert result.stderr.startswith("warning: ") and "frames 4-7 have none" in result.stderr
+    frames = json.loads(run("query", "--store", store, "--format", "json",
+                            "SELECT count(gimbal_pitch) AS n FROM frames").stdout)
+    assert frames == [{"n": 4}]
+
+
+def test_the_refusal_share_is_the_one_the_help_states():
+    from wildlift.rt.service import TELEMETRY_MIN_SHARE
+
+    for command in ("ingest", "run"):
+        text = " ".join(run(command, "--help").stdout.split())
+        assert f"under {TELEMETRY_MIN_SHARE:.0%}".replace("%", " %") in text

@@ -212,3 +212,42 @@ def test_the_command_reports_bad_requests_in_one_line(tmp_path, flight):
     assert result.exit_code == 2 and "--segment-input" in result.stderr
     result = CliRunner().invoke(run, ["--help"])
     assert "Example:" in result.stdout and "wildlift run --store" in result.stdout
+
+
+def test_backends_are_chosen_from_what_is_given(tmp_path, flight):
+    real = tmp_path / "DJI_0068.MP4"
+    real.write_bytes((flight / "video.mp4").read_bytes())
+    choose = pipeline.choose_backend
+    assert choose("reconstruct", {}, flight / "video.mp4") == "synthetic"
+    assert choose("segment", {"input_dir": None}, flight / "video.mp4") == "synthetic"
+    assert choose("reconstruct", {"input_dir": tmp_path}, real) == "precomputed"
+    assert choose("reconstruct", {"input_dir": flight}, real) == "synthetic"
+    assert choose("reconstruct", {"checkpoint": tmp_path / "c.pth"}, real) == "cut3r"
+    assert choose("segment", {"models": tmp_path}, real) == "grounded-sam2"
+    with pytest.raises(InputError, match="not a `wildlift sim` flight.*--reconstruct cut3r "
+                                         "--cut3r-src CHECKOUT --checkpoint FILE"):
+        choose("reconstruct", {}, real)
+    with pytest.raises(InputError, match="--segment grounded-sam2 --models DIR"):
+        choose("segment", {}, real)
+
+
+def test_real_footage_without_backends_is_told_what_to_pass(tmp_path, flight):
+    real = tmp_path / "DJI_0068.MP4"
+    real.write_bytes((flight / "video.mp4").read_bytes())
+    result = CliRunner().invoke(run, ["--store", str(tmp_path / "s"), str(real),
+                                      "--prompt", "zebra"])
+    assert result.exit_code == 1 and len(result.stderr.strip().splitlines()) == 1
+    assert "--reconstruct cut3r --cut3r-src" in result.stderr
+    assert "--reconstruct precomputed --reconstruct-input" in result.stderr
+
+
+@pytest.mark.slow
+def test_a_second_flight_named_video_gets_an_id_of_its_own(tmp_path):
+    store, flights = tmp_path / "s", [tmp_path / "a", tmp_path / "b"]
+    for seed, folder in enumerate(flights):
+        simulate(folder, "zebra-crossing", seed, frames=4, size=(160, 96))
+    ids = [run_video(store, f / "video.mp4", prompt=["zebra"]).video_id for f in flights]
+    assert ids[0] == "video" and ids[1].startswith("video-") and len(ids[1]) == 14
+    assert _count(store, "SELECT count(DISTINCT sha256) AS n FROM videos") == 2
+    again = run_video(store, flights[1] / "video.mp4", prompt=["zebra"])
+    assert again.video_id == ids[1] and again.ran == []

@@ -344,6 +344,16 @@ def _short(value: Any) -> str:
 # --- the app ----------------------------------------------------------------------------------
 
 
+def check_video(store_path: Path, video_id: str) -> None:
+    """Refuse, before any server starts, a video the tool cannot show: not in the store,
+    its file moved, no reconstruction, or no boxes."""
+    _reconstructions(store_path, video_id, load_video(store_path, video_id))
+    with open_for_reading(store_path) as opened:
+        if not opened.query("SELECT count(*) AS n FROM boxes WHERE video_id = ?",
+                            [video_id]).to_pylist()[0]["n"]:
+            raise InputError(f"video {video_id!r} has no boxes; run `wildlift fit` first")
+
+
 class AnnotationApp:
     """The human-in-the-loop box tool for ``video_id`` on ``server``.
 
@@ -385,7 +395,7 @@ class AnnotationApp:
         self._initial_camera(first)
         self.view = self._read_view()
         if not self.view.rows:
-            raise InputError(f"video {video_id!r} has no boxes; run `wildlift fit` first")
+            check_video(self.store_path, video_id)  # says why
         self._sessions: dict[int, ClientSession] = {}
         self._test_sessions: list[ClientSession] = []
         self._test_counter = 0

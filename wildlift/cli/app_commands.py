@@ -77,7 +77,7 @@ def annotate(store_path: Path, video_id: str, host: str, port: int, token: str |
     """
     import viser
 
-    from wildlift.annotate.app import AnnotationApp
+    from wildlift.annotate.app import AnnotationApp, check_video
     from wildlift.annotate.gate import check_token, is_loopback
     from wildlift.service import holding
 
@@ -85,6 +85,7 @@ def annotate(store_path: Path, video_id: str, host: str, port: int, token: str |
     if gated:
         token = check_token(token or secrets.token_urlsafe(24))
     with holding(store_path):
+        check_video(store_path, video_id)
         # Behind the gate viser listens on loopback only, on any free port.
         server = viser.ViserServer(host="127.0.0.1" if gated else host,
                                    port=0 if gated else port, verbose=False)

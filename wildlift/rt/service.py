@@ -98,7 +98,10 @@ def load_video(store_path: Path, video_id: str) -> VideoRecord:
     videos = _read(store_path, "SELECT path, width, height, species_prompt FROM videos "
                    "WHERE video_id = ?", [video_id]).to_pylist()
     if not videos:
-        raise InputError(f"video {video_id!r} is not in the store; run `wildlift ingest` first")
+        known = sorted(_known_videos(store_path))
+        has = f"it has {', '.join(known[:8])}" if known else "it has none yet"
+        raise InputError(f"video {video_id!r} is not in the store ({has}); run `wildlift "
+                         "ingest` first")
     v = videos[0]
     path = Path(v["path"])
     if not path.is_file():

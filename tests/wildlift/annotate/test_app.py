@@ -26,7 +26,7 @@ from store import AppendBatch, write_segment
 from wildlift import service as store_service
 from wildlift.annotate import service as annotate
 from wildlift.annotate.app import DASHES, MERGE_CHOICES, AnnotationApp, _box_edges
-from wildlift.cli import app_commands
+from wildlift.cli import app_commands, main
 from wildlift.events import NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_registry
 from wildlift.sim import simulate
@@ -458,3 +458,18 @@ def test_cli_serves_until_interrupted(built, monkeypatch):
     assert "stopped" in result.output
     help_text = CliRunner().invoke(app_commands.annotate, ["--help"]).output
     assert "Example:" in help_text and "wildlift annotate --store ./survey" in help_text
+
+
+@pytest.mark.slow
+def test_a_video_the_tool_cannot_show_is_refused_before_any_server_starts(built, monkeypatch):
+    _, spare = built
+
+    def no_server(*args, **kwargs):
+        raise AssertionError("a server started")
+
+    monkeypatch.setattr(viser, "ViserServer", no_server)
+    result = CliRunner().invoke(main, ["annotate", "--store", str(spare), "nosuch"])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.strip().splitlines() == [
+        f"Error: video 'nosuch' is not in the store (it has {VIDEO}); run `wildlift ingest` "
+        "first"]
