@@ -1,5 +1,5 @@
-"""Pictures of WildLIFT-V's results: filmstrip, quality and occlusion heatmaps, unfolded box,
-coverage pie, and an HTML index that ties them together.
+"""Pictures of WildLIFT-V's results: filmstrip, quality and occlusion heatmaps, unfolded box
+and coverage pie.
 
 Pure drawing over plain numpy arrays: nothing here reads a store or a file. Every figure is a
 ``matplotlib.figure.Figure`` on its own Agg canvas, never ``pyplot``, so no global state or GUI is
@@ -9,11 +9,8 @@ touched and pictures can be drawn from several threads at once. Each plotting fu
 
 from __future__ import annotations
 
-import html
-import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from urllib.parse import quote
 
 import numpy as np
 from matplotlib import colormaps
@@ -58,7 +55,17 @@ NET_CELLS: dict[str, tuple[int, int]] = {
 the box seen from above with its front up; the bottom is never seen from a drone and is left out."""
 
 _NET_GAP = 0.04
-_INLINE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".gif", ".svg"})
+
+TIMELINE_CAPTION = (
+    "Timeline: one column per frame of the track, in order (frames without the animal are "
+    "left out),\ncoloured by the face seen best in that frame (the highest Q); light grey: "
+    "no face visible."
+)
+"""What the filmstrip's timeline strip shows, printed under it."""
+
+# Filmstrip geometry, inches: a crop is letterboxed into a cell, its caption under it.
+_CELL_W, _CELL_H, _CELL_GAP, _CAPTION_H = 1.6, 1.2, 0.2, 0.42
+_LABEL_W, _RIGHT_PAD = 1.05, 0.25
 
 
 # ----------------------------------------------------------------------------- public pictures
@@ -81,12 +88,16 @@ def filmstrip(
     timeline_frames: np.ndarray,
     timeline_dominant: np.ndarray,
     missing: Sequence[str],
+    elsewhere: Mapping[str, Sequence[tuple[int, float, str]]] | None = None,
 ) -> list[Path]:
     """One row of exemplar crops per face, a dominant-face timeline, and the missing viewpoints.
 
     exemplars: face -> [(frame, Q in [0, 1], crop HxWx3 uint8 RGB)]; faces left out or with no
-    exemplars get a grey "not captured" cell. timeline_frames (T,) int, strictly increasing;
-    timeline_dominant (T,) int, an index into ``faces`` or -1 where no face is visible.
+    exemplars (and nothing ``elsewhere``) get a grey "not captured" cell. elsewhere: face ->
+    [(frame, Q of this face, the face whose row shows that frame's crop)], exemplars of this
+    face drawn once, under another face: a text cell here, and the crop's caption names this
+    face. timeline_frames (T,) int, strictly increasing; timeline_dominant (T,) int, an index
+    into ``faces`` or -1 where no face is visible.
     """
     paths = _outputs(out)
     fig = _filmstrip_figure(
@@ -96,6 +107,7 @@ def filmstrip(
         timeline_frames=timeline_frames,
         timeline_dominant=timeline_dominant,
         missing=missing,
+        elsewhere=elsewhere,
     )
     return _save(fig, paths)
 
@@ -148,72 +160,6 @@ def occlusion_heatmap(
     return _save(fig, paths)
 
 
-def write_index(
-    directory: Path, *, title: str, sections: Sequence[tuple[str, Sequence[Path], str]]
-) -> Path:
-    """Write ``directory/index.html``: a self-contained page (no external assets, no script) with
-    one section per (heading, image paths, caption). Paths (absolute, or relative to the working
-    directory) are referenced relative to ``directory``; PNGs are shown inline, PDFs linked."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    base = directory.absolute()
-    esc = html.escape
-    body: list[str] = []
-    for k, section in enumerate(sections):
-        try:
-            heading, paths, caption = section
-        except (TypeError, ValueError):
-            raise InputError(f"index section {k} is not (heading, paths, caption)") from None
-        if isinstance(paths, (str, os.PathLike)):
-            raise InputError(f"index section {k}: paths must be a sequence of paths, not one path")
-        inline: list[str] = []
-        links: list[str] = []
-        for p in paths:
-            p = Path(p)
-            href = esc(quote(Path(os.path.relpath(p.absolute(), base)).as_posix()), quote=True)
-            name = esc(p.name)
-            if p.suffix.lower() in _INLINE_SUFFIXES:
-                inline.append(f'<a href="{href}"><img src="{href}" alt="{name}"></a>')
-            else:
-                kind = esc(p.suffix.lstrip(".").upper() or "file")
-                links.append(f'<a href="{href}">{name}</a> ({kind})')
-        body.append("<section>")
-        body.append(f"<h2>{esc(str(heading))}</h2>")
-        if inline:
-            body.append('<div class="images">' + "\n".join(inline) + "</div>")
-        if links:
-            body.append('<p class="links">' + " &middot; ".join(links) + "</p>")
-        if caption:
-            body.append(f'<p class="caption">{esc(str(caption))}</p>')
-        body.append("</section>")
-    page = "\n".join(
-        [
-            "<!DOCTYPE html>",
-            '<html lang="en">',
-            "<head>",
-            '<meta charset="utf-8">',
-            f"<title>{esc(str(title))}</title>",
-            "<style>",
-            "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;"
-            "color:#222}",
-            "section{margin-bottom:2.5em}",
-            "img{max-width:100%;height:auto;border:1px solid #ddd;margin:0.25em 0}",
-            ".caption{color:#555}",
-            "</style>",
-            "</head>",
-            "<body>",
-            f"<h1>{esc(str(title))}</h1>",
-            *body,
-            "</body>",
-            "</html>",
-            "",
-        ]
-    )
-    index = directory / "index.html"
-    index.write_text(page, encoding="utf-8")
-    return index
-
-
 # ----------------------------------------------------------------------------- figures
 
 
@@ -225,68 +171,97 @@ def _filmstrip_figure(
     timeline_frames: np.ndarray,
     timeline_dominant: np.ndarray,
     missing: Sequence[str],
+    elsewhere: Mapping[str, Sequence[tuple[int, float, str]]] | None = None,
 ) -> Figure:
     names = _faces(faces)
     rows = _exemplars(names, exemplars)
+    others = _elsewhere(names, rows, elsewhere or {})
     frames = _frames(timeline_frames, "timeline_frames", allow_empty=True)
     dominant = _dominant(timeline_dominant, frames.shape, len(names))
     gone = _names(missing, "missing", allowed=names)
     colours = face_colours(names)
+    # The faces each shown crop stands in for besides its own row, for its caption.
+    also: dict[tuple[str, int], list[str]] = {}
+    for name, refs in zip(names, others, strict=True):
+        for frame, _, under in refs:
+            also.setdefault((under, frame), []).append(name)
 
-    ncols = max(1, *(len(row) for row in rows))
-    fig = _new_figure(max(6.5, 1.0 + 1.8 * ncols), 2.6 + 1.6 * len(names))
-    fig.suptitle(str(title), fontweight="bold")
-    grid = fig.add_gridspec(
-        len(names) + 2,
-        ncols + 1,
-        height_ratios=[0.22] + [1.0] * len(names) + [0.35],
-        width_ratios=[0.55] + [1.0] * ncols,
-    )
-
-    header = fig.add_subplot(grid[0, :], label="header")
-    header.set_axis_off()
+    # A fixed layout in inches (no layout engine): one axes holds every crop, so a track
+    # with 25 exemplars costs one axes, not 25.
+    ncols = max(1, *(len(row) + len(ref) for row, ref in zip(rows, others, strict=True)))
+    row_h = _CELL_H + _CAPTION_H
+    grid_w, grid_h = ncols * (_CELL_W + _CELL_GAP), len(names) * row_h
+    title_h = 0.25 * (1 + str(title).count("\n"))
+    top, below = title_h + 0.6, 1.85  # title and note; timeline, its ticks, caption, legend
+    width = max(6.5, _LABEL_W + grid_w + _RIGHT_PAD)
+    height = top + grid_h + below
+    fig = _new_figure(width, height, layout=None)
+    fig.suptitle(str(title), fontweight="bold", y=1.0 - 0.12 / height, va="top")
     note = "missing: " + ", ".join(gone) if gone else "all viewpoints captured"
-    header.text(0.5, 0.5, note, ha="center", va="center", transform=header.transAxes)
+    fig.text(0.5, 1.0 - (title_h + 0.35) / height, note, ha="center", va="center")
 
-    for i, (name, row, colour) in enumerate(zip(names, rows, colours, strict=True)):
-        _row_label(fig.add_subplot(grid[i + 1, 0], label=f"label:{name}"), name, colour)
-        if not row:
-            ax = fig.add_subplot(grid[i + 1, 1], label=f"crop:{name}:none")
-            ax.set_facecolor(NOT_SEEN_GREY)
-            _no_ticks(ax)
-            ax.text(0.5, 0.5, "not captured", ha="center", va="center", transform=ax.transAxes)
+    ax = fig.add_axes((_LABEL_W / width, (below + 0.1) / height, grid_w / width,
+                       grid_h / height), label="crops")
+    ax.set_xlim(0.0, grid_w)
+    ax.set_ylim(grid_h, 0.0)  # data units are inches from the top left: crops keep their shape
+    ax.set_axis_off()
+    for i, (name, row, refs, colour) in enumerate(zip(names, rows, others, colours, strict=True)):
+        y = i * row_h
+        ax.text(-0.12, y + _CELL_H / 2, name, ha="right", va="center", color=colour,
+                fontweight="bold", gid=f"label:{name}")
+        if not row and not refs:
+            ax.add_patch(Rectangle((_CELL_GAP / 2, y), _CELL_W, _CELL_H, facecolor=NOT_SEEN_GREY,
+                                   edgecolor="#222222", linewidth=1.0))
+            ax.text(_CELL_GAP / 2 + _CELL_W / 2, y + _CELL_H / 2, "not captured", ha="center",
+                    va="center", gid=f"crop:{name}:none")
             continue
         for j, (frame, q, crop) in enumerate(row):
-            ax = fig.add_subplot(grid[i + 1, j + 1], label=f"crop:{name}:{j}")
-            ax.imshow(crop)  # aspect "equal": the crop keeps its shape, letterboxed in the cell
-            _no_ticks(ax)
-            for spine in ax.spines.values():
-                spine.set_edgecolor(colour)
-                spine.set_linewidth(2.0)
-            ax.set_xlabel(f"frame {frame}  Q {q:.2f}", fontsize=8)
+            x = j * (_CELL_W + _CELL_GAP) + _CELL_GAP / 2
+            h, w = crop.shape[:2]
+            scale = min(_CELL_W / w, _CELL_H / h)
+            x0, y0 = x + (_CELL_W - w * scale) / 2, y + (_CELL_H - h * scale) / 2
+            x1, y1 = x0 + w * scale, y0 + h * scale
+            ax.imshow(crop, extent=(x0, x1, y1, y0), aspect="auto", gid=f"crop:{name}:{j}")
+            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor=colour,
+                                   linewidth=2.0))
+            caption = f"frame {frame}  Q {q:.2f}"
+            if (name, frame) in also:
+                caption += "\nalso " + ", ".join(also[name, frame])
+            ax.text(x + _CELL_W / 2, y + _CELL_H + 0.06, caption, ha="center", va="top",
+                    fontsize=8)
+        for k, (frame, q, under) in enumerate(refs):
+            x = (len(row) + k) * (_CELL_W + _CELL_GAP) + _CELL_GAP / 2
+            ax.add_patch(Rectangle((x, y), _CELL_W, _CELL_H, facecolor="#F7F7F7",
+                                   edgecolor=colour, linewidth=1.5, linestyle="--"))
+            ax.text(x + _CELL_W / 2, y + _CELL_H / 2,
+                    f"frame {frame}  Q {q:.2f}\npicture in the\n{under} row", ha="center",
+                    va="center", fontsize=8, gid=f"elsewhere:{name}:{k}")
 
-    _row_label(fig.add_subplot(grid[-1, 0], label="label:timeline"), "timeline", "#222222")
-    ax = fig.add_subplot(grid[-1, 1:], label="timeline")
-    ax.set_yticks([])
+    tl = fig.add_axes((_LABEL_W / width, 1.25 / height, (width - _LABEL_W - _RIGHT_PAD) / width,
+                       0.4 / height), label="timeline")
+    fig.text((_LABEL_W - 0.12) / width, 1.45 / height, "best face\nper frame", ha="right",
+             va="center", fontweight="bold", color="#222222", gid="label:timeline")
+    tl.set_yticks([])
     if frames.size:
         # The last palette row is NONE_COLOUR, so dominant == -1 picks it by plain indexing.
         palette = np.array([to_rgb(c) for c in [*colours, NONE_COLOUR]])
-        ax.imshow(
+        tl.imshow(
             palette[dominant][np.newaxis],
             aspect="auto",
-            interpolation="nearest",
+            interpolation="none",
             extent=(-0.5, frames.size - 0.5, 0.0, 1.0),
         )
-        _frame_ticks(ax, frames)
-        ax.set_xlabel("frame", fontsize=8)
+        _frame_ticks(tl, frames)
+        tl.set_xlabel("frame", fontsize=8, labelpad=1)
     else:
-        ax.set_xticks([])
-        ax.text(0.5, 0.5, "no frames", ha="center", va="center", transform=ax.transAxes)
+        tl.set_xticks([])
+        tl.text(0.5, 0.5, "no frames", ha="center", va="center", transform=tl.transAxes)
+    fig.text(0.5, 0.5 / height, TIMELINE_CAPTION, ha="center", va="center", fontsize=8,
+             color="#444444", gid="timeline-caption")
     handles = [Patch(facecolor=c, label=n) for n, c in zip(names, colours, strict=True)]
     handles.append(Patch(facecolor=NONE_COLOUR, edgecolor="#999999", label="none visible"))
-    fig.legend(
-        handles=handles, loc="outside lower center", ncols=len(handles), frameon=False, fontsize=8
-    )
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0),
+               ncols=len(handles), frameon=False, fontsize=8)
     return fig
 
 
@@ -302,7 +277,7 @@ def _quality_heatmap_figure(
     im = ax.imshow(
         q.T,
         aspect="auto",
-        interpolation="nearest",
+        interpolation="none",
         cmap=_cmap(QUALITY_CMAP, bad="black"),
         vmin=0.0,
         vmax=1.0,
@@ -410,7 +385,7 @@ def _occlusion_heatmap_figure(
     im = ax.imshow(
         occ,
         aspect="auto",
-        interpolation="nearest",
+        interpolation="none",
         cmap=_cmap(OCCLUSION_CMAP, bad=ABSENT_GREY),
         vmin=0.0,
         vmax=100.0,
@@ -428,8 +403,8 @@ def _occlusion_heatmap_figure(
 # ----------------------------------------------------------------------------- drawing helpers
 
 
-def _new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained", facecolor="white")
+def _new_figure(width: float, height: float, *, layout: str | None = "constrained") -> Figure:
+    fig = Figure(figsize=(width, height), dpi=DPI, layout=layout, facecolor="white")
     FigureCanvasAgg(fig)
     return fig
 
@@ -446,6 +421,9 @@ def _save(fig: Figure, paths: tuple[Path, Path]) -> list[Path]:
     png.parent.mkdir(parents=True, exist_ok=True)
     # No software/date stamps, so the same arrays give the same bytes.
     fig.savefig(png, format="png", dpi=DPI, metadata={"Software": None})
+    # The PNG's draw laid the figure out; the PDF reuses that layout instead of solving it
+    # again (positions are figure fractions and sizes points, the same in both).
+    fig.set_layout_engine("none")
     fig.savefig(pdf, format="pdf", metadata={"CreationDate": None})
     return [png, pdf]
 
@@ -465,17 +443,6 @@ def _frame_ticks(ax, frames: np.ndarray) -> None:
     # Columns are frame indices; labels are the actual frame numbers, which may have gaps.
     idx = _tick_indices(frames.size, 10)
     ax.set_xticks(idx, [str(int(frames[i])) for i in idx])
-
-
-def _no_ticks(ax) -> None:
-    ax.set_xticks([])
-    ax.set_yticks([])
-
-
-def _row_label(ax, text: str, colour: str) -> None:
-    ax.set_axis_off()
-    ax.text(1.0, 0.5, text, ha="right", va="center", color=colour, fontweight="bold",
-            transform=ax.transAxes)
 
 
 def _ink(fill) -> str:
@@ -575,6 +542,43 @@ def _dominant(dominant: np.ndarray, shape: tuple[int, ...], n_faces: int) -> np.
             f"got {d.min()}..{d.max()}"
         )
     return d.astype(np.int64)
+
+
+def _elsewhere(
+    names: tuple[str, ...],
+    rows: list[list[tuple[int, float, np.ndarray]]],
+    elsewhere: Mapping[str, Sequence[tuple[int, float, str]]],
+) -> list[list[tuple[int, float, str]]]:
+    if not isinstance(elsewhere, Mapping):
+        raise InputError("elsewhere must map face names to (frame, Q, face) lists")
+    unknown = [k for k in elsewhere if k not in names]
+    if unknown:
+        raise InputError(f"elsewhere given for unknown faces {unknown}; faces are {list(names)}")
+    shown = {(name, frame) for name, row in zip(names, rows, strict=True) for frame, _, _ in row}
+    out = []
+    for name in names:
+        refs = []
+        for k, item in enumerate(elsewhere.get(name, ())):
+            try:
+                frame, q, under = item
+            except (TypeError, ValueError):
+                raise InputError(f"elsewhere {k} of face {name!r} is not (frame, Q, face)"
+                                 ) from None
+            where = f"elsewhere {k} of face {name!r}"
+            if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
+                raise InputError(f"{where}: frame must be an integer, got {frame!r}")
+            try:
+                q = float(q)
+            except (TypeError, ValueError):
+                raise InputError(f"{where}: Q must be a number, got {q!r}") from None
+            if not 0.0 <= q <= 1.0:
+                raise InputError(f"{where}: Q must lie in [0, 1], got {q!r}")
+            if under == name or (under, int(frame)) not in shown:
+                raise InputError(f"{where}: no other face's row shows frame {frame} under "
+                                 f"{under!r}")
+            refs.append((int(frame), q, str(under)))
+        out.append(refs)
+    return out
 
 
 def _exemplars(

@@ -1,16 +1,22 @@
-"""The pictures of a viewpoint run, from its views: per track a filmstrip, a quality
-heatmap, the unfolded box and a coverage pie; per video the occlusion heatmap; one
+"""The report of a viewpoint run, for the ecologist who reads it: per track a filmstrip, a
+quality heatmap, the unfolded box and a coverage pie; per video the occlusion heatmap; one
 self-contained index.html (no server, no script, relative links) with the tracking and
-coverage summaries at the top and a per-face table beside each track's pictures.
+coverage summaries, where to fly next, what every number means with the thresholds the run
+used, and a per-face table beside each track's pictures.
 
 Exemplar crops come from the video itself, cut around the box's projection.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import html
+import json
+import math
+import multiprocessing
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -23,8 +29,33 @@ from wildlift.rt.service import load_video
 from wildlift.rt.video import read_frames
 from wildlift.service import open_for_reading
 from wildlift.viewpoint import plots
-from wildlift.viewpoint.service import Scene, load_scene
-from wildlift.viewpoint.visibility import VIEW_FACES
+from wildlift.viewpoint.coverage import GradeSettings
+from wildlift.viewpoint.directions import RING
+from wildlift.viewpoint.service import Scene, ViewpointSettings, load_scene
+from wildlift.viewpoint.visibility import VIEW_FACES, QualitySettings
+
+
+def place_exemplars(
+    exemplars: Mapping[str, Sequence[int]], score: Mapping[tuple[str, int], float]
+) -> tuple[dict[str, list[int]], dict[str, list[tuple[int, str]]]]:
+    """Show each exemplar frame of one track once: under the face it shows best.
+
+    exemplars: face -> its exemplar frames, best first (a frame may be an exemplar of
+    several faces: a three-quarter view shows a flank and the top); score: (face, frame) ->
+    how well the frame shows the face, the exemplars' own ranking Q (1 - O / 100). Returns
+    (shown: face -> the frames drawn in its row, in rank order; elsewhere: face -> [(frame,
+    the face whose row draws it)]). Ties go to the face named first in ``exemplars``.
+    """
+    home: dict[int, str] = {}
+    for face, frames in exemplars.items():
+        for frame in frames:
+            best = home.get(frame)
+            if best is None or score[face, frame] > score[best, frame]:
+                home[frame] = face
+    shown = {face: [f for f in frames if home[f] == face] for face, frames in exemplars.items()}
+    elsewhere = {face: [(f, home[f]) for f in frames if home[f] != face]
+                 for face, frames in exemplars.items()}
+    return shown, elsewhere
 
 
 def _crop(scene: Scene, row: int, rgb: np.ndarray, margin: float = 0.15) -> np.ndarray:
@@ -42,12 +73,34 @@ def _crop(scene: Scene, row: int, rgb: np.ndarray, margin: float = 0.15) -> np.n
     return np.ascontiguousarray(rgb[y0:y1, x0:x1])
 
 
-def write_report(store_path: Path, video_id: str, directory: Path) -> Path:
+def write_report(store_path: Path, video_id: str, directory: Path, *,
+                 workers: int | None = None) -> Path:
     """Draw the pictures of the video's latest viewpoint run into ``directory`` and
-    return its index.html."""
+    return its index.html. ``workers``: processes that draw the pictures (default one per
+    CPU, at most 4; 1 draws them in this process)."""
+    with open_for_reading(store_path) as opened:
+        if not opened.query("SELECT 1 FROM coverage WHERE video_id = ? LIMIT 1",
+                            [video_id]).num_rows:
+            raise _no_run(video_id)
+    # The workers start now, so that their imports overlap the reading of the store.
+    with _Painter(_default_workers() if workers is None else workers) as painter:
+        return _write_report(store_path, video_id, Path(directory), painter)
+
+
+def _no_run(video_id: str) -> InputError:
+    return InputError(f"video {video_id!r} has no viewpoint run; run `wildlift viewpoints` "
+                      "first")
+
+
+def _write_report(store_path: Path, video_id: str, directory: Path, painter: _Painter) -> Path:
     with open_for_reading(store_path) as opened:
         coverage = opened.query("SELECT * FROM coverage WHERE video_id = ? ORDER BY track_id",
                                 [video_id]).to_pylist()
+        if not coverage:
+            raise _no_run(video_id)
+        runs = opened.query("SELECT run_id, settings, as_of_position, recorded_at FROM "
+                            "viewpoint_runs WHERE video_id = ? AND run_id = ?",
+                            [video_id, coverage[0]["run_id"]]).to_pylist()
         faces = opened.query("SELECT track_id, frame, face, q, visible, occlusion_pct "
                              "FROM face_visibility WHERE video_id = ? ORDER BY track_id, "
                              "frame", [video_id]).to_pylist()
@@ -60,37 +113,42 @@ def write_report(store_path: Path, video_id: str, directory: Path) -> Path:
         summary = _tracking_summary(opened, video_id)
         face_rows = opened.query("SELECT * FROM face_summary WHERE video_id = ? ORDER BY "
                                  "track_id", [video_id]).to_pylist()
-    if not coverage:
-        raise InputError(f"video {video_id!r} has no viewpoint run; run `wildlift "
-                         "viewpoints` first")
-    scene = load_scene(store_path, video_id)
-    row_of = {(int(f), int(t)): i for i, (f, t) in enumerate(zip(scene.frames,
-                                                                  scene.track_ids, strict=True))}
-    record = load_video(store_path, video_id)
-    wanted = {e["frame"] for e in exemplars}
-    crops: dict[tuple[int, int], np.ndarray] = {}
-    by_frame: dict[int, list[int]] = {}
-    for e in exemplars:
-        by_frame.setdefault(e["frame"], []).append(e["track_id"])
-    for vf in read_frames(record.path, [f for f in record.frames if f.frame in wanted]):
-        for track in by_frame[vf.frame]:
-            row = row_of.get((vf.frame, track))
-            if row is not None:
-                crops[(vf.frame, track)] = _crop(scene, row, vf.rgb)
+        suggestions = opened.query("SELECT * FROM viewpoint_suggestions WHERE video_id = ? "
+                                   "ORDER BY track_id", [video_id]).to_pylist()
+    if not runs:
+        raise InputError(f"video {video_id!r}: the viewpoint run shown in the views is not in "
+                         "viewpoint_runs; run `wildlift viewpoints` again")
+    run = runs[0]
+    settings = _recorded_settings(run["settings"])
+    classes = {t["track_id"]: t["class"] for t in summary["tracklets"]}
+    tracks = [c["track_id"] for c in coverage]
+    name_of = {t: _track_name(t, classes.get(t)) for t in tracks}
+    faces_of, exemplars_of, per_frame_of = (_by_track(rows) for rows in
+                                            (faces, exemplars, per_frame))
 
-    directory = Path(directory)
+    # Each exemplar frame once per track, under the face it shows best (see place_exemplars).
+    placed = {}
+    for track in tracks:
+        score = {(r["face"], r["frame"]): (r["q"] or 0.0)
+                 * (1.0 - (r["occlusion_pct"] or 0.0) / 100.0) for r in faces_of.get(track, ())}
+        ranked = {f: [e["frame"] for e in exemplars_of.get(track, ()) if e["face"] == f]
+                  for f in VIEW_FACES}
+        placed[track] = place_exemplars(ranked, score)
+    crops = _crops(store_path, video_id, {(frame, track) for track, (shown, _) in placed.items()
+                                          for frames in shown.values() for frame in frames})
+
     directory.mkdir(parents=True, exist_ok=True)
-    sections: list[_Section] = []
     frames_all = sorted({r["frame"] for r in faces})
     col = {f: i for i, f in enumerate(frames_all)}
-    tracks = [c["track_id"] for c in coverage]
     occlusion = np.full((len(tracks), len(frames_all)), np.nan)
-    for r in per_frame:
-        if r["occlusion_pct"] is not None:
-            occlusion[tracks.index(r["track_id"]), col[r["frame"]]] = r["occlusion_pct"]
+    for k, track in enumerate(tracks):
+        for r in per_frame_of.get(track, ()):
+            if r["occlusion_pct"] is not None:
+                occlusion[k, col[r["frame"]]] = r["occlusion_pct"]
+    pending: list[tuple[_Section, list[Callable[[], list[Path]]]]] = []
     for c in coverage:
         track = c["track_id"]
-        mine = [r for r in faces if r["track_id"] == track]
+        mine = faces_of.get(track, [])
         frames = np.array(sorted({r["frame"] for r in mine}))
         index = {f: i for i, f in enumerate(frames)}
         q = np.full((len(frames), 5), np.nan)
@@ -100,48 +158,340 @@ def write_report(store_path: Path, video_id: str, directory: Path) -> Path:
         agg = np.array([np.nanmax(q[:, f]) if np.any(np.isfinite(q[:, f])) else np.nan
                         for f in range(5)])
         agg[[f in c["never_seen"] for f in VIEW_FACES]] = np.nan
-        ex = {f: [(e["frame"], e["q"], crops[(e["frame"], track)]) for e in exemplars
-                  if e["track_id"] == track and e["face"] == f
-                  and (e["frame"], track) in crops] for f in VIEW_FACES}
-        dominant = {r["frame"]: r["dominant_face"] for r in per_frame if r["track_id"] == track}
+        q_of = {(e["face"], e["frame"]): e["q"] for e in exemplars_of.get(track, ())}
+        shown, elsewhere = placed[track]
+        ex = {f: [(fr, q_of[f, fr], crops[fr, track]) for fr in shown[f]
+                  if (fr, track) in crops] for f in VIEW_FACES}
+        drawn = {(f, fr) for f, items in ex.items() for fr, _, _ in items}
+        also = {f: [(fr, q_of[f, fr], under) for fr, under in elsewhere[f]
+                    if (under, fr) in drawn] for f in VIEW_FACES}
+        dominant = {r["frame"]: r["dominant_face"] for r in per_frame_of.get(track, ())}
         timeline = np.array([VIEW_FACES.index(dominant[f]) if dominant.get(f) else -1
                              for f in frames])
-        name = f"track-{track}"
-        title = (f"{video_id} track {track}: grade {c['grade']}, diversity "
-                 f"{c['diversity']:.2f}")
-        paths = [
-            *plots.filmstrip(directory / f"{name}-filmstrip", title=title, faces=VIEW_FACES,
-                             exemplars=ex, timeline_frames=frames, timeline_dominant=timeline,
-                             missing=list(c["never_seen"])),
-            *plots.quality_heatmap(directory / f"{name}-quality", title=title,
-                                   faces=VIEW_FACES, frames=frames, quality=q),
-            *plots.unfolded_box(directory / f"{name}-box", title=title, faces=VIEW_FACES,
-                                quality=agg),
-            *plots.coverage_pie(directory / f"{name}-coverage", title=title, faces=VIEW_FACES,
-                                coverage=np.array([c[f"c_{f}"] for f in VIEW_FACES])),
+        stem = f"track-{track}"
+        who = f"{name_of[track]} · video {video_id}"
+        drawing = [
+            painter.draw(plots.filmstrip, directory / f"{stem}-filmstrip",
+                         title=f"{who}\ngrade {c['grade']}, diversity {c['diversity']:.2f}",
+                         faces=VIEW_FACES, exemplars=ex, timeline_frames=frames,
+                         timeline_dominant=timeline, missing=list(c["never_seen"]),
+                         elsewhere=also),
+            painter.draw(plots.quality_heatmap, directory / f"{stem}-quality",
+                         title=f"{who}\nquality Q of each face, frame by frame",
+                         faces=VIEW_FACES, frames=frames, quality=q),
+            painter.draw(plots.unfolded_box, directory / f"{stem}-box",
+                         title=f"{who}\nbest Q of each face", faces=VIEW_FACES, quality=agg),
+            painter.draw(plots.coverage_pie, directory / f"{stem}-coverage",
+                         title=f"{who}\nshare of the views per face, diversity "
+                               f"{c['diversity']:.2f}",
+                         faces=VIEW_FACES,
+                         coverage=np.array([c[f"c_{f}"] for f in VIEW_FACES])),
         ]
         never = ", ".join(c["never_seen"]) or "none"
-        sections.append(_Section(
-            f"Track {track}", paths,
-            f"grade {c['grade']} ({c['n_covered']} of 5 faces covered), never seen: {never}, "
-            f"mean effective visibility {_number(c['mean_e'])}"
-            f"{', hard to photograph' if c['hard_to_photograph'] else ''}",
-            _face_table([r for r in face_rows if r["track_id"] == track]), anchor=name))
-    occ_paths = plots.occlusion_heatmap(directory / "occlusion", title=f"{video_id}: occlusion",
-                                        track_labels=[f"track {t}" for t in tracks],
-                                        frames=np.array(frames_all), occlusion=occlusion)
-    sections.insert(0, _Section("Occlusion by other animals", occ_paths,
-                                "share of each animal's visible faces hidden by other "
-                                "animals' boxes", anchor="occlusion"))
-    classes = {t["track_id"]: t["class"] for t in summary["tracklets"]}
-    top = [_Section("Tracking summary", [], "", _tracking_html(video_id, summary),
-                    anchor="tracking"),
-           _Section("Coverage per track", [], "grade A/B/C/F by the number of faces covered, "
-                    "never seen: faces no frame showed well enough (the thresholds are in "
-                    "viewpoint_runs.settings); mean E: effective visibility V (1 - O/100) "
-                    "over the visible faces",
-                    _coverage_html(coverage, classes), anchor="coverage")]
-    return _write_page(directory, f"WildLIFT-V: {video_id}", [*top, *sections])
+        mine_suggested = [s for s in suggestions if s["track_id"] == track]
+        body = [
+            f"<p>Grade {html.escape(c['grade'])} ({c['n_covered']} of 5 faces covered), never "
+            f"seen: {html.escape(never)}, mean effective visibility "
+            f"{html.escape(_number(c['mean_e']))}"
+            f"{', hard to photograph' if c['hard_to_photograph'] else ''}.</p>",
+            _face_table([r for r in face_rows if r["track_id"] == track]),
+            f"<h3>Where to fly next for {html.escape(name_of[track])}</h3>",
+            _suggestion_table(mine_suggested, face_rows, settings.grades, classes, per_track=True)
+            if mine_suggested else "<p>Every face is covered: nothing left to capture.</p>",
+        ]
+        pending.append((_Section(name_of[track], [], _TRACK_CAPTION, "\n".join(body),
+                                 anchor=stem), drawing))
+    occlusion_section = _Section(
+        "Occlusion by other animals", [], "Share (%) of each animal's visible faces hidden "
+        "behind other animals' boxes, frame by frame; grey: the animal is not in that frame.",
+        anchor="occlusion")
+    pending.insert(0, (occlusion_section, [painter.draw(
+        plots.occlusion_heatmap, directory / "occlusion",
+        title=f"Video {video_id}: share of each animal's visible faces hidden by other animals",
+        track_labels=[name_of[t] for t in tracks], frames=np.array(frames_all),
+        occlusion=occlusion)]))
+    for section, drawing in pending:
+        section.paths = [p for done in drawing for p in done()]
+    top = [
+        _Section("Tracking summary", [], "", _tracking_html(video_id, summary),
+                 anchor="tracking"),
+        _Section("Coverage per track", [], "", _link_to_terms()
+                 + _coverage_html(coverage, classes), anchor="coverage"),
+        _Section("Where to fly next", [], "", _suggestions_html(suggestions, face_rows,
+                                                                settings, classes),
+                 anchor="suggestions"),
+        _Section("How to read this report", [], "", _terms_html(settings, run),
+                 anchor="terms"),
+    ]
+    return _write_page(directory, f"WildLIFT-V viewpoint report: video {video_id}",
+                       [*top, *(section for section, _ in pending)])
+
+
+def _by_track(rows: list[dict[str, Any]]) -> dict[int, list[dict[str, Any]]]:
+    out: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        out.setdefault(r["track_id"], []).append(r)
+    return out
+
+
+class _Painter:
+    """Draws the pictures: in worker processes, started at once so that their imports
+    overlap the reading, or in this process for one worker. ``draw`` returns a callable
+    that waits for the picture's paths."""
+
+    def __init__(self, workers: int) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        if workers > 1:
+            # spawn, as the rest of WildLIFT: forking this process would copy the threads
+            # DuckDB, Arrow and OpenCV run.
+            self._pool = ProcessPoolExecutor(workers,
+                                             mp_context=multiprocessing.get_context("spawn"))
+            for _ in range(workers):
+                self._pool.submit(plots.face_colours, ())  # each worker imports plots
+
+    def draw(self, picture: Callable[..., list[Path]], out: Path,
+             **kwargs: Any) -> Callable[[], list[Path]]:
+        if self._pool is None:
+            paths = picture(out, **kwargs)
+            return lambda: paths
+        return self._pool.submit(picture, out, **kwargs).result
+
+    def __enter__(self) -> _Painter:
+        return self
+
+    def __exit__(self, kind: Any, *_: Any) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=kind is None, cancel_futures=kind is not None)
+
+
+def _default_workers() -> int:
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(4, cpus or 1))
+
+
+def _crops(store_path: Path, video_id: str,
+           wanted: set[tuple[int, int]]) -> dict[tuple[int, int], np.ndarray]:
+    """The crop of each (frame, track) in ``wanted``, decoding each frame once."""
+    scene = load_scene(store_path, video_id)
+    row_of = {(int(f), int(t)): i for i, (f, t) in enumerate(zip(scene.frames,
+                                                                  scene.track_ids, strict=True))}
+    record = load_video(store_path, video_id)
+    by_frame: dict[int, list[int]] = {}
+    for frame, track in wanted:
+        by_frame.setdefault(frame, []).append(track)
+    crops = {}
+    for vf in read_frames(record.path, [f for f in record.frames if f.frame in by_frame]):
+        for track in by_frame[vf.frame]:
+            row = row_of.get((vf.frame, track))
+            if row is not None:
+                crops[vf.frame, track] = _crop(scene, row, vf.rgb)
+    return crops
+
+
+def _track_name(track: int, cls: str | None) -> str:
+    return f"Track {int(track)} · {cls}" if cls else f"Track {int(track)}"
+
+
+def _recorded_settings(text: str) -> ViewpointSettings:
+    """The settings a run recorded (``viewpoint_runs.settings``), every field required:
+    the page prints the thresholds the run used, never today's defaults."""
+    raw = json.loads(text)
+
+    def build(cls: type, values: dict[str, Any], where: str) -> Any:
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in values]
+        if missing:
+            raise InputError(f"the viewpoint run recorded no {where} {', '.join(missing)}; run "
+                             "`wildlift viewpoints` again")
+        return cls(**{f.name: tuple(values[f.name]) if isinstance(values[f.name], list)
+                      else values[f.name] for f in dataclasses.fields(cls)})
+
+    top = {k: v for k, v in raw.items() if k not in ("quality", "grades")}
+    return build(ViewpointSettings, {**top, "quality": build(QualitySettings,
+                                                             raw.get("quality", {}), "quality"),
+                                     "grades": build(GradeSettings, raw.get("grades", {}),
+                                                     "grades")}, "setting")
+
+
+# ----------------------------------------------------------------------------- the words
+
+_TRACK_CAPTION = (
+    "Filmstrip: the best frames of each face, each frame once, under the face it shows best "
+    "(\"also\" names the other faces it shows); under it, the face seen best in each frame. "
+    "Quality heatmap: Q of every face in every frame of the track (black: not visible). "
+    "Unfolded box: the best Q of each face, seen from above with the head up. Pie: how the "
+    "frames' views share out among the faces. Each picture's PDF is linked above.")
+
+
+def _pct(share: float) -> str:
+    return f"{100 * share:g} %"
+
+
+def _terms_html(s: ViewpointSettings, run: dict[str, Any]) -> str:
+    """What every number of the page means, with the thresholds this run used."""
+    q, g = s.quality, s.grades
+    esc = html.escape
+    angle = math.degrees(math.acos(q.visible_threshold))
+    frame_grades = "; ".join(f"<b>{letter}</b>: Q at least {least:g} and at most {most:g} % "
+                             "of the face hidden" for letter, least, most
+                             in zip("ABC", g.frame_q, g.frame_occlusion, strict=True))
+    track_grades = "; ".join(f"<b>{letter}</b>: at least {least} of the 5 faces covered"
+                             for letter, least in zip("ABC", g.track_grades, strict=True))
+    recorded = run["recorded_at"]
+    when = recorded.strftime("%Y-%m-%d %H:%M UTC") if hasattr(recorded, "strftime") else recorded
+    per_frame = [
+        ("faces", "Faces",
+         "Each animal is a box with five faces a drone can see: <b>front</b> (the head end), "
+         "<b>back</b> (the tail end), the <b>left</b> and <b>right</b> flanks, and the "
+         "<b>top</b> (its back). The underside is never seen from the air. Which end is the "
+         "head comes from the box's face labels."),
+        ("visible", "Visible",
+         f"A face is visible in a frame when it turns towards the camera: the angle between "
+         f"the face's outward direction and the line to the camera is under {angle:.0f}° "
+         f"(its cosine above {q.visible_threshold:g})."),
+        ("q", "Quality Q",
+         "How good a picture of the face the frame is, from 0 to 1: Q = (V + A + D + R) / 4, "
+         "the mean of four scores, each from 0 to 1, and 0 for a face that is not visible. "
+         "<b>V</b>, viewing angle: 1 when the camera looks straight at the face, falling to "
+         f"0 edge-on. <b>A</b>, size: the face's area in the picture; 1 once it covers "
+         f"{_pct(q.area_reference)} of the image. <b>D</b>, centring: 1 at the centre of "
+         "the image, 0 in its corners. <b>R</b>, foreshortening: 1 when the face keeps its "
+         "true proportions in the picture, less the more a slanting view squashes it. On "
+         "the simulator, a clean, head-on, well-sized view of a flank scores 0.7 to 0.85 "
+         "and a grazing one 0.3 to 0.4."),
+        ("o", "Occlusion O",
+         f"The share (%) of a face hidden behind other animals, from {s.grid} x {s.grid} "
+         "sight lines from the camera to points spread over the face, tested against the "
+         "other animals' boxes. Vegetation is not counted; a box is larger than the body, "
+         "so O errs high."),
+        ("e", "Effective visibility E",
+         "E = V (1 - O / 100), from 0 to 1: the viewing-angle score V less the share that "
+         "other animals hide. A face seen straight on but half hidden has E 0.5."),
+        ("frame-grade", "Grade of a face in a frame",
+         f"{frame_grades}; <b>F</b>: anything less, and every face that is not visible."),
+        ("best-face", "Face seen best",
+         "In each frame, the visible face with the highest Q (the filmstrip's timeline)."),
+    ]
+    per_track = [
+        ("coverage", "Coverage of a face",
+         "The share of the track's frames in which the face is visible. The pie shows the "
+         "five coverages as shares of their sum."),
+        ("diversity", "Diversity",
+         "How evenly the track's views spread over the five faces, from 0 (every view shows "
+         "the same single face) to 1 (all five seen equally often): the Shannon entropy of "
+         "the pie's shares divided by its largest possible value, ln 5."),
+        ("covered", "Covered, never seen",
+         f"A face is <b>covered</b> when at least one frame shows it with Q of {g.covered_q:g} "
+         f"or more, and <b>never seen</b> when no frame reaches Q {g.never_seen_q:g}; a face "
+         "in between was seen, but never well."),
+        ("track-grade", "Grade of a track",
+         f"By the number of faces covered: {track_grades}; <b>F</b>: fewer."),
+        ("best-frame", "Best and worst frame of a face",
+         "The frames with the face's highest and lowest E."),
+        ("occluder", "Primary occluder",
+         "The animal that hides the most of this one's faces over the flight."),
+        ("hard", "Hard to photograph",
+         f"The mean E over the visible faces of all the track's frames is under "
+         f"{g.hard_to_photograph:g}."),
+        ("occluded", "Consistently occluded",
+         f"In more than half of the frames that show the face, more than "
+         f"{g.consistently_occluded_pct:g} % of it is hidden."),
+        ("exemplars", "Exemplars (the filmstrip)",
+         f"Up to {g.exemplars} frames per face, best first by Q (1 - O / 100), at least "
+         f"{g.min_separation} frames apart. A frame that is an exemplar of several faces is "
+         "drawn once, under the face it shows best; the other faces' rows say where it is."),
+        ("suggestion", "Where to fly next",
+         f"For each face not covered, where a camera would see it well: "
+         f"{s.suggest_elevation_deg:g}° up on that side of the animal, or straight above it "
+         "for the top. The side is the animal's own (ahead of its head, its left, behind it, "
+         "its right), taken at the heading it had in the track's middle frame; with the "
+         "gimbal yaw of the SRT it is also a compass bearing from the animal (degrees "
+         "clockwise from north) and a height above the horizon."),
+    ]
+
+    def terms(items: list[tuple[str, str, str]]) -> str:
+        return "<dl class=\"terms\">" + "".join(
+            f'<dt id="term-{key}">{esc(name)}</dt><dd>{text}</dd>' for key, name, text in items
+        ) + "</dl>"
+
+    return "\n".join([
+        f"<p>The numbers and thresholds below are the ones this run used: run "
+        f"<code>{esc(str(run['run_id']))}</code>, recorded {esc(str(when))}, from the boxes "
+        f"and face labels at log position {esc(str(run['as_of_position']))}. Change them "
+        "with <code>wildlift viewpoints --set grades.NAME=VALUE</code> (and "
+        "<code>--threshold</code>, <code>--grid</code>, <code>--exemplars</code>, "
+        "<code>--min-separation</code>, <code>--area-reference</code>).</p>",
+        "<h3>Each face in each frame</h3>", terms(per_frame),
+        "<h3>Each track (one animal over the flight)</h3>", terms(per_track)])
+
+
+def _link_to_terms() -> str:
+    return ('<p class="caption">Grades, diversity and E are defined, with this run\'s '
+            'thresholds, under <a href="#terms">How to read this report</a>.</p>')
+
+
+_COMPASS = ("N", "NNE", "NE", "ENE", "E", "ESE", "SE", "SSE", "S", "SSW", "SW", "WSW", "W",
+            "WNW", "NW", "NNW")
+
+
+_SIDES = {"front": "in front of it", "frontleft": "ahead on its left", "left": "on its left",
+          "backleft": "behind on its left", "back": "behind it",
+          "backright": "behind on its right", "right": "on its right",
+          "frontright": "ahead on its right"}
+"""The Wildbook ring's sectors (`directions.RING`) in words."""
+
+
+def _on_the_animal(azimuth: float | None, elevation: float) -> str:
+    """Where the camera goes in the animal's own directions."""
+    if azimuth is None:
+        return f"straight above it (elevation {elevation:.0f}°)"
+    side = _SIDES[RING[round(azimuth / 45.0) % 8]]
+    return f"{side}, {elevation:.0f}° up (azimuth {azimuth:+.0f}°)"
+
+
+def _by_compass(bearing: float | None, elevation_world: float | None) -> str:
+    if elevation_world is None:
+        return "unknown: no gimbal yaw in the telemetry"
+    if bearing is None:
+        return "overhead"
+    point = _COMPASS[round(bearing / 22.5) % 16]
+    return f"{bearing:.0f}° ({point}) from the animal, {elevation_world:.0f}° above the horizon"
+
+
+def _suggestion_table(suggestions: list[dict[str, Any]], face_rows: list[dict[str, Any]],
+                      grades: GradeSettings, classes: dict[int, str], *,
+                      per_track: bool) -> str:
+    best = {(r["track_id"], r["face"]): r["max_q"] for r in face_rows}
+    order = {f: i for i, f in enumerate(VIEW_FACES)}
+    rows = []
+    for s in sorted(suggestions, key=lambda s: (s["track_id"], order.get(s["face"], 9))):
+        max_q = best.get((s["track_id"], s["face"]))
+        why = (f"never seen (best Q {_number(max_q)}, under {grades.never_seen_q:g})"
+               if s["reason"] == "never_seen" else
+               f"seen, never well (best Q {_number(max_q)}, under {grades.covered_q:g})")
+        cells = [] if per_track else [(_track_link(s["track_id"]), True),
+                                      classes.get(s["track_id"])]
+        rows.append((*cells, s["face"], why, _on_the_animal(s["azimuth_deg"],
+                                                             s["elevation_deg"]),
+                     _by_compass(s["bearing_deg"], s["elevation_world_deg"]),
+                     f"frame {s['frame']}"))
+    header = ("face to capture", "why", "camera, on the animal", "camera, by the compass",
+              "animal's heading at")
+    return _table(header if per_track else ("track", "class", *header), rows,
+                  cls="suggestions")
+
+
+def _suggestions_html(suggestions: list[dict[str, Any]], face_rows: list[dict[str, Any]],
+                      s: ViewpointSettings, classes: dict[int, str]) -> str:
+    if not suggestions:
+        return "<p>Every face of every track is covered: nothing left to capture.</p>"
+    return "\n".join([
+        f'<p class="caption">Each face not covered, and where to put the camera to see it '
+        f'well: {s.suggest_elevation_deg:g}° up on that side of the animal (straight above '
+        'for the top), in the animal\'s own directions and, when the telemetry gives the '
+        'gimbal yaw, by the compass. An animal that turns takes its sides with it: the '
+        'directions hold for the heading it had in the frame named. Details under '
+        '<a href="#term-suggestion">Where to fly next</a>.</p>',
+        _suggestion_table(suggestions, face_rows, s.grades, classes, per_track=False)])
 
 
 # ----------------------------------------------------------------------------- the page
@@ -166,6 +516,8 @@ _CSS = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 
         "th,td{border:1px solid #ccc;padding:0.2em 0.6em;text-align:left}"
         "td.n{text-align:right;font-variant-numeric:tabular-nums}"
         "th{background:#f3f3f3}"
+        "dl.terms dt{font-weight:bold;margin-top:0.6em}"
+        "dl.terms dd{margin-left:1.5em}"
         "nav a{margin-right:0.8em}")
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import threading
 from pathlib import Path
 
@@ -257,20 +256,71 @@ def test_filmstrip_with_nothing_missing_says_so():
     assert "all viewpoints captured" in texts and not any(t.startswith("missing") for t in texts)
 
 
+def _gid(fig, gid):
+    (artist,) = fig.findobj(lambda a: a.get_gid() == gid)
+    return artist
+
+
+def _gids(fig, prefix):
+    return [a.get_gid() for a in fig.findobj(lambda a: str(a.get_gid()).startswith(prefix))]
+
+
 def test_filmstrip_rows_follow_faces_and_crops_keep_their_shape():
     kwargs = _film_kwargs()
     fig = _drawn(plots._filmstrip_figure(**kwargs))
-    labels = [ax.get_label() for ax in fig.axes if ax.get_label().startswith("label:")]
-    assert labels == [f"label:{f}" for f in FACES] + ["label:timeline"]
+    assert _gids(fig, "label:") == [f"label:{f}" for f in FACES] + ["label:timeline"]
+    labels = [fig.bbox.height - _gid(fig, f"label:{f}").get_window_extent().y0 for f in FACES]
+    assert labels == sorted(labels)  # top to bottom in face order
     for j, (_, _, crop) in enumerate(kwargs["exemplars"]["left"]):
-        ax = _axes(fig, f"crop:left:{j}")
-        assert ax.get_images()[0].get_array().shape == crop.shape
-        box = ax.get_position()
-        fig_w, fig_h = fig.get_size_inches()
-        assert box.width * fig_w / (box.height * fig_h) == pytest.approx(
-            crop.shape[1] / crop.shape[0], rel=0.02)
-    # Three columns for the longest row: the grid has one label column besides.
-    assert _axes(fig, "crop:left:0").get_subplotspec().get_gridspec().ncols == 4
+        image = _gid(fig, f"crop:left:{j}")
+        assert image.get_array().shape == crop.shape
+        x0, x1, y1, y0 = image.get_extent()
+        (px0, py0), (px1, py1) = image.axes.transData.transform([(x0, y0), (x1, y1)])
+        assert abs(px1 - px0) / abs(py1 - py0) == pytest.approx(crop.shape[1] / crop.shape[0],
+                                                                rel=0.02)
+    # Every crop lies in one axes, whatever the number of exemplars.
+    assert len({_gid(fig, f"crop:left:{j}").axes for j in range(3)}) == 1
+    assert sorted(a.get_label() for a in fig.axes) == ["crops", "timeline"]
+
+
+def test_filmstrip_draws_a_frame_shown_elsewhere_once_and_says_where():
+    kwargs = _film_kwargs(elsewhere={"right": [(5, 0.41, "top")], "front": [(3, 0.3, "left")]})
+    fig = _drawn(plots._filmstrip_figure(**kwargs))
+    texts = _texts(fig)
+    assert "frame 5  Q 0.90\nalso right" in texts and "frame 3  Q 0.63\nalso front" in texts
+    assert _gid(fig, "elsewhere:right:0").get_text() == "frame 5  Q 0.41\npicture in the\ntop row"
+    assert _gid(fig, "elsewhere:front:0").get_text().endswith("left row")
+    # No "not captured" cell for a face whose frame is drawn under another face.
+    assert _gids(fig, "crop:front") == [] and texts.count("not captured") == 1  # back
+    images = [a for a in fig.findobj(lambda a: str(a.get_gid()).startswith("crop:"))
+              if hasattr(a, "get_array")]
+    assert len(images) == 4  # three left, one top: frame 5 once
+
+
+@pytest.mark.parametrize(("elsewhere", "match"), [
+    ({"right": [(6, 0.4, "top")]}, "no other face's row shows frame 6"),
+    ({"top": [(5, 0.4, "top")]}, "no other face's row"),
+    ({"right": [(5, 1.5, "top")]}, r"\[0, 1\]"),
+    ({"right": [(5, 0.4)]}, "not \\(frame, Q, face\\)"),
+    ({"bottom": []}, "unknown faces"),
+])
+def test_filmstrip_refuses_a_reference_to_a_crop_it_does_not_draw(tmp_path, elsewhere, match):
+    with pytest.raises(InputError, match=match):
+        plots.filmstrip(tmp_path / "out" / "film", **_film_kwargs(elsewhere=elsewhere))
+    assert not (tmp_path / "out").exists()
+
+
+def test_filmstrip_explains_its_timeline():
+    fig = _drawn(plots._filmstrip_figure(**_film_kwargs()))
+    caption = _gid(fig, "timeline-caption").get_text()
+    assert "one column per frame of the track" in caption
+    assert "face seen best in that frame (the highest Q)" in caption
+    assert "light grey: no face visible" in caption
+    # Under the timeline, above the legend.
+    timeline = _axes(fig, "timeline").get_window_extent()
+    legend = fig.legends[0].get_window_extent()
+    text = _gid(fig, "timeline-caption").get_window_extent()
+    assert legend.y1 <= text.y0 and text.y1 <= timeline.y0
 
 
 def test_filmstrip_timeline_colours_each_frame_by_its_dominant_face(tmp_path):
@@ -360,35 +410,3 @@ def test_bad_input_is_refused_in_one_line_before_anything_is_written(tmp_path, n
         draw(tmp_path / "out" / name, **kwargs(**over))
     assert "\n" not in str(caught.value)
     assert not (tmp_path / "out").exists()
-
-
-# ----------------------------------------------------------------------------- index page
-
-
-def test_index_escapes_text_and_references_pictures_relatively(tmp_path):
-    site = tmp_path / "report"
-    box = plots.unfolded_box(site / "plots" / "box view", **_box_kwargs())
-    pie = plots.coverage_pie(site / "pie", **_pie_kwargs())
-    index = plots.write_index(
-        site,
-        title="Track <7> & co",
-        sections=[
-            ("<script>alert(1)</script>", box, 'caption with "quotes" & <b>tags</b>'),
-            ("coverage", pie, ""),
-        ],
-    )
-    assert index == site / "index.html"
-    page = index.read_text(encoding="utf-8")
-    assert "<script" not in page and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
-    assert "Track &lt;7&gt; &amp; co" in page and "&lt;b&gt;tags&lt;/b&gt;" in page
-    assert '<img src="plots/box%20view.png"' in page and '<img src="pie.png"' in page
-    assert '<a href="plots/box%20view.pdf">' in page and '<a href="pie.pdf">' in page
-    assert "<img" not in page.split('href="pie.pdf"')[1]  # PDFs are linked, not shown
-    refs = re.findall(r'(?:src|href)="([^"]+)"', page)
-    assert refs and all(not r.startswith(("/", "http")) for r in refs)
-    assert not re.search(r"<(link|iframe|object)\b", page)
-
-
-def test_index_refuses_a_single_path_for_a_section(tmp_path):
-    with pytest.raises(InputError, match="sequence of paths"):
-        plots.write_index(tmp_path, title="t", sections=[("h", "one.png", "c")])
