@@ -70,7 +70,7 @@ STORAGE_VERSION = "v1.0.0"
 """DuckDB storage format of ``catalog.duckdb``: the oldest DuckDB 2 can write, so any
 DuckDB from 1.0 on can open the catalog."""
 
-INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews")
+INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "box_changes")
 """Projector tables that only feed other views; not exported."""
 
 EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)
@@ -235,6 +235,7 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "hard_to_photograph": "mean E under 0.5",
         "primary_occluder": "the track that hides this one most",
         "n_frames": "frames of the track scored",
+        "stale": "the video's boxes changed after the run (rerun `wildlift viewpoints`)",
     },
     "face_summary": {
         "face": _FACE,
@@ -282,6 +283,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "as_of_position": "log position the run read the boxes at",
         "n_tracks": "tracks scored",
         "n_frames": "frames scored",
+        "boxes_changed_at": "log position of the first change of the boxes after the run "
+                            "(NULL while the run is current)",
     },
     "notes": {
         "event_id": "the note's event id",

@@ -35,5 +35,6 @@ from store.memory import MemoryRecorder as MemoryRecorder
 from store.projections import Projector as Projector
 from store.projections import registered as registered
 from store.query import check_read_only as check_read_only
+from store.query import tables_read as tables_read
 from store.schemas import SchemaRegistry as SchemaRegistry
 from store.verify import VerifyReport as VerifyReport

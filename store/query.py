@@ -48,13 +48,23 @@ def check_read_only(sql: str) -> str:
     return sql
 
 
-def _check_sources(sql: str) -> None:
-    """Refuse a SELECT that reads anything but the store's tables and views."""
+def _tree(sql: str) -> dict[str, Any]:
     with _PARSER.cursor() as cur:
         tree = json.loads(cur.execute("SELECT json_serialize_sql(?)", [sql]).fetchone()[0])
     if tree.get("error"):
         raise QueryError(f"SQL does not parse: {tree.get('error_message', 'unknown error')}")
-    for node in _nodes(tree):
+    return tree
+
+
+def tables_read(sql: str) -> set[str]:
+    """The names of the tables and views a SELECT reads (lower case; CTE names too)."""
+    return {str(node.get("table_name", "")).lower() for node in _nodes(_tree(sql))
+            if node.get("type") == "BASE_TABLE"}
+
+
+def _check_sources(sql: str) -> None:
+    """Refuse a SELECT that reads anything but the store's tables and views."""
+    for node in _nodes(_tree(sql)):
         kind = node.get("type")
         if kind == "TABLE_FUNCTION":
             name = str(node.get("function", {}).get("function_name", "?"))

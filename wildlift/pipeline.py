@@ -209,25 +209,49 @@ _WAYS = {
     "segment": ("its masks", "--segment grounded-sam2 --models DIR, or --segment precomputed "
                 "--segment-input GSAM2_OUTPUT"),
 }
+_RECORDED = {"input": "input_dir", "index": "index", "seed": "seed", "cut3r_src": "cut3r_src",
+             "checkpoint": "checkpoint", "models": "models", "tile": "tile"}
+"""A backend's recorded settings (its ``describe()``) that are its factory's options."""
 
 
-def choose_backend(stage: str, options: Mapping[str, Any], video: Path) -> str:
-    """The backend of ``stage`` (``reconstruct`` or ``segment``) when none is named: the
-    one whose input is given (an input folder: precomputed, or the emulator when it is a
-    `wildlift sim` flight; model files: the model), else the emulator when the video is a
-    simulated flight's (``scene.json`` beside it), else an `InputError` that says what to
-    pass."""
+def choose_backend(stage: str, options: Mapping[str, Any], video: Path,
+                   previous: Mapping[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
+    """The backend of ``stage`` (``reconstruct`` or ``segment``) and its options when none
+    is named: the one whose input is given (an input folder: precomputed, or the emulator
+    when it is a `wildlift sim` flight; model files: the model), else the emulator when the
+    video is a simulated flight's (``scene.json`` beside it), else the backend and options
+    of the video's ``previous`` run of the stage (an ``rt_runs`` row: ``backend``,
+    ``settings`` JSON), so that a rerun needs no options again; else an `InputError` that
+    says what to pass."""
     for backend, key in _SELECTED_BY[stage]:
         given = options.get(key)
         if given is not None:
             # An input folder is a CUT3R / Grounded-SAM-2 output, or a simulated flight.
             simulated = key == "input_dir" and (Path(given) / "scene.json").is_file()
-            return "synthetic" if simulated else backend
+            return ("synthetic" if simulated else backend), dict(options)
     if (Path(video).parent / "scene.json").is_file():
-        return "synthetic"
+        return "synthetic", dict(options)
+    if previous is not None:
+        recorded = json.loads(previous["settings"] or "{}")
+        return previous["backend"], {**options, **{
+            _RECORDED[k]: v for k, v in recorded.items() if k in _RECORDED and v is not None}}
     what, ways = _WAYS[stage]
     raise InputError(f"{video} is not a `wildlift sim` flight, so say where {what} come "
                      f"from: {ways}")
+
+
+def _previous_runs(store_path: Path, video_id: str | None) -> dict[str, dict[str, Any]]:
+    """``{stage: rt_runs row}`` of the video's latest reconstruct and segment runs."""
+    if video_id is None or not (Path(store_path) / "store.json").exists():
+        return {}
+    from wildlift import service
+
+    with service.open_for_reading(store_path) as opened:
+        rows = opened.query("SELECT stage, backend, settings FROM rt_runs WHERE video_id = ? "
+                            "AND stage IN ('reconstruct', 'segment') QUALIFY row_number() "
+                            "OVER (PARTITION BY stage ORDER BY global_position DESC) = 1",
+                            [video_id]).to_pylist()
+    return {r["stage"]: r for r in rows}
 
 
 def _options(options: Mapping[str, Any], backend: str, video: Path) -> dict[str, Any]:
@@ -303,15 +327,22 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
         if not telemetry.is_file():
             raise InputError(f"{telemetry}: no such telemetry file")
     settings = settings or PipelineSettings()
-    reconstruct = reconstruct or choose_backend("reconstruct", reconstruct_options, video)
-    segment = segment or choose_backend("segment", segment_options, video)
+    store_path = Path(store_path)
+    known = (store_path / "store.json").exists()
+    vid = video_id or (choose_video_id(store_path, video) if known else None)
+    previous = _previous_runs(store_path, vid)
+    if reconstruct is None:
+        reconstruct, reconstruct_options = choose_backend(
+            "reconstruct", reconstruct_options, video, previous.get("reconstruct"))
+    if segment is None:
+        segment, segment_options = choose_backend("segment", segment_options, video,
+                                                  previous.get("segment"))
     recon_backend = reconstruction_backend(
         reconstruct, **_options(reconstruct_options, reconstruct, video))
     seg_backend = segmentation_backend(segment, **_options(segment_options, segment, video))
-    store_path = Path(store_path)
     if not store_path.exists() or (store_path.is_dir() and not any(store_path.iterdir())):
         service.init_store(store_path)
-    vid = video_id or choose_video_id(store_path, video)
+    vid = vid or choose_video_id(store_path, video)
 
     plan = _Plan(store_path, vid, video, telemetry, fps, classes, recon_backend, seg_backend,
                  settings, frozenset(force), partial_telemetry)

@@ -14,7 +14,7 @@ import datetime as dt
 import getpass
 import threading
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from store import (
     StoreLockedError,
     VerifyReport,
     await_segment,
+    tables_read,
     write_segment,
 )
 from store.base import UTC
@@ -39,6 +40,7 @@ from store.export import ExportReport
 from wildlift.errors import InputError
 from wildlift.registry import schema_registry
 from wildlift.views import projectors
+from wildlift.views.viewpoint import VIEWPOINT_VIEWS, stale_videos
 
 WRITE_WAIT_S = 2.0
 """How long a writing command waits for a database held by a short-lived reader."""
@@ -313,12 +315,34 @@ def export_parquet(path: Path, out: Path) -> tuple[ExportReport, dt.timedelta | 
         return store.export_parquet(out, labels=("kind", "video")), store.snapshot_age
 
 
-def query(
-    path: Path, sql: str, as_of: str | None = None
-) -> tuple[list[str], list[list[Any]], dt.timedelta | None]:
-    """Column names, rows and the snapshot age (None when the database was read)."""
+@dataclasses.dataclass(frozen=True, slots=True)
+class QueryResult:
+    columns: list[str]
+    rows: list[list[Any]]
+    snapshot_age: dt.timedelta | None
+    """The age of the snapshot read (None when the database was read)."""
+    notes: list[str]
+    """What the reader should know about the rows (stale views), one line each."""
+
+
+def query(path: Path, sql: str, as_of: str | None = None) -> QueryResult:
+    """Run one read-only statement; note the views it read that are stale."""
     where = parse_as_of(as_of)
     with open_for_reading(path) as store:
         table = store.query(sql, **where)
         rows = [list(row) for row in zip(*(c.to_pylist() for c in table.columns), strict=True)]
-        return table.column_names, rows, store.snapshot_age
+        notes = [] if where else stale_notes(store, path, tables_read(sql))
+        return QueryResult(table.column_names, rows, store.snapshot_age, notes)
+
+
+def stale_notes(opened: Any, path: Path, tables: Collection[str],
+                video_ids: Collection[str] = ()) -> list[str]:
+    """A line for each video (of ``video_ids``, default all) whose viewpoint views are older
+    than its boxes, when ``tables`` include a viewpoint view."""
+    if not set(tables) & set(VIEWPOINT_VIEWS):
+        return []
+    return [f"the viewpoint views of video {v['video_id']!r} are from before its boxes "
+            f"changed (run at position {v['as_of_position']}, boxes changed at "
+            f"{v['boxes_changed_at']}): `wildlift viewpoints --store {path} {v['video_id']}` "
+            "or `wildlift run` brings them up to date" for v in stale_videos(opened)
+            if not video_ids or v["video_id"] in video_ids]

@@ -207,3 +207,41 @@ def test_a_full_disk_commits_nothing_in_part(tmp_path):
     record("faults", "disk full during appends (file-size limit)", injected=1, survived=1,
            acknowledged=acked, committed=head, half_committed=0,
            error=refused.split(":", 1)[0])
+
+
+def test_an_edit_queued_for_a_holder_killed_before_it_ingests_is_applied_once_later(
+        tmp_path, flight):
+    from support.sim import fitted_store
+
+    store = tmp_path / "s"
+    fitted_store(flight, store, "v")
+    with service.open_for_reading(store) as opened:
+        track, frame = opened.query("SELECT track_id, frame FROM boxes ORDER BY 1, 2 LIMIT 1"
+                                    ).to_pylist()[0].values()
+    # A holder that never takes the inbox: it dies (kill -9) before it can.
+    code = (f"from pathlib import Path\nfrom wildlift import service\n"
+            f"held = service.open_store(Path({str(store)!r}))\nprint('held', flush=True)\n"
+            "import time\ntime.sleep(600)\n")
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        result = CliRunner().invoke(main, ["edit", "accept", "--store", str(store), "v",
+                                           str(track), str(frame)])
+        assert result.exit_code == 0, result.output
+        assert f"queued for process {holder.pid}" in result.stdout
+        assert "`wildlift store ingest` does" in result.stdout
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+    first = CliRunner().invoke(main, ["store", "ingest", "--store", str(store)])
+    again = CliRunner().invoke(main, ["store", "ingest", "--store", str(store)])
+    assert first.stdout.startswith("ingested 1 segments (1 events)"), first.output
+    assert again.stdout.startswith("ingested 0 segments"), again.output
+    _verified(store)
+    with service.open_for_reading(store) as opened:
+        rows = opened.query("SELECT frame, reviewed FROM boxes WHERE track_id = ? AND "
+                            "reviewed IS NOT NULL", [track]).to_pylist()
+    assert rows == [{"frame": frame, "reviewed": "accepted"}]
+    record("faults", "holder killed while a CLI edit waited on its inbox segment",
+           injected=1, survived=1, applied=1, duplicates=0)

@@ -217,7 +217,10 @@ def test_the_command_reports_bad_requests_in_one_line(tmp_path, flight):
 def test_backends_are_chosen_from_what_is_given(tmp_path, flight):
     real = tmp_path / "DJI_0068.MP4"
     real.write_bytes((flight / "video.mp4").read_bytes())
-    choose = pipeline.choose_backend
+
+    def choose(stage, options, video, previous=None):
+        return pipeline.choose_backend(stage, options, video, previous)[0]
+
     assert choose("reconstruct", {}, flight / "video.mp4") == "synthetic"
     assert choose("segment", {"input_dir": None}, flight / "video.mp4") == "synthetic"
     assert choose("reconstruct", {"input_dir": tmp_path}, real) == "precomputed"
@@ -229,6 +232,11 @@ def test_backends_are_chosen_from_what_is_given(tmp_path, flight):
         choose("reconstruct", {}, real)
     with pytest.raises(InputError, match="--segment grounded-sam2 --models DIR"):
         choose("segment", {}, real)
+    # A rerun of a video takes the backend and the options of its last run.
+    previous = {"backend": "precomputed", "settings": '{"input": "/data/gsam2", "index": '
+                                                      '"source_frame", "score": "..."}'}
+    assert pipeline.choose_backend("segment", {"seed": 0}, real, previous) == (
+        "precomputed", {"seed": 0, "input_dir": "/data/gsam2", "index": "source_frame"})
 
 
 def test_real_footage_without_backends_is_told_what_to_pass(tmp_path, flight):
@@ -251,3 +259,17 @@ def test_a_second_flight_named_video_gets_an_id_of_its_own(tmp_path):
     assert _count(store, "SELECT count(DISTINCT sha256) AS n FROM videos") == 2
     again = run_video(store, flights[1] / "video.mp4", prompt=["zebra"])
     assert again.video_id == ids[1] and again.ran == []
+
+
+@pytest.mark.slow
+def test_a_rerun_of_real_footage_needs_no_backend_options_again(tmp_path, flight):
+    real = tmp_path / "card" / "DJI_0068.MP4"
+    real.parent.mkdir()
+    real.write_bytes((flight / "video.mp4").read_bytes())
+    store = tmp_path / "s"
+    first = run_video(store, real, prompt=["zebra"], reconstruct="precomputed",
+                      reconstruct_options={"input_dir": flight / "cut3r"},
+                      segment="precomputed", segment_options={"input_dir": flight / "gsam2"})
+    assert first.video_id == "DJI_0068" and len(first.ran) == len(STAGES)
+    again = run_video(store, real, prompt=["zebra"], force=["fit"])
+    assert again.ran == ["fit", "viewpoints"]

@@ -34,8 +34,9 @@ _version = click.option("--expected-version", type=int,
 def _done(result, also: str = "") -> None:
     holder = f"process {result.held_by}, which holds the store"
     if result.pending is not None:
-        click.echo(f"{result.stream_id}: queued for {holder} ({result.pending}); it is "
-                   f"applied at version {result.version} unless the track changes first{also}")
+        click.echo(f"{result.stream_id}: queued for {holder} ({result.pending}); it applies "
+                   f"it at version {result.version} unless the track changes first (or "
+                   f"`wildlift store ingest` does, once that process has stopped){also}")
     elif result.held_by is not None:
         click.echo(f"{result.stream_id}: now at version {result.version} (applied by "
                    f"{holder}){also}")

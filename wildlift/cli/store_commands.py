@@ -287,8 +287,11 @@ def query(store_path: Path, sql: str, fmt: str, as_of: str | None) -> None:
 
         wildlift query --store ./survey --as-of 2026-12-01T12:00 "SELECT * FROM notes"
     """
-    columns, rows, age = service.query(store_path, sql, as_of)
-    _note_snapshot(age)
+    result = service.query(store_path, sql, as_of)
+    columns, rows = result.columns, result.rows
+    _note_snapshot(result.snapshot_age)
+    for note in result.notes:
+        click.echo(f"note: {note}", err=True)
     if fmt == "json":
         records = [dict(zip(columns, row, strict=True)) for row in rows]
         click.echo(json.dumps(records, indent=2, default=_json_default))

@@ -4,7 +4,14 @@
 A viewpoint run appends one ``ViewpointsScored`` per track and a ``ViewpointsRan``, in one
 batch; the views show the latest run of each video (its first event clears the video's
 rows of earlier runs). ``viewpoint_runs`` keeps every run with the log position it read
-the boxes at, so a query can tell whether boxes were edited after it.
+the boxes at.
+
+The views are stale once a video's boxes change after the run read them (an edit, a
+label, a review, a merge or split, a new fit): an edit of one animal moves the occlusion
+of the others, so staleness is per video. The projector also reads the events that
+change boxes, only to record the first such position after each run
+(``viewpoint_runs.boxes_changed_at``) and to set ``coverage.stale``; `stale_videos` lists
+them for the commands that read these views.
 """
 
 from __future__ import annotations
@@ -17,16 +24,24 @@ import pyarrow as pa
 
 from store import Projector, registered
 from wildlift.viewpoint.visibility import VIEW_FACES
+from wildlift.views.annotate import AnnotateProjector
 
 _PER_FACE = ("c", "max_q", "mean_e", "best_frame", "worst_frame")
+_RUN_TABLES = ("face_visibility", "coverage", "face_summary", "exemplars", "frame_viewpoints",
+               "viewpoint_suggestions")
+"""The tables that hold one viewpoint run's rows per video."""
+VIEWPOINT_VIEWS = (*_RUN_TABLES, "viewpoint_runs")
+"""The views a viewpoint run fills: stale together once the video's boxes change."""
+
+BOX_EVENTS = AnnotateProjector.event_types
+"""The events that change a video's boxes or face labels, which a viewpoint run reads."""
 
 
 class ViewpointProjector(Projector):
     name = "viewpoint"
-    version = 1
-    tables = ("face_visibility", "coverage", "face_summary", "exemplars", "frame_viewpoints",
-              "viewpoint_suggestions", "viewpoint_runs")
-    event_types = ("ViewpointsScored", "ViewpointsRan")
+    version = 2
+    tables = (*_RUN_TABLES, "viewpoint_runs", "box_changes")
+    event_types = ("ViewpointsScored", "ViewpointsRan", *BOX_EVENTS)
 
     def create(self, con: duckdb.DuckDBPyConnection) -> None:
         key = "video_id VARCHAR NOT NULL, track_id BIGINT NOT NULL"
@@ -38,7 +53,7 @@ class ViewpointProjector(Projector):
         con.execute(f"""CREATE TABLE coverage ({key}, {faces}, diversity DOUBLE,
             n_covered BIGINT, grade VARCHAR, covered VARCHAR[], never_seen VARCHAR[],
             consistently_occluded VARCHAR[], mean_e DOUBLE, hard_to_photograph BOOLEAN,
-            primary_occluder BIGINT, n_frames BIGINT, run_id VARCHAR)""")
+            primary_occluder BIGINT, n_frames BIGINT, run_id VARCHAR, stale BOOLEAN)""")
         con.execute(f"""CREATE TABLE face_summary ({key}, face VARCHAR, coverage DOUBLE,
             max_q DOUBLE, mean_e DOUBLE, best_frame BIGINT, worst_frame BIGINT,
             covered BOOLEAN, never_seen BOOLEAN, consistently_occluded BOOLEAN,
@@ -55,20 +70,54 @@ class ViewpointProjector(Projector):
             run_id VARCHAR)""")
         con.execute("""CREATE TABLE viewpoint_runs (video_id VARCHAR NOT NULL,
             run_id VARCHAR, settings VARCHAR, as_of_position BIGINT, n_tracks BIGINT,
-            n_frames BIGINT, global_position BIGINT, recorded_at TIMESTAMPTZ)""")
+            n_frames BIGINT, global_position BIGINT, recorded_at TIMESTAMPTZ,
+            boxes_changed_at BIGINT)""")
+        # The last position that changed each video's boxes (an internal input).
+        con.execute("""CREATE TABLE box_changes (video_id VARCHAR PRIMARY KEY,
+            position BIGINT)""")
 
     def apply(self, con: duckdb.DuckDBPyConnection, events: pa.Table) -> None:
         columns = {name: events.column(name).to_pylist()
-                   for name in ("event_type", "global_position", "recorded_at", "payload")}
+                   for name in ("event_type", "global_position", "recorded_at", "payload",
+                                "stream_id")}
         for i, event_type in enumerate(columns["event_type"]):
+            position = columns["global_position"][i]
+            if event_type in BOX_EVENTS:
+                # Box events are on video:<id> or track:<id>:<track>: no payload to parse.
+                _boxes_changed(con, columns["stream_id"][i].split(":")[1], position)
+                continue
             p = orjson.loads(columns["payload"][i])
             if event_type == "ViewpointsRan":
-                con.execute("INSERT INTO viewpoint_runs VALUES (?, ?, ?, ?, ?, ?, ?, ?)", [
+                changed = con.execute("SELECT position FROM box_changes WHERE video_id = ? "
+                                      "AND position > ?", [p["video_id"],
+                                                           p["as_of_position"]]).fetchall()
+                con.execute("INSERT INTO viewpoint_runs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", [
                     p["video_id"], p["run_id"], orjson.dumps(p["settings"]).decode(),
-                    p["as_of_position"], p["n_tracks"], p["n_frames"],
-                    columns["global_position"][i], columns["recorded_at"][i]])
+                    p["as_of_position"], p["n_tracks"], p["n_frames"], position,
+                    columns["recorded_at"][i], changed[0][0] if changed else None])
+                con.execute("UPDATE coverage SET stale = ? WHERE video_id = ?",
+                            [bool(changed), p["video_id"]])
             else:
                 _scored(con, p)
+
+
+def _boxes_changed(con: duckdb.DuckDBPyConnection, video: str, position: int) -> None:
+    con.execute("INSERT INTO box_changes VALUES (?, ?) ON CONFLICT (video_id) DO UPDATE SET "
+                "position = excluded.position", [video, position])
+    # The first change after a run is the one that makes it stale.
+    con.execute("UPDATE viewpoint_runs SET boxes_changed_at = ? WHERE video_id = ? AND "
+                "boxes_changed_at IS NULL", [position, video])
+    con.execute("UPDATE coverage SET stale = TRUE WHERE video_id = ? AND NOT stale", [video])
+
+
+def stale_videos(opened: Any) -> list[dict[str, Any]]:
+    """The videos whose latest viewpoint run is older than a change of their boxes:
+    ``{video_id, as_of_position, boxes_changed_at}`` each, by video."""
+    return opened.query("""
+        SELECT video_id, as_of_position, boxes_changed_at FROM viewpoint_runs
+        QUALIFY row_number() OVER (PARTITION BY video_id ORDER BY global_position DESC) = 1
+            AND boxes_changed_at IS NOT NULL
+        ORDER BY video_id""").to_pylist()
 
 
 def _insert(con: duckdb.DuckDBPyConnection, table: str, rows: dict[str, list[Any]]) -> None:
@@ -81,7 +130,7 @@ def _insert(con: duckdb.DuckDBPyConnection, table: str, rows: dict[str, list[Any
 
 def _scored(con: duckdb.DuckDBPyConnection, p: dict[str, Any]) -> None:
     video, run, track = p["video_id"], p["run_id"], p["track_id"]
-    for table in ViewpointProjector.tables[:-1]:
+    for table in _RUN_TABLES:
         con.execute(f"DELETE FROM {table} WHERE video_id = ? AND (run_id <> ? OR track_id = ?)",
                     [video, run, track])
     frames = p["frames"]
@@ -100,10 +149,10 @@ def _scored(con: duckdb.DuckDBPyConnection, p: dict[str, Any]) -> None:
         "run_id": [run] * n})
     s = p["summary"]
     con.execute(f"""INSERT INTO coverage VALUES (?, ?, {', '.join('?' * len(VIEW_FACES))},
-        ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)""", [
+        ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)""", [
         video, track, *s["coverage"], s["diversity"], s["n_covered"], s["grade"],
         s["covered"], s["never_seen"], s["consistently_occluded"], s["mean_e_visible"],
-        s["hard_to_photograph"], s["primary_occluder"], t, run])
+        s["hard_to_photograph"], s["primary_occluder"], t, run, False])
     k = len(VIEW_FACES)
     _insert(con, "face_summary", {
         "video_id": [video] * k, "track_id": [track] * k, "face": list(VIEW_FACES),
