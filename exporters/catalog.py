@@ -7,9 +7,11 @@ Layout of ``out_dir``::
                                           video_id column lives in the folder name only
     <view>/part-0.parquet                 a view without rows (no partition to name),
                                           every column in the file
-    catalog.duckdb                        one DuckDB VIEW per exported view
+    catalog.duckdb                        one DuckDB VIEW per exported view, and
+                                          catalog_selection (one row: the selection)
     catalog.json                          tables, row counts, columns with types and
-                                          descriptions, the store's log position
+                                          descriptions, the store's log position, the
+                                          selection
 
 Exported views (``EXPORTED_TABLES``): every table of every projector except the annotate
 projector's inputs (``INTERNAL_TABLES``: box_fits, box_edits, keyframes, face_keys, reviews,
@@ -18,6 +20,21 @@ Rows are the views as they are, rejected boxes included (``boxes.reviewed``). Ro
 sorted by video_id, track_id, frame, face, rank, det_id, stage, global_position (those a
 view has), then by every other column; files are zstd-compressed and carry no time of
 export, so the same store gives the same Parquet bytes and the same ``catalog.json``.
+
+Selection. ``--video`` keeps those videos' rows of every view. ``--where`` (a SQL predicate
+over ``boxes b`` and ``face_visibility fv``) and ``--only-reviewed`` select boxes exactly as
+the other exports do (a box any of whose face rows matches; never a rejected box), and a
+filtered catalog holds what a training set of those boxes needs, by `SELECTION_RULES`:
+the selected boxes' rows of the per-box views (all five faces of a box, not only the face
+the predicate named; its labels, viewpoint, exemplar rows and history), their tracks' rows
+of the per-track views (summaries of the whole track, as the viewpoint run computed them),
+the tracker tracks they were fitted to (``tracklets``), their frames and *every* detection
+of those frames (the animals a training set must not call background are among them),
+and the videos they are in with those videos' runs and notes. History rows carry the
+track id of their time, so a box's history from before a merge or split is not kept.
+``catalog.json`` records the selection (``selection.filtered``, the predicate, the rules),
+and so does the ``catalog_selection`` view, so a filtered catalog is never taken for the
+whole survey.
 
 Paths inside ``catalog.duckdb`` are relative, and DuckDB resolves a relative path against
 the process's working directory (then ``file_search_path``), never against the database
@@ -56,13 +73,20 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from exporters.source import ExportResult, inside, known_videos, prepare_out_dir
-from wildlift.errors import InputError
+from exporters.source import (
+    ExportResult,
+    inside,
+    known_videos,
+    prepare_out_dir,
+    selection_sql,
+)
+from wildlift.errors import ExportError, InputError
 from wildlift.service import open_for_reading
 from wildlift.views import projectors
 
 FORMAT = "wildlift-catalog"
-VERSION = 1
+VERSION = 2
+"""2: a catalog may hold a selection (``selection`` in catalog.json)."""
 DATABASE = "catalog.duckdb"
 MANIFEST = "catalog.json"
 PART = "part-0.parquet"
@@ -77,6 +101,43 @@ EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in IN
 """notes, videos, frames, detections, tracklets, rt_runs, boxes, face_labels, history,
 track_lineage, face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
 viewpoint_suggestions, viewpoint_runs."""
+
+SELECTION_VIEW = "catalog_selection"
+
+SELECTION_RULES: dict[str, str] = {
+    **dict.fromkeys(("boxes", "face_labels", "face_visibility", "frame_viewpoints",
+                     "exemplars"), "box"),
+    "history": "box history",
+    **dict.fromkeys(("coverage", "face_summary", "viewpoint_suggestions", "track_lineage"),
+                    "track"),
+    "tracklets": "tracker track",
+    **dict.fromkeys(("frames", "detections"), "frame"),
+    **dict.fromkeys(("videos", "rt_runs", "viewpoint_runs", "notes"), "video"),
+}
+"""Which rows of each view a filtered catalog keeps (see `RULES`)."""
+
+RULES: dict[str, tuple[str, str]] = {
+    "box": ("rows of the selected boxes (video, track, frame)",
+            "(t.video_id, t.track_id, t.frame) IN (SELECT video_id, track_id, frame "
+            "FROM selected)"),
+    "box history": ("history rows of the selected boxes, and track events (no frame) of "
+                    "their tracks",
+                    "(t.video_id, t.track_id, t.frame) IN (SELECT video_id, track_id, frame "
+                    "FROM selected) OR (t.frame IS NULL AND (t.video_id, t.track_id) IN "
+                    "(SELECT video_id, track_id FROM selected))"),
+    "track": ("rows of the selected boxes' tracks",
+              "(t.video_id, t.track_id) IN (SELECT video_id, track_id FROM selected)"),
+    "tracker track": ("the tracker tracks the selected boxes were fitted to "
+                      "(boxes.det_track_id)",
+                      "(t.video_id, t.track_id) IN (SELECT video_id, det_track_id "
+                      "FROM selected)"),
+    "frame": ("rows of the selected boxes' frames (every detection of those frames)",
+              "(t.video_id, t.frame) IN (SELECT video_id, frame FROM selected)"),
+    "video": ("rows of the videos that hold a selected box",
+              "t.video_id IN (SELECT video_id FROM selected)"),
+}
+"""Rule name -> (what it keeps, the SQL condition over the view ``t`` and ``selected``,
+the selected boxes)."""
 
 SORT_KEY = ("video_id", "track_id", "frame", "face", "rank", "det_id", "stage",
             "global_position")
@@ -298,23 +359,45 @@ def describe(table: str, column: str) -> str:
     return DESCRIPTIONS.get(table, {}).get(column) or DESCRIPTIONS["*"].get(column, "")
 
 
-def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = ()
-                   ) -> ExportResult:
+def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = (),
+                   where: str | None = None, only_reviewed: bool = False) -> ExportResult:
     """Write the catalog of ``store_path``'s views (every video's rows, or those of
-    ``videos``) to ``out_dir`` (new or empty). ``n_boxes`` counts the exported ``boxes``
-    rows."""
+    ``videos``) to ``out_dir`` (new or empty); with ``where`` or ``only_reviewed``, only the
+    rows `SELECTION_RULES` keep for the boxes they select. ``n_boxes`` counts the exported
+    ``boxes`` rows. A bad predicate is refused before anything is written."""
+    filtered = where is not None or only_reviewed
+    selected = _selected_cte(selection_sql(where, only_reviewed), videos) if filtered else None
     with open_for_reading(Path(store_path)) as opened:
         known = known_videos(opened, videos)
-        tables = {name: _read(opened, name, videos) for name in EXPORTED_TABLES}
+        tables = {name: _read(opened, name, videos, selected) for name in EXPORTED_TABLES}
         position = opened.head_position()
     out = prepare_out_dir(out_dir)
     entries = {name: _write_table(out, name, table) for name, table in tables.items()}
-    _write_database(out, entries)
+    selection = {
+        "filtered": filtered, "where": where, "only_reviewed": only_reviewed,
+        "videos": sorted(videos) if videos else known,
+        "rules": ({name: RULES[SELECTION_RULES[name]][0] for name in EXPORTED_TABLES}
+                  if filtered else {}),
+    }
+    _write_database(out, entries, selection, position)
     manifest = {"format": FORMAT, "version": VERSION, "store_position": position,
-                "usage": USAGE, "tables": entries}
+                "usage": USAGE, "selection": selection, "tables": entries}
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    n_videos = len(videos) if videos else len(known)
+    if filtered:
+        n_videos = len(pc.unique(tables["boxes"].column(PARTITION)))
+    else:
+        n_videos = len(videos) if videos else len(known)
     return ExportResult.of(out, tables["boxes"].num_rows, n_videos)
+
+
+def _selected_cte(condition: str, videos: Sequence[str]) -> str:
+    """``WITH selected AS (...)``: the selected boxes' keys, for the `RULES`."""
+    in_videos = ""
+    if videos:
+        in_videos = " AND b.video_id IN (" + ", ".join(
+            "'" + v.replace("'", "''") + "'" for v in videos) + ")"
+    return ("WITH selected AS (SELECT DISTINCT b.video_id, b.track_id, b.frame, "
+            f"b.det_track_id FROM boxes b WHERE {condition}{in_videos}) ")
 
 
 def open_catalog(path: Path) -> duckdb.DuckDBPyConnection:
@@ -333,15 +416,23 @@ def _quote(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
 
-def _read(opened: Any, name: str, videos: Sequence[str]) -> pa.Table:
+def _read(opened: Any, name: str, videos: Sequence[str], selected: str | None) -> pa.Table:
+    """View ``name`` in the catalog's order; ``videos``' rows, and with ``selected`` (the
+    `_selected_cte`) the rows its `SELECTION_RULES` keep."""
     columns = opened.query(f"SELECT * FROM {_quote(name)} LIMIT 0").column_names
     key = [c for c in SORT_KEY if c in columns] + [c for c in columns if c not in SORT_KEY]
-    order = ", ".join(f"{_quote(c)} ASC NULLS LAST" for c in key)
-    where, params = "", None
+    order = ", ".join(f"t.{_quote(c)} ASC NULLS LAST" for c in key)
+    conditions, params = [], None
     if videos and PARTITION in columns:
-        where = f" WHERE {PARTITION} IN ({', '.join('?' * len(videos))})"
+        conditions.append(f"t.{PARTITION} IN ({', '.join('?' * len(videos))})")
         params = list(videos)
-    table = opened.query(f"SELECT * FROM {_quote(name)}{where} ORDER BY {order}", params)
+    if selected is not None:
+        if name not in SELECTION_RULES:
+            raise ExportError(f"catalog: no selection rule for the view {name!r}")
+        conditions.append(f"({RULES[SELECTION_RULES[name]][1]})")
+    where = f" WHERE {' AND '.join(conditions)}" if conditions else ""
+    table = opened.query(f"{selected or ''}SELECT * FROM {_quote(name)} t{where} "
+                         f"ORDER BY {order}", params)
     return _normalised(table)
 
 
@@ -391,9 +482,11 @@ def _scan(entry: dict[str, Any]) -> str:
     return f"read_parquet('{path}')"
 
 
-def _write_database(out: Path, entries: dict[str, dict[str, Any]]) -> None:
+def _write_database(out: Path, entries: dict[str, dict[str, Any]], selection: dict[str, Any],
+                    position: int) -> None:
     """``catalog.duckdb``: a view per table over its Parquet, columns in the view's order,
-    with the descriptions as comments; fills each column's DuckDB type in ``entries``."""
+    with the descriptions as comments, and the `SELECTION_VIEW`; fills each column's
+    DuckDB type in ``entries``."""
     con = duckdb.connect(config={"file_search_path": str(out.resolve())})
     try:
         database = str(out / DATABASE).replace("'", "''")
@@ -410,6 +503,16 @@ def _write_database(out: Path, entries: dict[str, dict[str, Any]]) -> None:
                     text = column["description"].replace("'", "''")
                     con.execute(f"COMMENT ON COLUMN catalog.{_quote(name)}."
                                 f"{_quote(column['name'])} IS '{text}'")
+        # Values, not parameters: a view's text is stored, its parameters are not.
+        predicate = ("NULL" if selection["where"] is None
+                     else "'" + selection["where"].replace("'", "''") + "'")
+        listed = ", ".join("'" + v.replace("'", "''") + "'" for v in selection["videos"])
+        con.execute(f"CREATE VIEW catalog.{SELECTION_VIEW} AS SELECT "
+                    f"{str(selection['filtered']).upper()} AS filtered, "
+                    f"CAST({predicate} AS VARCHAR) AS \"where\", "
+                    f"{str(selection['only_reviewed']).upper()} AS only_reviewed, "
+                    f"CAST([{listed}] AS VARCHAR[]) AS videos, "
+                    f"CAST({int(position)} AS BIGINT) AS store_position")
         con.execute("DETACH catalog")
     finally:
         con.close()

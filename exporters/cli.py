@@ -18,6 +18,14 @@ _where = click.option("--where", help="SQL predicate on boxes (b) and face_visib
                                       "a box is exported when any of its face rows matches.")
 _reviewed = click.option("--only-reviewed", is_flag=True,
                          help="Only boxes a person accepted or set.")
+# Checked by the exporter rather than click.Choice, so a bad value is one line like every
+# other refused export.
+_unlabelled = click.option(
+    "--unlabelled", default="ignore", show_default=True, metavar="POLICY",
+    help="ignore or skip-frame: what to do with the animals of an exported frame that are "
+         "not exported (boxes the selection left out, detections without a box; never "
+         "rejected boxes): mark them as regions to ignore (KITTI DontCare, Omni3D valid3D "
+         "false and iscrowd 1), or leave such frames out.")
 
 
 def _select(store_path: Path, videos, where, only_reviewed):
@@ -26,9 +34,17 @@ def _select(store_path: Path, videos, where, only_reviewed):
     return load_export(store_path, videos, where=where, only_reviewed=only_reviewed)
 
 
-def _report(result) -> None:
+def _report(result, note: str = "") -> None:
     click.echo(f"{result.n_boxes} boxes from {result.n_videos} videos -> {result.out_dir} "
-               f"({len(result.files)} files, {result.n_bytes:,} bytes)")
+               f"({len(result.files)} files, {result.n_bytes:,} bytes){note}")
+
+
+def _unlabelled_note(result, unlabelled: str, regions: str) -> str:
+    """What a training export did with the animals it does not export (never boxes)."""
+    if unlabelled == "skip-frame":
+        return (f"; {result.n_skipped_frames} frames left out for animals not exported "
+                "(--unlabelled skip-frame)")
+    return f"; {result.n_ignored} {regions} for animals not exported"
 
 
 @click.group(context_settings=CONTEXT_SETTINGS)
@@ -49,10 +65,12 @@ def export() -> None:
 @_videos
 @_where
 @_reviewed
+@_unlabelled
 @click.option("--velodyne", is_flag=True,
               help="Also write each frame's reconstructed points (velodyne/*.bin, camera "
                    "frame) for point-cloud detectors.")
-def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, velodyne) -> None:
+def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabelled,
+          velodyne) -> None:
     """KITTI 3D object layout: training/{image_2,label_2,calib}, one sample per frame.
 
     The pitched drone camera goes into R0_rect (a gravity-aligned rectified camera), so
@@ -64,10 +82,13 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, velodyn
         wildlift export kitti --store ./survey ./kitti --where "b.source <> 'auto'"
     """
     from exporters.kitti import export_kitti
+    from exporters.source import unlabelled_policy
 
+    unlabelled_policy(unlabelled)
     data = _select(store_path, videos, where, only_reviewed)
-    result = export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne)
-    _report(result)
+    result = export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne,
+                          unlabelled=unlabelled)
+    _report(result, _unlabelled_note(result, unlabelled, "DontCare regions"))
     click.echo(f"skipped {result.n_behind} boxes behind the camera and {result.n_outside} "
                f"outside the image; largest box tilt KITTI cannot hold: "
                f"{result.max_tilt_deg:.2f} degrees")
@@ -79,8 +100,10 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, velodyn
 @_videos
 @_where
 @_reviewed
+@_unlabelled
 @click.option("--split", default="train", show_default=True, help="Split name in the file.")
-def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, split) -> None:
+def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabelled,
+           split) -> None:
     """Omni3D ("COCO-3D") JSON with the full 3D rotation, and the frames as images.
 
     Example:
@@ -89,17 +112,26 @@ def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, split)
         wildlift export omni3d --store ./survey ./omni3d --only-reviewed --split val
     """
     from exporters.omni3d import export_omni3d
+    from exporters.source import unlabelled_policy
 
+    unlabelled_policy(unlabelled)
     data = _select(store_path, videos, where, only_reviewed)
-    _report(export_omni3d(data, out_dir, split=split))
+    result = export_omni3d(data, out_dir, split=split, unlabelled=unlabelled)
+    _report(result, _unlabelled_note(result, unlabelled, "ignore regions"))
 
 
 @export.command()
 @store_option
 @_out
 @_videos
-def catalog(store_path: Path, out_dir: Path, videos) -> None:
+@_where
+@_reviewed
+def catalog(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     """Every view as Parquet (by video), a DuckDB file of views over them, catalog.json.
+
+    With --where or --only-reviewed only the selected boxes' rows are kept (their faces,
+    labels, viewpoints and history; their tracks' summaries; their frames and all those
+    frames' detections), and catalog.json and the catalog_selection view say so.
 
     Example:
 
@@ -107,10 +139,15 @@ def catalog(store_path: Path, out_dir: Path, videos) -> None:
         wildlift export catalog --store ./survey ./catalog
         cd ./catalog && duckdb catalog.duckdb -c "select video_id, track_id, frame
             from face_visibility where face = 'left' and grade = 'A'"
+        wildlift export catalog --store ./survey ./left-a \\
+            --where "fv.face = 'left' AND fv.grade = 'A'"
     """
     from exporters.catalog import export_catalog
 
-    _report(export_catalog(store_path, out_dir, videos=videos))
+    result = export_catalog(store_path, out_dir, videos=videos, where=where,
+                            only_reviewed=only_reviewed)
+    _report(result, "; only the selected boxes' rows (see selection in catalog.json)"
+            if where is not None or only_reviewed else "")
 
 
 @export.command("csv")

@@ -1,7 +1,8 @@
 """KITTI 3D object export: ``training/{image_2,label_2,calib}`` (and ``velodyne``).
 
-One sample per (video, frame) that has at least one written box, videos in the order of
-the `ExportSet`, frames in order; six-digit names from ``000000``. ``training/mapping.csv``
+One sample per (video, frame) that has at least one written box (and, with
+``unlabelled="skip-frame"``, no animal that is not written), videos in the order of the
+`ExportSet`, frames in order; six-digit names from ``000000``. ``training/mapping.csv``
 (``index,video_id,frame,source_frame``) says which frame each sample is. Images are the
 video's frames as PNG. Each frame uses its own camera (``cam2world``, ``K`` at the video's
 resolution).
@@ -44,6 +45,19 @@ Conventions
   boxes whose 2D box is empty (wholly outside the image); `KittiResult` counts them. A
   frame left with no box gets no sample, so no label file is empty (Datumaro's format
   detection refuses empty ones).
+- **DontCare**: in a written frame, every animal that is not written gets KITTI's
+  ``DontCare -1 -1 -10 x1 y1 x2 y2 -1 -1 -1 -1000 -1000 -1000 -10`` line, after the
+  objects (OpenPCDet and mmdetection3d take the lines before the first DontCare as the
+  objects), so that a detector is not taught that it is background and the evaluation
+  does not count a detection on it as false: the boxes ``--where`` / ``--only-reviewed``
+  left out, the detections with no box (`VideoExport.unlabelled`), and written-frame
+  boxes KITTI cannot hold (skipped above) that are still in the picture. The region is the
+  mask's box (its pixel edges, ``x1 - 0.5 .. x2 - 0.5``, as the projected boxes are in
+  K's pixel coordinates), else the box's projected extent (cut at a near plane), clipped
+  like ``bbox``; an animal whose region misses the image gets none. With
+  ``unlabelled="skip-frame"`` such frames get no sample instead. `KittiResult` counts the
+  lines (``n_ignored``) and the frames left out (``n_skipped_frames``); DontCare lines are
+  never counted as boxes.
 - **Units** are reconstruction units, not the metres KITTI assumes: scale the
   reconstruction first (e.g. by a reference body length) if metres matter.
 - ``velodyne=True``: ``velodyne/NNNNNN.bin``, float32 ``x y z intensity`` rows, the frame's
@@ -79,7 +93,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from exporters.source import ExportResult, ExportSet, FrameCamera, VideoExport, prepare_out_dir
+from exporters.source import (
+    ExportResult,
+    ExportSet,
+    FrameCamera,
+    VideoExport,
+    image_extent,
+    prepare_out_dir,
+    unlabelled_policy,
+)
 from store import ArtifactRef, ArtifactStore
 from wildlift.errors import ExportError
 from wildlift.geometry import OrientedBoxes, invert_pose, transform_points
@@ -91,9 +113,7 @@ CALIB_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_ve
 VELODYNE_STRIDE = 4
 """Every how many model pixels, in each direction, a velodyne point is kept."""
 
-# Corner i's sign on local axis k is bit k of i (as in OrientedBoxes.corners); an edge
-# joins two corners that differ in one bit.
-_EDGES = [(i, i | 1 << k) for i in range(8) for k in range(3) if not i >> k & 1]
+DONTCARE = "DontCare"
 
 
 @dataclass(frozen=True)
@@ -224,19 +244,37 @@ def class_token(name: str) -> str:
     return "_".join(str(name).split()) or "animal"
 
 
-def _extent(corners_cam: np.ndarray, K: np.ndarray) -> tuple[float, float, float, float]:
-    """The 2D box (x1, y1, x2, y2) of a box given by its camera-frame corners (8, 3), the
-    part behind a near plane cut away (its image would be unbounded)."""
-    near = max(1e-6, 1e-3 * float(np.abs(corners_cam[:, 2]).max()))
-    points = [c for c in corners_cam if c[2] >= near]
-    for i, j in _EDGES:
-        a, b = corners_cam[i], corners_cam[j]
-        if (a[2] - near) * (b[2] - near) < 0:
-            points.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
-    p = np.asarray(points)
-    uv = (p[:, :2] / p[:, 2:3]) @ K[:2, :2].T + K[:2, 2]
-    return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()),
-            float(uv[:, 1].max()))
+def _clipped(extent: tuple[float, float, float, float], width: int, height: int
+             ) -> tuple[float, float, float, float] | None:
+    """``extent`` clipped to [0, W-1] x [0, H-1]; None when nothing of it is left."""
+    x1, y1, x2, y2 = extent
+    cx1, cy1 = min(max(x1, 0.0), width - 1.0), min(max(y1, 0.0), height - 1.0)
+    cx2, cy2 = min(max(x2, 0.0), width - 1.0), min(max(y2, 0.0), height - 1.0)
+    if cx2 <= cx1 or cy2 <= cy1:
+        return None
+    return cx1, cy1, cx2, cy2
+
+
+def dontcare_bbox(mask_box: np.ndarray, corners_cam: np.ndarray | None, K: np.ndarray,
+                  width: int, height: int) -> tuple[float, float, float, float] | None:
+    """The 2D box of an animal that is not written: its mask's box ``mask_box`` (x1, y1,
+    x2, y2 pixel index range, ends exclusive; NaN without a mask) at the pixels' edges,
+    else the projected extent of its box's camera-frame corners ``corners_cam (8, 3)``
+    (None without a box), clipped to the image; None when it misses the image."""
+    mask_box = np.asarray(mask_box, dtype=float)
+    if np.isfinite(mask_box).all():
+        extent = tuple(float(v) - 0.5 for v in mask_box)
+    elif corners_cam is not None:
+        extent = image_extent(corners_cam, K)
+    else:
+        return None
+    return None if extent is None else _clipped(extent, width, height)
+
+
+def dontcare_line(bbox: tuple[float, float, float, float]) -> str:
+    """KITTI's DontCare label line for a 2D box: the placeholders of its own files."""
+    return (f"{DONTCARE} -1 -1 -10 " + " ".join(_fixed(v, 2) for v in bbox)
+            + " -1 -1 -1 -1000 -1000 -1000 -10")
 
 
 def box_object(box: OrientedBoxes, world2cam: np.ndarray, R0_rect: np.ndarray, K: np.ndarray,
@@ -250,11 +288,12 @@ def box_object(box: OrientedBoxes, world2cam: np.ndarray, R0_rect: np.ndarray, K
     if center_cam[2] <= 0 or center_rect[2] <= 0:
         return None, "behind"
     corners_cam = transform_points(world2cam, box.corners()[0])
-    x1, y1, x2, y2 = _extent(corners_cam, K)
-    cx1, cy1 = min(max(x1, 0.0), width - 1.0), min(max(y1, 0.0), height - 1.0)
-    cx2, cy2 = min(max(x2, 0.0), width - 1.0), min(max(y2, 0.0), height - 1.0)
-    if cx2 <= cx1 or cy2 <= cy1:
+    extent = image_extent(corners_cam, K)
+    clipped = None if extent is None else _clipped(extent, width, height)
+    if extent is None or clipped is None:
         return None, "outside"
+    x1, y1, x2, y2 = extent
+    cx1, cy1, cx2, cy2 = clipped
     area = (x2 - x1) * (y2 - y1)
     truncated = min(max(1.0 - (cx2 - cx1) * (cy2 - cy1) / area, 0.0), 1.0) if area > 0 else 0.0
     length, w, h = (float(v) for v in box.dims[0])
@@ -302,35 +341,65 @@ class _Sample:
     camera: FrameCamera
     R0_rect: np.ndarray
     objects: list[KittiObject]
+    dontcare: list[tuple[float, float, float, float]]
 
 
-def _video_samples(video: VideoExport, counts: dict[str, float]) -> list[_Sample]:
+def _video_samples(video: VideoExport, counts: dict[str, float], policy: str) -> list[_Sample]:
     samples = []
+    unlabelled = video.unlabelled
     for frame in sorted(set(int(f) for f in video.frames)):
         camera = video.cameras[frame]
         rows = video.rows_at(frame)
         boxes = video.boxes[rows]
         R0 = rectification(frame_up_cam(camera, boxes))
         world2cam = invert_pose(camera.cam2world)
-        objects = []
+        objects, dontcare = [], []
+        skipped = {"behind": 0, "outside": 0}
+        tilt = 0.0
         for row in rows:
             box = video.boxes[int(row)]
             obj, why = box_object(box, world2cam, R0, camera.K, video.width, video.height,
                                   video.classes[row], float(video.occlusion_pct[row]))
             if obj is None:
-                counts[why] += 1
+                skipped[why] += 1
+                # Still in the picture (its mask, or the part in front of the camera): an
+                # animal this sample would otherwise call background.
+                region = dontcare_bbox(video.bbox2d[row],
+                                       transform_points(world2cam, box.corners()[0]),
+                                       camera.K, video.width, video.height)
+                if region is not None:
+                    dontcare.append(region)
                 continue
-            counts["tilt"] = max(counts["tilt"], tilt_deg(box, world2cam, R0))
+            tilt = max(tilt, tilt_deg(box, world2cam, R0))
             objects.append(obj)
         if objects:
-            samples.append(_Sample(video, camera, R0, objects))
+            for j in unlabelled.rows_at(frame):
+                other = unlabelled.box(int(j))
+                corners = (None if other is None
+                           else transform_points(world2cam, other.corners()[0]))
+                region = dontcare_bbox(unlabelled.bbox2d[j], corners, camera.K, video.width,
+                                       video.height)
+                if region is not None:
+                    dontcare.append(region)
+            if dontcare and policy == "skip-frame":
+                counts["skipped_frames"] += 1
+                continue
+        counts["behind"] += skipped["behind"]
+        counts["outside"] += skipped["outside"]
+        if objects:
+            counts["tilt"] = max(counts["tilt"], tilt)
+            counts["dontcare"] += len(dontcare)
+            samples.append(_Sample(video, camera, R0, objects, dontcare))
     return samples
 
 
 def export_kitti(data: ExportSet, out_dir: Path, *, store_path: Path,
-                 velodyne: bool = False) -> KittiResult:
+                 velodyne: bool = False, unlabelled: str = "ignore") -> KittiResult:
     """Write ``data`` as a KITTI 3D object ``training/`` split under ``out_dir`` (a new or
-    empty folder); ``velodyne`` adds the reconstruction points (read from ``store_path``)."""
+    empty folder); ``velodyne`` adds the reconstruction points (read from ``store_path``).
+    The animals of a written frame that are not written become DontCare lines
+    (``unlabelled="ignore"``), or the frame is left out (``"skip-frame"``)."""
+    policy = unlabelled_policy(unlabelled)
     out_dir = prepare_out_dir(out_dir)
     root = out_dir / "training"
     dirs = {name: root / name for name in ("image_2", "label_2", "calib")
@@ -338,13 +407,14 @@ def export_kitti(data: ExportSet, out_dir: Path, *, store_path: Path,
     for d in dirs.values():
         d.mkdir(parents=True, exist_ok=True)
     artifacts = ArtifactStore(Path(store_path) / "artifacts") if velodyne else None
-    counts: dict[str, float] = {"behind": 0, "outside": 0, "tilt": 0.0}
+    counts: dict[str, float] = {"behind": 0, "outside": 0, "tilt": 0.0, "dontcare": 0,
+                                "skipped_frames": 0}
     mapping = io.StringIO()
     writer = csv.writer(mapping, lineterminator="\n")
     writer.writerow(["index", "video_id", "frame", "source_frame"])
     index = n_boxes = n_videos = 0
     for video in data.videos:
-        samples = _video_samples(video, counts)
+        samples = _video_samples(video, counts, policy)
         if not samples:
             continue
         n_videos += 1
@@ -356,8 +426,10 @@ def export_kitti(data: ExportSet, out_dir: Path, *, store_path: Path,
             n_boxes += len(sample.objects)
             writer.writerow([name, video.video_id, sample.camera.frame,
                              sample.camera.source_frame])
+            lines = [o.line() for o in sample.objects] + [dontcare_line(b)
+                                                          for b in sample.dontcare]
             (dirs["label_2"] / f"{name}.txt").write_text(
-                "".join(o.line() + "\n" for o in sample.objects), encoding="utf-8")
+                "".join(line + "\n" for line in lines), encoding="utf-8")
             (dirs["calib"] / f"{name}.txt").write_text(
                 calib_text(sample.camera.K, sample.R0_rect), encoding="utf-8")
             if artifacts is not None:
@@ -371,7 +443,8 @@ def export_kitti(data: ExportSet, out_dir: Path, *, store_path: Path,
             if not cv2.imwrite(str(path), bgr, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
                 raise ExportError(f"{path}: OpenCV could not write the image")
     (root / "mapping.csv").write_text(mapping.getvalue(), encoding="utf-8")
-    result = KittiResult.of(out_dir, n_boxes, n_videos)
+    result = KittiResult.of(out_dir, n_boxes, n_videos, int(counts["dontcare"]),
+                            int(counts["skipped_frames"]))
     return dataclasses.replace(result, n_behind=int(counts["behind"]),
                                n_outside=int(counts["outside"]),
                                max_tilt_deg=float(counts["tilt"]))

@@ -4,6 +4,8 @@ Layout under ``out_dir``::
 
     Omni3D_{name}_{split}.json
     images/{video_id}/{frame:06d}.jpg      one per (video, frame) with an exported box
+                                           (with ``unlabelled="skip-frame"``: and no
+                                           animal that is not exported)
 
 The JSON is Omni3D's (``facebookresearch/omni3d`` DATA.md): ``info``, ``images``,
 ``categories``, ``annotations``, loadable by ``cubercnn.data.Omni3D`` and by plain
@@ -71,6 +73,30 @@ corner is at or behind the camera (``behind_camera`` true), ``bbox2D_trunc`` whe
 projection misses the image (then ``truncation`` is 1), ``segmentation_pts``,
 ``lidar_pts`` and ``depth_error`` always. ``valid3D`` is true: every exported box is a 3D
 box a fit or a person set.
+
+Ignore regions
+--------------
+Omni3D's JSON has no ignore field of its own: cubercnn decides per annotation
+(``is_ignore`` in ``cubercnn/data/datasets.py``), and an annotation with ``valid3D`` false
+(or ``behind_camera`` true) is ignored whatever its other values. It keeps such an
+annotation as a region of category -1: proposals and anchors inside it are neither
+foreground nor background in training, and its evaluation does not count a detection on
+it as false. COCO tools (pycocotools' ``COCOeval``, detectors built on it) know only
+``iscrowd``: a crowd annotation is a region to ignore. So every animal of an exported
+frame that is not exported (`VideoExport.unlabelled`: the boxes ``--where`` /
+``--only-reviewed`` left out, the detections with no box) is written as an annotation with
+``valid3D`` false and ``iscrowd`` 1 (no ``ignore`` key: mmdetection drops annotations that
+carry one instead of ignoring their region), after the frame's boxes and with the
+animal's category. Its ``bbox`` (COCO's) is the region: the mask's box as
+``bbox2D_tight``, else the box's projection clipped to the image (cut at a near plane). A
+left-out box keeps its 3D values (it is a box; valid3D false only keeps it out of
+training), a detection has none (-1, ``behind_camera`` false). cubercnn's training loader
+takes an annotation's 2D box from ``bbox2D_proj`` whatever its value, so where there is no
+projection (no box, or a corner behind the camera) ``bbox2D_proj`` and ``bbox2D_trunc``
+carry the region too, or the region would vanish. An animal whose region misses the image
+gets none. With ``unlabelled="skip-frame"`` such frames are left out instead. The
+result's ``n_boxes`` counts the exported boxes only; ``n_ignored`` the ignore annotations,
+``n_skipped_frames`` the frames left out.
 """
 
 from __future__ import annotations
@@ -83,8 +109,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from exporters.source import ExportResult, ExportSet, VideoExport, inside, prepare_out_dir
+from exporters.source import (
+    ExportResult,
+    ExportSet,
+    FrameCamera,
+    VideoExport,
+    image_extent,
+    inside,
+    prepare_out_dir,
+    unlabelled_policy,
+)
 from wildlift.errors import ExportError, InputError
+from wildlift.geometry import OrientedBoxes, invert_pose, transform_points
 from wildlift.rt.video import SampledFrame, read_frames
 
 P = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -111,34 +147,50 @@ _NONE4 = [-1, -1, -1, -1]
 
 
 def export_omni3d(data: ExportSet, out_dir: Path, *, split: str = "train",
-                  name: str = "WildLIFT") -> ExportResult:
+                  name: str = "WildLIFT", unlabelled: str = "ignore") -> ExportResult:
     """Write ``data`` as Omni3D under ``out_dir`` (created; a non-empty folder is refused):
     ``Omni3D_{name}_{split}.json`` and ``images/{video_id}/{frame:06d}.jpg`` for every frame
-    with a box. Lengths stay in reconstruction units."""
+    with a box. Lengths stay in reconstruction units. The animals of an exported frame that
+    are not exported become ignore annotations (``unlabelled="ignore"``), or the frame is
+    left out (``"skip-frame"``)."""
     for label, value in (("split", split), ("name", name)):
         if not _NAME.fullmatch(value):
             raise InputError(f"Omni3D {label} {value!r}: use letters, digits, '.', '_', '-'")
+    policy = unlabelled_policy(unlabelled)
     out_dir = prepare_out_dir(out_dir)
-    videos = sorted(data.videos, key=lambda v: v.video_id)
-    names = sorted({c for v in videos for c in v.classes})
+    # Which frames are written, with their boxes (frame, track order) and ignore regions.
+    planned: list[tuple[VideoExport, int, list[int], list[dict[str, Any]]]] = []
+    n_skipped = 0
+    for video in sorted(data.videos, key=lambda v: v.video_id):
+        by_frame: dict[int, list[int]] = {}
+        for i in np.lexsort((video.track_ids, video.frames)):
+            by_frame.setdefault(int(video.frames[i]), []).append(int(i))
+        for frame, rows in by_frame.items():
+            ignores = [a for j in video.unlabelled.rows_at(frame)
+                       if (a := _ignore_annotation(video, int(j))) is not None]
+            if ignores and policy == "skip-frame":
+                n_skipped += 1
+                continue
+            planned.append((video, frame, rows, ignores))
+    names = sorted({video.classes[i] for video, _, rows, _ in planned for i in rows}
+                   | {a["category_name"] for *_, ignores in planned for a in ignores})
     category_ids = {c: i for i, c in enumerate(names, start=1)}
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
-    n_videos = 0
-    for video in videos:
-        order = np.lexsort((video.track_ids, video.frames))
-        frames = sorted({int(video.frames[i]) for i in order})
-        if not frames:
-            continue
-        n_videos += 1
-        image_ids = {}
-        for frame in frames:
-            image_ids[frame] = len(images) + 1
-            images.append(_image(video, frame, image_ids[frame]))
-        for i in order:
-            frame = int(video.frames[i])
-            annotations.append(_annotation(video, int(i), len(annotations) + 1,
-                                           image_ids[frame], category_ids))
+    written: dict[str, tuple[VideoExport, list[int]]] = {}
+    n_boxes = 0
+    for video, frame, rows, ignores in planned:
+        image_id = len(images) + 1
+        images.append(_image(video, frame, image_id))
+        for i in rows:
+            annotations.append(_annotation(video, i, len(annotations) + 1, image_id,
+                                           category_ids))
+        n_boxes += len(rows)
+        for a in ignores:
+            annotations.append({**a, "id": len(annotations) + 1, "image_id": image_id,
+                                "category_id": category_ids[a["category_name"]]})
+        written.setdefault(video.video_id, (video, []))[1].append(frame)
+    for video, frames in written.values():
         _write_images(video, frames, out_dir)
     dataset = {
         "info": {"id": DATASET_ID, "source": SOURCE, "name": name, "split": split,
@@ -150,7 +202,8 @@ def export_omni3d(data: ExportSet, out_dir: Path, *, split: str = "train",
     }
     path = out_dir / f"Omni3D_{name}_{split}.json"
     path.write_text(dumps(dataset) + "\n", encoding="utf-8")
-    return ExportResult.of(out_dir, len(annotations), n_videos)
+    return ExportResult.of(out_dir, n_boxes, len(written), len(annotations) - n_boxes,
+                           n_skipped)
 
 
 def dumps(dataset: dict[str, Any]) -> str:
@@ -208,14 +261,13 @@ def _nearest_rotation(R: np.ndarray) -> np.ndarray:
     return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
-def _annotation(video: VideoExport, i: int, ann_id: int, image_id: int,
-                category_ids: dict[str, int]) -> dict[str, Any]:
-    frame = int(video.frames[i])
-    camera = video.cameras[frame]
-    box = video.boxes[i]
+def _geometry(box: OrientedBoxes, camera: FrameCamera, width: int, height: int
+              ) -> dict[str, Any]:
+    """The 3D fields of one box (a length-1 `OrientedBoxes`) in ``camera``, and its
+    projected boxes and truncation (-1 when a corner is at or behind the camera)."""
     center_cam, R_cam, corners = box_in_camera(box.center[0], box.dims[0], box.rotation[0],
                                                camera.cam2world)
-    length, width, height = (float(d) for d in box.dims[0])
+    length, box_width, box_height = (float(d) for d in box.dims[0])
     behind = bool((corners[:, 2] <= 0).any())
     proj, trunc, truncation = _NONE4, _NONE4, -1.0
     if not behind:
@@ -223,32 +275,92 @@ def _annotation(video: VideoExport, i: int, ann_id: int, image_id: int,
         uv = uv[:, :2] / uv[:, 2:]
         proj_box = np.concatenate([uv.min(0), uv.max(0)])
         proj = proj_box.tolist()
-        image = np.array([-0.5, -0.5, video.width - 0.5, video.height - 0.5])
-        clipped = np.concatenate([np.maximum(proj_box[:2], image[:2]),
-                                  np.minimum(proj_box[2:], image[2:])])
+        clipped = _clip(proj_box, width, height)
         proj_area = _area(proj_box)
         if proj_area > 0:
             inside = _area(clipped)
             truncation = 1.0 - inside / proj_area
             if inside > 0:
                 trunc = clipped.tolist()
-    tight = (video.bbox2d[i] - 0.5).tolist() if np.isfinite(video.bbox2d[i]).all() else _NONE4
-    x1, y1, x2, y2 = tight if tight[0] != -1 else trunc
+    return {"bbox2D_proj": proj, "bbox2D_trunc": trunc, "bbox3D_cam": corners.tolist(),
+            "center_cam": center_cam.tolist(), "dimensions": [box_width, box_height, length],
+            "R_cam": R_cam.tolist(), "behind_camera": behind, "truncation": truncation}
+
+
+_NO_GEOMETRY: dict[str, Any] = {
+    "bbox2D_proj": _NONE4, "bbox2D_trunc": _NONE4, "bbox3D_cam": [[-1, -1, -1]] * 8,
+    "center_cam": [-1, -1, -1], "dimensions": [-1, -1, -1], "R_cam": [[-1, -1, -1]] * 3,
+    "behind_camera": False, "truncation": -1}
+"""An ignore region without a box: every 3D value unknown."""
+
+
+def _clip(box: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``box`` (x1, y1, x2, y2) clipped to the image, [-0.5, W - 0.5] x [-0.5, H - 0.5]."""
+    image = np.array([-0.5, -0.5, width - 0.5, height - 0.5])
+    return np.concatenate([np.maximum(box[:2], image[:2]), np.minimum(box[2:], image[2:])])
+
+
+def _tight(bbox2d: np.ndarray) -> list[float]:
+    """A mask's box (pixel index range, ends exclusive) in K's pixel coordinates, -1s
+    without a mask."""
+    return (np.asarray(bbox2d) - 0.5).tolist() if np.isfinite(bbox2d).all() else _NONE4
+
+
+def _visibility(occlusion_pct: float) -> float:
+    if not np.isfinite(occlusion_pct):
+        return -1.0
+    return float(np.clip(1.0 - occlusion_pct / 100.0, 0.0, 1.0))
+
+
+def _annotation(video: VideoExport, i: int, ann_id: int, image_id: int,
+                category_ids: dict[str, int]) -> dict[str, Any]:
+    camera = video.cameras[int(video.frames[i])]
+    geometry = _geometry(video.boxes[i], camera, video.width, video.height)
+    tight = _tight(video.bbox2d[i])
+    x1, y1, x2, y2 = tight if tight[0] != -1 else geometry["bbox2D_trunc"]
     bbox, area = (([x1, y1, x2 - x1, y2 - y1], (x2 - x1) * (y2 - y1)) if x1 != -1
                   else (_NONE4, -1.0))
-    occlusion = float(video.occlusion_pct[i])
-    visibility = (-1.0 if not np.isfinite(occlusion)
-                  else float(np.clip(1.0 - occlusion / 100.0, 0.0, 1.0)))
     category = video.classes[i]
     return {
         "id": ann_id, "image_id": image_id, "category_id": category_ids[category],
-        "category_name": category, "valid3D": True,
-        "bbox2D_tight": tight, "bbox2D_proj": proj, "bbox2D_trunc": trunc,
-        "bbox3D_cam": corners.tolist(), "center_cam": center_cam.tolist(),
-        "dimensions": [width, height, length], "R_cam": R_cam.tolist(),
-        "behind_camera": behind, "visibility": visibility, "truncation": truncation,
+        "category_name": category, "valid3D": True, "bbox2D_tight": tight, **geometry,
+        "visibility": _visibility(float(video.occlusion_pct[i])),
         "segmentation_pts": -1, "lidar_pts": -1, "depth_error": -1,
         "bbox": bbox, "area": area, "iscrowd": 0,
+    }
+
+
+def _ignore_annotation(video: VideoExport, j: int) -> dict[str, Any] | None:
+    """Row ``j`` of ``video.unlabelled`` as an ignore annotation, without its ids; None when
+    its region misses the image."""
+    unlabelled = video.unlabelled
+    camera = video.cameras[int(unlabelled.frames[j])]
+    box = unlabelled.box(j)
+    geometry = (dict(_NO_GEOMETRY) if box is None
+                else _geometry(box, camera, video.width, video.height))
+    tight = _tight(unlabelled.bbox2d[j])
+    region: list[float] | None = None
+    if tight[0] != -1:
+        region = tight
+    elif geometry["bbox2D_trunc"][0] != -1:
+        region = geometry["bbox2D_trunc"]
+    elif box is not None:
+        extent = image_extent(transform_points(invert_pose(camera.cam2world),
+                                               box.corners()[0]), camera.K)
+        if extent is not None:
+            clipped = _clip(np.array(extent), video.width, video.height)
+            region = clipped.tolist() if _area(clipped) > 0 else None
+    if region is None:
+        return None
+    for key in ("bbox2D_proj", "bbox2D_trunc"):
+        if geometry[key][0] == -1:
+            geometry[key] = region
+    x1, y1, x2, y2 = region
+    return {
+        "category_name": unlabelled.classes[j], "valid3D": False, "bbox2D_tight": tight,
+        **geometry, "visibility": _visibility(float(unlabelled.occlusion_pct[j])),
+        "segmentation_pts": -1, "lidar_pts": -1, "depth_error": -1,
+        "bbox": [x1, y1, x2 - x1, y2 - y1], "area": (x2 - x1) * (y2 - y1), "iscrowd": 1,
     }
 
 

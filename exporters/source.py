@@ -4,12 +4,19 @@ cameras, masks, classes and occlusion, gathered from the views in one consistent
 Exporters never see the raw log. Boxes come in their semantic axes (local x the front,
 y the left, z the top, by `face_labels`), so a box's heading is its x axis whatever PCA
 did. Rejected boxes are never exported.
+
+Beside the exported boxes, each video carries the animals of its exported frames that are
+not exported (`Unlabelled`): the boxes ``--where`` / ``--only-reviewed`` left out and the
+detections that have no box at all. A training set that keeps a frame must say where they
+are (KITTI ``DontCare``, Omni3D ignore regions), or a detector learns that they are
+background. Rejected boxes, and the detections they were fitted to, are not animals: a
+person said so.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +24,7 @@ import numpy as np
 
 from wildlift.annotate.fit import up_world
 from wildlift.annotate.service import track_classes
-from wildlift.errors import ExportError, InputError
+from wildlift.errors import ExportError, InputError, shown
 from wildlift.geometry import OrientedBoxes
 from wildlift.io.cut3r import Cut3rLayout
 from wildlift.service import open_for_reading
@@ -26,6 +33,10 @@ from wildlift.viewpoint.visibility import semantic_boxes
 REVIEWED_SOURCES = ("edited", "snapped", "proportions", "copied", "propagated")
 """Box sources that mean a person set the box; with ``reviewed = 'accepted'`` these make a
 box "reviewed" for ``--only-reviewed`` (interpolated boxes are not, unless accepted)."""
+
+UNLABELLED_POLICIES = ("ignore", "skip-frame")
+"""What a training export does with the animals of a kept frame that it does not export:
+mark them as regions to ignore (the default), or leave such frames out."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +53,46 @@ class FrameCamera:
     up_world: np.ndarray | None
     depth_artifact: str | None
     model_K: np.ndarray
+
+
+_NO_BOXES = OrientedBoxes(np.zeros((0, 3)), np.ones((0, 3)), np.tile([1.0, 0, 0, 0], (0, 1)))
+
+
+@dataclass(frozen=True)
+class Unlabelled:
+    """The animals in a video's exported frames that are not exported, M rows in frame
+    order: in each frame the boxes the selection left out (track order), then the
+    detections without any box (untracked, dropped clusters, tracked but never fitted; by
+    detection). Never rejected boxes or their detections."""
+
+    frames: np.ndarray
+    """(M,) int frame of each row."""
+    classes: list[str]
+    """(M) the track's class for a box, the detection's own class for a detection."""
+    bbox2d: np.ndarray
+    """(M, 4) x1, y1, x2, y2 of the mask (pixels, ends exclusive); NaN without a mask."""
+    box_rows: np.ndarray
+    """(M,) int row of the animal's box in `boxes`, -1 for a detection without a box."""
+    boxes: OrientedBoxes
+    """(K) the left-out boxes, semantic, in the reconstruction's world."""
+    occlusion_pct: np.ndarray
+    """(M,) as `VideoExport.occlusion_pct`; NaN for detections."""
+
+    @classmethod
+    def empty(cls) -> Unlabelled:
+        return cls(np.zeros(0, np.int64), [], np.zeros((0, 4)), np.zeros(0, np.int64),
+                   _NO_BOXES, np.zeros(0))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def rows_at(self, frame: int) -> np.ndarray:
+        return np.nonzero(self.frames == frame)[0]
+
+    def box(self, row: int) -> OrientedBoxes | None:
+        """Row ``row``'s box (a length-1 `OrientedBoxes`), None for a detection."""
+        k = int(self.box_rows[row])
+        return None if k < 0 else self.boxes[k]
 
 
 @dataclass(frozen=True)
@@ -76,6 +127,8 @@ class VideoExport:
     occlusion_pct: np.ndarray
     """(N,) share of the visible faces hidden by other animals (WildLIFT-V); NaN if no
     viewpoint run covers the box."""
+    unlabelled: Unlabelled = field(default_factory=Unlabelled.empty)
+    """The animals of the exported frames that are not exported."""
 
     def rows_at(self, frame: int) -> np.ndarray:
         return np.nonzero(self.frames == frame)[0]
@@ -92,15 +145,32 @@ class ExportSet:
         return sum(len(v.frames) for v in self.videos)
 
 
-def _where(predicate: str | None) -> str:
-    if predicate is None:
-        return ""
-    if ";" in predicate:
-        raise InputError("--where takes one SQL predicate, without ';'")
-    return (" AND (b.video_id, b.track_id, b.frame) IN (SELECT DISTINCT b.video_id, "
-            "b.track_id, b.frame FROM boxes b LEFT JOIN face_visibility fv ON "
-            "fv.video_id = b.video_id AND fv.track_id = b.track_id AND fv.frame = b.frame "
-            f"WHERE {predicate})")
+def selection_sql(where: str | None = None, only_reviewed: bool = False) -> str:
+    """A SQL condition over ``boxes b``: the boxes an export with these options exports.
+    Never a rejected box; with ``only_reviewed`` only reviewed ones; with ``where`` (a
+    predicate over ``boxes b`` and ``face_visibility fv``) a box any of whose face rows
+    matches."""
+    sql = "b.reviewed IS DISTINCT FROM 'rejected'"
+    if only_reviewed:
+        sources = ", ".join(f"'{s}'" for s in REVIEWED_SOURCES)
+        sql += f" AND (b.reviewed = 'accepted' OR b.source IN ({sources}))"
+    if where is not None:
+        if ";" in where:
+            raise InputError("--where takes one SQL predicate, without ';'")
+        sql += (" AND (b.video_id, b.track_id, b.frame) IN (SELECT DISTINCT b.video_id, "
+                "b.track_id, b.frame FROM boxes b LEFT JOIN face_visibility fv ON "
+                "fv.video_id = b.video_id AND fv.track_id = b.track_id AND fv.frame = b.frame "
+                f"WHERE {where})")
+    return sql
+
+
+def unlabelled_policy(value: str) -> str:
+    """``value`` if it is one of `UNLABELLED_POLICIES`, else an `InputError` (one line; the
+    export has written nothing yet)."""
+    if value not in UNLABELLED_POLICIES:
+        raise InputError(f"--unlabelled {shown(value)}: expected one of "
+                         f"{', '.join(UNLABELLED_POLICIES)}")
+    return value
 
 
 def known_videos(opened: Any, wanted: Sequence[str] = ()) -> list[str]:
@@ -117,24 +187,21 @@ def load_export(store_path: Path, video_ids: Sequence[str] = (), *, where: str |
                 only_reviewed: bool = False) -> ExportSet:
     """The boxes to export: every video (or ``video_ids``), boxes matching ``where`` (a SQL
     predicate over ``boxes b`` and ``face_visibility fv``: a box is kept when any of its
-    face rows matches), reviewed ones only if asked."""
-    filters = " AND b.reviewed IS DISTINCT FROM 'rejected'"
-    if only_reviewed:
-        sources = ", ".join(f"'{s}'" for s in REVIEWED_SOURCES)
-        filters += f" AND (b.reviewed = 'accepted' OR b.source IN ({sources}))"
-    filters += _where(where)
+    face rows matches), reviewed ones only if asked; and the animals of their frames that
+    are not exported (`VideoExport.unlabelled`)."""
+    selected = selection_sql(where, only_reviewed)
     out = []
     with open_for_reading(Path(store_path)) as opened:
         known = known_videos(opened, video_ids)
         has_viewpoints = bool(opened.query(
             "SELECT count(*) AS n FROM frame_viewpoints").to_pylist()[0]["n"])
         for video_id in video_ids or known:
-            out.append(_video(opened, video_id, filters, has_viewpoints))
+            out.append(_video(opened, video_id, selected, has_viewpoints))
         position = opened.head_position()
     return ExportSet([v for v in out if v is not None], position)
 
 
-def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
+def _video(opened: Any, video_id: str, selected: str, has_viewpoints: bool
            ) -> VideoExport | None:
     v = opened.query("SELECT path, width, height, fps FROM videos WHERE video_id = ?",
                      [video_id]).to_pylist()[0]
@@ -158,6 +225,8 @@ def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
     occlusion = ("(SELECT occlusion_pct FROM frame_viewpoints fvp WHERE fvp.video_id = "
                  "b.video_id AND fvp.track_id = b.track_id AND fvp.frame = b.frame)"
                  if has_viewpoints else "NULL")
+    # Every box that is not rejected, marked whether the selection keeps it: the others in
+    # an exported frame are animals the export must not call background.
     rows = opened.query(f"""
         SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy, b.qz,
                b.source, b.reviewed, l.front, l."left", l.top,
@@ -168,26 +237,29 @@ def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
                   WHERE d.video_id = b.video_id AND d.frame = b.frame
                   AND d.track_id = b.det_track_id AND d.dropped IS NULL
                   ORDER BY d.det_id LIMIT 1) AS det,
-               {occlusion} AS occlusion_pct
+               {occlusion} AS occlusion_pct,
+               coalesce({selected}, false) AS selected
         FROM boxes b
         JOIN face_labels l ON l.video_id = b.video_id AND l.track_id = b.track_id
              AND l.frame = b.frame
-        WHERE b.video_id = ?{filters}
+        WHERE b.video_id = ? AND b.reviewed IS DISTINCT FROM 'rejected'
         ORDER BY b.frame, b.track_id""", [video_id]).to_pylist()
     rows = [r for r in rows if r["frame"] in cameras]
+    kept = {r["frame"] for r in rows if r["selected"]}
+    chosen = [r for r in rows if r["selected"]]
+    left_out = [r for r in rows if not r["selected"] and r["frame"] in kept]
+    # A detection has a box when a box (rejected ones too) was fitted to it, as the box
+    # query above finds it.
+    unboxed = [d for d in opened.query("""
+        SELECT d.frame, d.class, d.x1, d.y1, d.x2, d.y2 FROM detections d
+        WHERE d.video_id = ? AND NOT (d.dropped IS NULL AND EXISTS (SELECT 1 FROM boxes b
+            WHERE b.video_id = d.video_id AND b.frame = d.frame
+            AND b.det_track_id = d.track_id))
+        ORDER BY d.frame, d.det_id""", [video_id]).to_pylist() if d["frame"] in kept]
     species = track_classes(opened, video_id)
-    n = len(rows)
-    col = {k: [r[k] for r in rows] for k in (rows[0] if rows else ())}
-    if n:
-        fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),
-                               np.column_stack([col["l"], col["w"], col["h"]]),
-                               np.column_stack([col["qw"], col["qx"], col["qy"], col["qz"]]))
-        boxes = semantic_boxes(fitted, [{"front": r["front"], "left": r["left"],
-                                         "top": r["top"]} for r in rows])
-    else:
-        boxes = OrientedBoxes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)))
-    det = np.array([r["det"] if r["det"] is not None else [np.nan] * 5 for r in rows],
-                   dtype=float).reshape(n, 5)
+    col = _columns(chosen)
+    boxes = _boxes(chosen)
+    det = _detection_boxes(chosen)
     return VideoExport(
         video_id=video_id, path=Path(v["path"]), width=v["width"], height=v["height"],
         fps=v["fps"], layout=layout, cameras=cameras,
@@ -196,8 +268,52 @@ def _video(opened: Any, video_id: str, filters: str, has_viewpoints: bool
         classes=[species.get(t, "animal") for t in col.get("track_id", [])], boxes=boxes,
         sources=col.get("source", []), reviewed=col.get("reviewed", []),
         rles=col.get("rle", []), bbox2d=det[:, :4], scores=det[:, 4],
-        occlusion_pct=np.array([np.nan if o is None else o
-                                for o in col.get("occlusion_pct", [])], dtype=float))
+        occlusion_pct=_occlusion(chosen),
+        unlabelled=_unlabelled(left_out, unboxed, species))
+
+
+def _columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
+    return {k: [r[k] for r in rows] for k in (rows[0] if rows else ())}
+
+
+def _boxes(rows: list[dict[str, Any]]) -> OrientedBoxes:
+    if not rows:
+        return _NO_BOXES
+    col = _columns(rows)
+    fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),
+                           np.column_stack([col["l"], col["w"], col["h"]]),
+                           np.column_stack([col["qw"], col["qx"], col["qy"], col["qz"]]))
+    return semantic_boxes(fitted, [{"front": r["front"], "left": r["left"], "top": r["top"]}
+                                   for r in rows])
+
+
+def _detection_boxes(rows: list[dict[str, Any]]) -> np.ndarray:
+    """(N, 5) x1, y1, x2, y2, score of each box's detection, NaN without one."""
+    return np.array([r["det"] if r["det"] is not None else [np.nan] * 5 for r in rows],
+                    dtype=float).reshape(len(rows), 5)
+
+
+def _occlusion(rows: list[dict[str, Any]]) -> np.ndarray:
+    return np.array([np.nan if r["occlusion_pct"] is None else r["occlusion_pct"]
+                     for r in rows], dtype=float)
+
+
+def _unlabelled(left_out: list[dict[str, Any]], unboxed: list[dict[str, Any]],
+                species: dict[int, str]) -> Unlabelled:
+    n_boxes = len(left_out)
+    frames = np.array([r["frame"] for r in left_out] + [d["frame"] for d in unboxed],
+                      dtype=np.int64)
+    # Stable on the frame: each frame's boxes (track order), then its detections.
+    order = np.argsort(frames, kind="stable")
+    bbox2d = np.vstack([_detection_boxes(left_out)[:, :4],
+                        np.array([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in unboxed],
+                                 dtype=float).reshape(len(unboxed), 4)])
+    box_rows = np.concatenate([np.arange(n_boxes), np.full(len(unboxed), -1)]).astype(np.int64)
+    classes = ([species.get(r["track_id"], "animal") for r in left_out]
+               + [d["class"] for d in unboxed])
+    occlusion = np.concatenate([_occlusion(left_out), np.full(len(unboxed), np.nan)])
+    return Unlabelled(frames[order], [classes[i] for i in order], bbox2d[order],
+                      box_rows[order], _boxes(left_out), occlusion[order])
 
 
 def metres_per_unit(export: ExportSet, reference: str | None) -> dict[str, float]:
@@ -225,25 +341,57 @@ def metres_per_unit(export: ExportSet, reference: str | None) -> dict[str, float
     return scales
 
 
+# Corner i's sign on local axis k is bit k of i (as in OrientedBoxes.corners); an edge
+# joins two corners that differ in one bit.
+_EDGES = [(i, i | 1 << k) for i in range(8) for k in range(3) if not i >> k & 1]
+
+
+def image_extent(corners_cam: np.ndarray, K: np.ndarray
+                 ) -> tuple[float, float, float, float] | None:
+    """The 2D box (x1, y1, x2, y2, K's pixel coordinates, unclipped) of a box given by its
+    camera-frame corners (8, 3), the part behind a near plane cut away (its image would be
+    unbounded); None when the whole box is behind it."""
+    corners_cam = np.asarray(corners_cam, dtype=float)
+    K = np.asarray(K, dtype=float)
+    near = max(1e-6, 1e-3 * float(np.abs(corners_cam[:, 2]).max()))
+    points = [c for c in corners_cam if c[2] >= near]
+    for i, j in _EDGES:
+        a, b = corners_cam[i], corners_cam[j]
+        if (a[2] - near) * (b[2] - near) < 0:
+            points.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
+    if not points:
+        return None
+    p = np.asarray(points)
+    uv = (p[:, :2] / p[:, 2:3]) @ K[:2, :2].T + K[:2, 2]
+    return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()),
+            float(uv[:, 1].max()))
+
+
 @dataclass(frozen=True)
 class ExportResult:
     """What an exporter wrote: every file under ``out_dir`` (sorted), the boxes and videos
-    it covered and the bytes on disk."""
+    it covered and the bytes on disk; for a training export, the regions it marked to
+    ignore and the frames it left out for animals it does not export."""
 
     out_dir: Path
     files: list[Path]
     n_boxes: int
     n_videos: int
+    n_ignored: int = 0
+    """Ignore regions written (KITTI DontCare lines, Omni3D ignore annotations)."""
+    n_skipped_frames: int = 0
+    """Frames left out because they hold an animal that is not exported (skip-frame)."""
 
     @property
     def n_bytes(self) -> int:
         return sum(f.stat().st_size for f in self.files)
 
     @classmethod
-    def of(cls, out_dir: Path, n_boxes: int, n_videos: int) -> ExportResult:
+    def of(cls, out_dir: Path, n_boxes: int, n_videos: int, n_ignored: int = 0,
+           n_skipped_frames: int = 0) -> ExportResult:
         out_dir = Path(out_dir)
         return cls(out_dir, sorted(p for p in out_dir.rglob("*") if p.is_file()), n_boxes,
-                   n_videos)
+                   n_videos, n_ignored, n_skipped_frames)
 
 
 def inside(out_dir: Path, relative: str) -> Path:

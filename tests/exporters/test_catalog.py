@@ -21,9 +21,13 @@ from exporters.catalog import (
     EXPORTED_TABLES,
     INTERNAL_TABLES,
     MANIFEST,
+    RULES,
+    SELECTION_RULES,
+    SELECTION_VIEW,
     export_catalog,
     open_catalog,
 )
+from store import QueryError
 from wildlift.errors import InputError
 from wildlift.service import append_file, open_for_reading
 
@@ -99,7 +103,9 @@ def test_another_working_directory_needs_file_search_path(survey, catalog, tmp_p
 @pytest.mark.slow
 def test_the_manifest_counts_every_views_rows(survey, catalog):
     manifest = json.loads((catalog / MANIFEST).read_text())
-    assert manifest["format"] == "wildlift-catalog" and manifest["version"] == 1
+    assert manifest["format"] == "wildlift-catalog" and manifest["version"] == 2
+    assert manifest["selection"] == {"filtered": False, "where": None, "only_reviewed": False,
+                                     "videos": ["herd"], "rules": {}}
     with open_for_reading(survey.store) as opened:
         assert manifest["store_position"] == opened.head_position()
         counts = {t: opened.query(f"SELECT count(*) AS n FROM {t}").to_pylist()[0]["n"]
@@ -215,3 +221,81 @@ def test_videos_select_and_bad_requests_fail(survey, tmp_path):
         export_catalog(survey.store, tmp_path / "full")
     with pytest.raises(InputError, match="not a catalog"):
         open_catalog(tmp_path)
+
+
+LEFT_A = "fv.face = 'left' AND fv.grade = 'A'"
+
+
+def test_every_view_has_a_selection_rule():
+    assert set(SELECTION_RULES) == set(EXPORTED_TABLES)
+    assert set(SELECTION_RULES.values()) <= set(RULES)
+
+
+def _keys(rows: list[list], n: int) -> set[tuple]:
+    return {tuple(r[:n]) for r in rows}
+
+
+@pytest.mark.slow
+def test_where_keeps_the_selected_boxes_rows_and_records_the_predicate(survey, tmp_path):
+    out = tmp_path / "left-a"
+    result = export_catalog(survey.store, out, where=LEFT_A)
+    # What the store says the predicate selects, asked independently: a box with a left
+    # flank graded A, never a rejected one.
+    picked = store_rows(survey.store, "SELECT DISTINCT fv.video_id, fv.track_id, fv.frame "
+                        "FROM face_visibility fv JOIN boxes b USING (video_id, track_id, frame) "
+                        f"WHERE {LEFT_A} AND b.reviewed IS DISTINCT FROM 'rejected'")
+    boxes = _keys(picked, 3)
+    tracks = {b[:2] for b in boxes}
+    frames = {(b[0], b[2]) for b in boxes}
+    assert boxes and len(tracks) < 7 and result.n_boxes == len(boxes)
+
+    def catalog(sql: str) -> list[list]:
+        return fresh_query(out, DATABASE, sql)
+
+    assert _keys(catalog("SELECT video_id, track_id, frame FROM boxes"), 3) == boxes
+    for table in ("face_labels", "frame_viewpoints", "exemplars"):
+        assert _keys(catalog(f"SELECT video_id, track_id, frame FROM {table}"), 3) <= boxes
+    # A selected box keeps all its faces, not only the left one.
+    faces = catalog("SELECT video_id, track_id, frame, face FROM face_visibility")
+    assert _keys(faces, 3) == boxes and len(faces) == 5 * len(boxes)
+    for table in ("coverage", "face_summary", "track_lineage", "tracklets"):
+        assert _keys(catalog(f"SELECT video_id, track_id FROM {table}"), 2) == tracks, table
+    assert _keys(catalog("SELECT video_id, frame FROM frames"), 2) == frames
+    # Every detection of the selected frames: the other animals in them are there too.
+    with_masks = store_rows(survey.store, "SELECT video_id, frame, det_id FROM detections")
+    assert sorted(catalog("SELECT video_id, frame, det_id FROM detections")) == sorted(
+        r for r in with_masks if tuple(r[:2]) in frames)
+    assert catalog("SELECT video_id FROM videos") == [["herd"]]
+    assert sorted(catalog(QUERY)) == sorted(store_rows(survey.store, QUERY))
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["selection"]["filtered"] is True
+    assert manifest["selection"]["where"] == LEFT_A
+    assert set(manifest["selection"]["rules"]) == set(EXPORTED_TABLES)
+    assert manifest["tables"]["boxes"]["rows"] == len(boxes)
+    assert catalog(f"SELECT * FROM {SELECTION_VIEW}") == [
+        [True, LEFT_A, False, ["herd"], manifest["store_position"]]]
+    full = tmp_path / "full"
+    export_catalog(survey.store, full)
+    assert fresh_query(full, DATABASE, f"SELECT filtered, \"where\" FROM {SELECTION_VIEW}"
+                       ) == [[False, None]]
+
+
+@pytest.mark.slow
+def test_only_reviewed_keeps_the_reviewed_boxes_history(survey, tmp_path):
+    export_catalog(survey.store, tmp_path / "reviewed", only_reviewed=True)
+    rows = fresh_query(tmp_path / "reviewed", DATABASE,
+                       "SELECT track_id, frame FROM boxes ORDER BY ALL")
+    assert rows == sorted([list(survey.edited), list(survey.accepted)])
+    history = fresh_query(tmp_path / "reviewed", DATABASE,
+                          "SELECT track_id, frame, event_type FROM history ORDER BY ALL")
+    # The rejected box's review is not theirs.
+    assert history == sorted([[*survey.edited, "BoxSet"], [*survey.accepted, "BoxReviewed"]])
+
+
+@pytest.mark.slow
+def test_a_bad_where_writes_nothing(survey, tmp_path):
+    with pytest.raises(InputError, match="one SQL predicate"):
+        export_catalog(survey.store, tmp_path / "a", where="1 = 1; DROP TABLE boxes")
+    with pytest.raises(QueryError):
+        export_catalog(survey.store, tmp_path / "b", where="b.no_such_column = 1")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

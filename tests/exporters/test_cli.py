@@ -3,6 +3,8 @@ commands exist, select what they are told, and fail in one line."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from click.testing import CliRunner
 
@@ -55,6 +57,59 @@ def test_bad_requests_fail_in_one_line(survey, tmp_path):
         assert result.exit_code == 1, (args, result.output)
         assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())
+
+
+@pytest.mark.slow
+def test_training_exports_say_what_they_did_with_animals_not_exported(survey, tmp_path):
+    kitti = run("export", "kitti", "--store", str(survey.store), str(tmp_path / "k"),
+                "--only-reviewed")
+    assert kitti.exit_code == 0, kitti.output
+    assert kitti.stdout.startswith("2 boxes from 1 videos")  # DontCare lines are no boxes
+    assert "; 12 DontCare regions for animals not exported" in kitti.stdout
+    omni3d = run("export", "omni3d", "--store", str(survey.store), str(tmp_path / "o"),
+                 "--where", "b.frame IN (1, 3) AND NOT (b.frame = 3 AND b.track_id = 2)",
+                 "--unlabelled", "skip-frame")
+    assert omni3d.exit_code == 0, omni3d.output
+    assert omni3d.stdout.startswith("6 boxes from 1 videos")
+    assert "; 1 frames left out for animals not exported" in omni3d.stdout
+    dataset = json.loads((tmp_path / "o" / "Omni3D_WildLIFT_train.json").read_text())
+    assert len(dataset["images"]) == 1 and len(dataset["annotations"]) == 6
+
+
+@pytest.mark.slow
+def test_catalog_takes_the_selection_options(survey, tmp_path):
+    where = "fv.face = 'left' AND fv.grade = 'A'"
+    result = run("export", "catalog", "--store", str(survey.store), str(tmp_path / "c"),
+                 "--where", where, "--video", "herd")
+    assert result.exit_code == 0, result.output
+    n = load_export(survey.store, where=where).n_boxes
+    assert result.stdout.startswith(f"{n} boxes from 1 videos")
+    assert "only the selected boxes' rows" in result.stdout
+    selection = json.loads((tmp_path / "c" / "catalog.json").read_text())["selection"]
+    assert (selection["where"], selection["filtered"], selection["videos"]) == (where, True,
+                                                                                ["herd"])
+    reviewed = run("export", "catalog", "--store", str(survey.store), str(tmp_path / "r"),
+                   "--only-reviewed")
+    assert reviewed.exit_code == 0 and reviewed.stdout.startswith("2 boxes"), reviewed.output
+
+
+@pytest.mark.slow
+def test_bad_selections_write_nothing(survey, tmp_path):
+    cases = [
+        (["export", "kitti", "--store", str(survey.store), str(tmp_path / "k"),
+          "--unlabelled", "sometimes"], "--unlabelled 'sometimes'"),
+        (["export", "omni3d", "--store", str(survey.store), str(tmp_path / "o"),
+          "--unlabelled", ""], "expected one of ignore, skip-frame"),
+        (["export", "catalog", "--store", str(survey.store), str(tmp_path / "c"),
+          "--where", "b.no_such_column = 1"], "no_such_column"),
+        (["export", "catalog", "--store", str(survey.store), str(tmp_path / "d"),
+          "--where", "1 = 1; DROP TABLE boxes"], "one SQL predicate"),
+    ]
+    for args, message in cases:
+        result = run(*args)
+        assert result.exit_code == 1, (args, result.output)
+        assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+        assert not (tmp_path / args[4]).exists(), args
 
 
 @pytest.mark.slow

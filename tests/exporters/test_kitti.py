@@ -24,11 +24,12 @@ from exporters.kitti import (
     projection_matrix,
     rectification,
 )
-from exporters.source import ExportSet, FrameCamera, VideoExport, load_export
+from exporters.source import ExportSet, FrameCamera, Unlabelled, VideoExport, load_export
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes, intrinsics, invert_pose, project
 from wildlift.io.cut3r import Cut3rLayout
 from wildlift.rt.video import SampledFrame, read_frames
+from wildlift.service import open_for_reading
 
 GOLDEN = Path(__file__).parent / "golden" / "kitti"
 W, H = 64, 48
@@ -153,8 +154,10 @@ def _upright(center, dims, heading_world) -> OrientedBoxes:
 
 
 def _export_set(video: Path, cam2world: dict[int, np.ndarray], rows: list[tuple],
-                up: np.ndarray | None = UP_LEVEL) -> ExportSet:
-    """One video; ``rows``: (frame, track, class, center, dims, heading, occlusion_pct)."""
+                up: np.ndarray | None = UP_LEVEL, masks: list | None = None,
+                unlabelled: Unlabelled | None = None) -> ExportSet:
+    """One video; ``rows``: (frame, track, class, center, dims, heading, occlusion_pct);
+    ``masks`` each row's mask box (None: no masks)."""
     cameras = {f: FrameCamera(f, f, f / 5.0, T, K_SMALL, None if up is None else up, None,
                               K_SMALL) for f, T in cam2world.items()}
     boxes = _upright([r[3] for r in rows], [r[4] for r in rows], [r[5] for r in rows])
@@ -164,8 +167,10 @@ def _export_set(video: Path, cam2world: dict[int, np.ndarray], rows: list[tuple]
         layout=Cut3rLayout.for_frame(W, H), cameras=cameras,
         frames=np.array([r[0] for r in rows]), track_ids=np.array([r[1] for r in rows]),
         classes=[r[2] for r in rows], boxes=boxes, sources=["auto"] * n, reviewed=[None] * n,
-        rles=[None] * n, bbox2d=np.full((n, 4), np.nan), scores=np.full(n, np.nan),
-        occlusion_pct=np.array([r[6] for r in rows], float))], position=0)
+        rles=[None] * n, scores=np.full(n, np.nan),
+        bbox2d=np.array(masks, float) if masks is not None else np.full((n, 4), np.nan),
+        occlusion_pct=np.array([r[6] for r in rows], float),
+        unlabelled=unlabelled if unlabelled is not None else Unlabelled.empty())], position=0)
 
 
 @pytest.fixture
@@ -324,6 +329,74 @@ def test_without_telemetry_the_boxes_give_up(tmp_path):
     export_kitti(data, tmp_path / "out", store_path=tmp_path)
     calib = read_calib(tmp_path / "out" / "training" / "calib" / "000000.txt")
     np.testing.assert_allclose(calib["R0"], T[:3, :3], atol=1e-6)
+
+
+def _dontcare(obj: dict) -> bool:
+    """A label line read as KITTI's DontCare: its type and the placeholders of its files."""
+    return (obj["type"] == "DontCare" and (obj["truncation"], obj["occlusion"], obj["alpha"])
+            == (-1, -1, -10) and (obj["h"], obj["w"], obj["l"]) == (-1, -1, -1)
+            and list(obj["loc"]) == [-1000] * 3 and obj["ry"] == -10)
+
+
+@pytest.fixture
+def with_strays(tmp_path) -> ExportSet:
+    """Frame 0: a written box, a box behind the camera that has a mask, and four animals
+    not exported (a box with a mask, one without, a detection, a box off the image);
+    frame 1: one box and nothing else."""
+    video = _video_file(tmp_path / "v.mp4", 2)
+    left_out = _upright([[0.0, -0.5, 9.0], [-1.0, 0.0, 8.0], [40.0, 0.0, 5.0]],
+                        [[2.0, 1.0, 1.5], [2.4, 0.8, 1.6], [2.0, 1.0, 1.0]], [[1, 0, 0]] * 3)
+    nan4 = [np.nan] * 4
+    unlabelled = Unlabelled(np.array([0, 0, 0, 0]), ["zebra", "zebra", "lion", "zebra"],
+                            np.array([[10, 12, 20, 30], nan4, [0, 0, 5, 4], nan4], float),
+                            np.array([0, 1, -1, 2]), left_out, np.full(4, np.nan))
+    return _export_set(video, {0: np.eye(4), 1: np.eye(4)}, [
+        (0, 1, "zebra", [1.0, 0.5, 10.0], [2.0, 1.0, 1.5], [1, 0, 0], 5.0),
+        (0, 3, "zebra", [0.0, 0.0, -5.0], [2.0, 1.0, 1.5], [1, 0, 0], 0.0),
+        (1, 1, "zebra", [0.5, 0.2, 12.0], [2.0, 1.0, 1.5], [-1, 0, 0], 50.0),
+    ], masks=[nan4, [40, 10, 50, 20], nan4], unlabelled=unlabelled)
+
+
+def test_animals_not_exported_become_dontcare_lines(with_strays, tmp_path):
+    result = export_kitti(with_strays, tmp_path / "out", store_path=tmp_path)
+    root = tmp_path / "out" / "training"
+    zebra, *dontcare = read_labels(root / "label_2" / "000000.txt")
+    assert zebra["type"] == "zebra" and all(_dontcare(d) for d in dontcare)
+    projected, _ = project(with_strays.videos[0].unlabelled.boxes[1].corners()[0], np.eye(4),
+                           K_SMALL)
+    x1, y1 = projected.min(axis=0)
+    x2, y2 = projected.max(axis=0)
+    assert 0 < x1 and x2 < W - 1 and 0 < y1 and y2 < H - 1  # wholly in the image
+    np.testing.assert_allclose([d["box2d"] for d in dontcare], [
+        [39.5, 9.5, 49.5, 19.5],  # the box behind the camera, by its mask
+        [9.5, 11.5, 19.5, 29.5],  # the left-out box's mask, at the pixels' edges
+        [x1, y1, x2, y2],  # the box without a mask, projected
+        [0.0, 0.0, 4.5, 3.5],  # the detection's mask, clipped to the image
+    ], atol=0.006)  # the box off the image has no region
+    (only,) = read_labels(root / "label_2" / "000001.txt")
+    assert only["type"] == "zebra"
+    assert (result.n_boxes, result.n_ignored, result.n_skipped_frames) == (2, 4, 0)
+    assert (result.n_behind, result.n_outside) == (1, 0)
+
+
+def test_skip_frame_leaves_out_frames_with_animals_not_exported(with_strays, tmp_path):
+    result = export_kitti(with_strays, tmp_path / "out", store_path=tmp_path,
+                          unlabelled="skip-frame")
+    root = tmp_path / "out" / "training"
+    assert (root / "mapping.csv").read_text() == ("index,video_id,frame,source_frame\n"
+                                                  "000000,v1,1,1\n")
+    assert [o["type"] for o in read_labels(root / "label_2" / "000000.txt")] == ["zebra"]
+    assert sorted(p.name for p in (root / "image_2").iterdir()) == ["000000.png"]
+    # The boxes of the frame left out are not counted, as written or as skipped.
+    assert (result.n_boxes, result.n_ignored, result.n_skipped_frames) == (1, 0, 1)
+    assert result.n_behind == 0
+
+
+def test_a_bad_unlabelled_policy_writes_nothing(with_strays, tmp_path):
+    with pytest.raises(InputError, match="--unlabelled 'sometimes'"):
+        export_kitti(with_strays, tmp_path / "out", store_path=tmp_path,
+                     unlabelled="sometimes")
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_non_empty_out_dir_is_refused(hand_built, tmp_path):
@@ -489,3 +562,90 @@ def test_golden_files(survey_kitti):
     for f in files[1:]:
         ours, golden = (out / "training" / f).read_text(), (GOLDEN / f).read_text()
         assert _golden_tokens_match(ours, golden), f
+
+
+def _datumaro_boxes(training: Path) -> dict[str, list[tuple[str, list[float]]]]:
+    """Datumaro's reading of every label line: ``{item: [(label, [x1, y1, x2, y2])]}``."""
+    import datumaro as dm
+
+    dataset = dm.Dataset.import_from(str(training), "kitti3d")
+    labels = dataset.categories()[dm.AnnotationType.label]
+    out = {}
+    for item in dataset:
+        anns = sorted(item.annotations, key=lambda a: a.id)
+        out[item.id] = [(labels[a.label].name, [a.get_bbox()[0], a.get_bbox()[1],
+                                                a.get_bbox()[0] + a.get_bbox()[2],
+                                                a.get_bbox()[1] + a.get_bbox()[3]])
+                        for a in anns]
+    return out
+
+
+def _mask_edges(store: Path, frame: int, tracks: list[int] | None = None) -> list[list[float]]:
+    """The mask boxes of a frame's detections (of the tracker tracks ``tracks``, else all)
+    at their pixels' edges, by detection, from the store's own view."""
+    with open_for_reading(store) as opened:
+        rows = opened.query("SELECT track_id, x1, y1, x2, y2 FROM detections WHERE frame = ? "
+                            "ORDER BY det_id", [frame]).to_pylist()
+    return [[r[k] - 0.5 for k in ("x1", "y1", "x2", "y2")] for r in rows
+            if tracks is None or r["track_id"] in tracks]
+
+
+@pytest.mark.slow
+def test_only_reviewed_marks_every_other_animal_dontcare(survey, tmp_path):
+    data = load_export(survey.store, only_reviewed=True)
+    result = export_kitti(data, tmp_path / "out", store_path=survey.store)
+    read = _datumaro_boxes(tmp_path / "out" / "training")
+    (video,) = data.videos
+    samples = _samples(tmp_path / "out")
+    assert [s[2] for s in samples] == [0, 2]
+    with open_for_reading(survey.store) as opened:
+        fitted_to = {(r["frame"], r["track_id"]): r["det_track_id"] for r in opened.query(
+            "SELECT frame, track_id, det_track_id FROM boxes").to_pylist()}
+    for name, _, frame in samples:
+        (exported,) = video.track_ids[video.rows_at(frame)]
+        others = sorted({t for (f, _), t in fitted_to.items() if f == frame}
+                        - {fitted_to[frame, exported]})
+        lines = read[name]
+        assert [label for label, _ in lines] == ["zebra"] + ["DontCare"] * 6
+        # Every other animal's mask box, in the order of the boxes' tracks.
+        expected = [box for t in others for box in _mask_edges(survey.store, frame, [t])]
+        np.testing.assert_allclose([b for _, b in lines[1:]], expected, atol=0.006)
+    assert (result.n_boxes, result.n_ignored, result.n_skipped_frames) == (2, 12, 0)
+
+
+@pytest.mark.slow
+def test_skip_frame_keeps_only_frames_whose_every_animal_is_exported(survey, tmp_path):
+    # Frame 1 holds the rejected box (no animal, by a person's word) and six others; frame
+    # 3 holds seven, of which the predicate leaves one out.
+    track, frame = survey.rejected
+    assert frame == 1
+    where = "b.frame IN (1, 3) AND NOT (b.frame = 3 AND b.track_id = 2)"
+    data = load_export(survey.store, where=where)
+    ignore = export_kitti(data, tmp_path / "ignore", store_path=survey.store)
+    read = _datumaro_boxes(tmp_path / "ignore" / "training")
+    assert [s[2] for s in _samples(tmp_path / "ignore")] == [1, 3]
+    assert [label for label, _ in read["000000"]] == ["zebra"] * 6
+    assert [label for label, _ in read["000001"]] == ["zebra"] * 6 + ["DontCare"]
+    np.testing.assert_allclose(read["000001"][-1][1], _mask_edges(survey.store, 3, [2])[0],
+                               atol=0.006)
+    assert (ignore.n_boxes, ignore.n_ignored, ignore.n_skipped_frames) == (12, 1, 0)
+    skip = export_kitti(data, tmp_path / "skip", store_path=survey.store,
+                        unlabelled="skip-frame")
+    assert [s[2] for s in _samples(tmp_path / "skip")] == [1]
+    assert [label for label, _ in _datumaro_boxes(tmp_path / "skip" / "training")["000000"]
+            ] == ["zebra"] * 6
+    assert (skip.n_boxes, skip.n_ignored, skip.n_skipped_frames) == (6, 0, 1)
+
+
+@pytest.mark.slow
+def test_a_detection_without_a_box_is_dontcare_without_a_selection(strays, tmp_path):
+    data = load_export(strays.store)
+    result = export_kitti(data, tmp_path / "out", store_path=strays.store)
+    read = _datumaro_boxes(tmp_path / "out" / "training")
+    by_frame = {frame: name for name, _, frame in _samples(tmp_path / "out")}
+    for frame, mask in (strays.untracked, strays.dropped):
+        lines = read[by_frame[frame]]
+        assert [label for label, _ in lines] == ["zebra"] * (len(lines) - 1) + ["DontCare"]
+        np.testing.assert_allclose(lines[-1][1], [v - 0.5 for v in mask], atol=0.006)
+    assert sum(label == "DontCare" for lines in read.values() for label, _ in lines) == 2
+    assert result.n_ignored == 2 and result.n_boxes == data.n_boxes  # none counted as boxes

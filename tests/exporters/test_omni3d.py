@@ -4,6 +4,9 @@ golden file, and for byte-identical reruns."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import io
 import json
 import os
 from pathlib import Path
@@ -13,7 +16,7 @@ import numpy as np
 import pytest
 
 from exporters.omni3d import CORNER_SIGNS, P, box_in_camera, dumps, export_omni3d
-from exporters.source import ExportSet, FrameCamera, VideoExport, load_export
+from exporters.source import ExportSet, FrameCamera, Unlabelled, VideoExport, load_export
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes, intrinsics, project, transform_points
 from wildlift.io.cut3r import Cut3rLayout
@@ -200,6 +203,82 @@ def test_unknowns_are_minus_one_and_boxes_follow_the_pixel_convention(hand_built
                                                                     True]
 
 
+@pytest.fixture
+def with_strays(tmp_path) -> ExportSet:
+    """Frames 0, 1, 2 each with one exported zebra; frame 0 also holds five animals not
+    exported (a lion box with a mask, a box without, a detection, a box partly behind the
+    camera, a box off the image), frame 2 a detection."""
+    video = _video(tmp_path, "s", [{"frame": f, "track": 1, "cls": "zebra",
+                                    "center": [0.2 * f, 0, 10]} for f in range(3)])
+    centers = [[-1.5, 0, 10], [1.5, 0, 10], [0, 0, 0.2], [100.0, 0, 10]]
+    boxes = OrientedBoxes.from_matrices(np.array(centers), np.array([[2.0, 1.0, 1.0]] * 4),
+                                        np.repeat(UPRIGHT_FACING_X[None], 4, axis=0))
+    nan4 = [np.nan] * 4
+    unlabelled = Unlabelled(
+        np.array([0, 0, 0, 0, 0, 2]), ["lion", "zebra", "zebra", "zebra", "zebra", "zebra"],
+        np.array([[28, 20, 36, 27], nan4, [2, 2, 6, 5], nan4, nan4, [50, 40, 60, 48]], float),
+        np.array([0, 1, -1, 2, 3, -1]), boxes, np.array([25.0] + [np.nan] * 5))
+    return ExportSet([dataclasses.replace(video, unlabelled=unlabelled)], position=3)
+
+
+def test_animals_not_exported_become_ignore_annotations(with_strays, tmp_path):
+    from pycocotools.coco import COCO
+
+    result = export_omni3d(with_strays, tmp_path / "out")
+    path = tmp_path / "out" / "Omni3D_WildLIFT_train.json"
+    data = json.loads(path.read_text())
+    assert [c["name"] for c in data["categories"]] == ["lion", "zebra"]
+    anns = data["annotations"]
+    assert [(a["image_id"], a["iscrowd"], a["valid3D"]) for a in anns] == [
+        (1, 0, True), (1, 1, False), (1, 1, False), (1, 1, False), (1, 1, False),
+        (2, 0, True), (3, 0, True), (3, 1, False)]  # boxes first, the off-image one gone
+    assert (result.n_boxes, result.n_ignored, result.n_skipped_frames) == (3, 5, 0)
+    ignores = [a for a in anns if a["iscrowd"]]
+    for a in ignores:  # cubercnn and COCO both ignore them, over their region
+        assert _is_ignore(a, HEIGHT) and set(IS_IGNORE_KEYS) <= set(a)
+        x1, y1, x2, y2 = a["bbox2D_proj"]
+        assert -0.5 <= x1 < x2 <= WIDTH - 0.5 or a["bbox2D_tight"][0] != -1
+        assert a["bbox"][2] > 0 and a["area"] == pytest.approx(a["bbox"][2] * a["bbox"][3])
+    lion, unmasked, detection, behind, late = ignores
+    assert lion["category_name"] == "lion" and lion["category_id"] == 1
+    assert lion["bbox2D_tight"] == [27.5, 19.5, 35.5, 26.5]
+    assert lion["bbox"] == [27.5, 19.5, 8.0, 7.0] and lion["visibility"] == 0.75
+    assert lion["center_cam"] == [-1.5, 0.0, 10.0] and lion["dimensions"] == [1.0, 1.0, 2.0]
+    assert lion["bbox2D_proj"] != lion["bbox2D_tight"]  # the box's own projection
+    assert unmasked["bbox2D_tight"] == [-1] * 4
+    x1, y1, x2, y2 = unmasked["bbox2D_trunc"]
+    assert unmasked["bbox"] == [x1, y1, pytest.approx(x2 - x1), pytest.approx(y2 - y1)]
+    # A detection has no 3D values; its mask box stands in for every 2D box.
+    assert detection["bbox2D_tight"] == detection["bbox2D_proj"] == detection[
+        "bbox2D_trunc"] == [1.5, 1.5, 5.5, 4.5]
+    assert detection["center_cam"] == [-1, -1, -1] and detection["dimensions"] == [-1] * 3
+    assert detection["bbox3D_cam"] == [[-1, -1, -1]] * 8 and detection["visibility"] == -1
+    # Partly behind the camera: no projection, so the part in front stands in.
+    assert behind["behind_camera"] is True and behind["bbox2D_proj"] == behind["bbox2D_trunc"]
+    assert behind["bbox2D_proj"] == [behind["bbox"][0], behind["bbox"][1],
+                                     pytest.approx(behind["bbox"][0] + behind["bbox"][2]),
+                                     pytest.approx(behind["bbox"][1] + behind["bbox"][3])]
+    assert late["bbox2D_tight"] == [49.5, 39.5, 59.5, 47.5]
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco = COCO(str(path))
+    assert coco.getAnnIds(iscrowd=True) == [a["id"] for a in ignores]
+    assert coco.getAnnIds(iscrowd=False) == [a["id"] for a in anns if not a["iscrowd"]]
+
+
+def test_skip_frame_leaves_out_images_with_animals_not_exported(with_strays, tmp_path):
+    result = export_omni3d(with_strays, tmp_path / "out", unlabelled="skip-frame")
+    data = json.loads((tmp_path / "out" / "Omni3D_WildLIFT_train.json").read_text())
+    assert [i["file_path"] for i in data["images"]] == ["images/s/000001.jpg"]
+    assert [(a["image_id"], a["iscrowd"]) for a in data["annotations"]] == [(1, 0)]
+    assert [c["name"] for c in data["categories"]] == ["zebra"]
+    assert (result.n_boxes, result.n_ignored, result.n_skipped_frames) == (1, 0, 2)
+    assert sorted(p.relative_to(result.out_dir).as_posix() for p in result.files) == [
+        "Omni3D_WildLIFT_train.json", "images/s/000001.jpg"]
+    with pytest.raises(InputError, match="--unlabelled 'never'"):
+        export_omni3d(with_strays, tmp_path / "bad", unlabelled="never")
+    assert not (tmp_path / "bad").exists()
+
+
 @pytest.mark.parametrize("kwargs", [{"split": "a/b"}, {"name": ""}, {"name": "x y"}])
 def test_bad_names_are_refused(tmp_path, kwargs):
     with pytest.raises(InputError):
@@ -377,3 +456,39 @@ def test_a_non_empty_out_dir_is_refused(export, tmp_path):
 def test_corner_signs_are_cubercnns():
     assert np.allclose(_cubercnn_verts([0, 0, 0], [2.0, 4.0, 6.0], np.eye(3)),
                        CORNER_SIGNS * [3.0, 2.0, 1.0])
+
+
+def _coco_ap(dataset: dict, detections: list[dict], folder: Path) -> float:
+    """pycocotools' bbox AP (IoU 0.5:0.95, all areas) of ``detections`` on ``dataset``."""
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    path = folder / f"gt-{len(list(folder.iterdir()))}.json"
+    path.write_text(json.dumps(dataset))
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO(str(path))
+        evaluation = COCOeval(gt, gt.loadRes(detections), "bbox")
+        evaluation.evaluate()
+        evaluation.accumulate()
+        evaluation.summarize()
+    return float(evaluation.stats[0])
+
+
+@pytest.mark.slow
+def test_a_detector_that_finds_the_animals_not_exported_is_not_penalised(survey, tmp_path):
+    """COCO's evaluation of an --only-reviewed export: a detector that finds every animal
+    (the exported ones with a lower score than the others) is perfect, because the animals
+    not exported are ignore regions; without them, its best detections would be false."""
+    result = export_omni3d(load_export(survey.store, only_reviewed=True), tmp_path / "out")
+    dataset = json.loads((tmp_path / "out" / "Omni3D_WildLIFT_train.json").read_text())
+    anns = dataset["annotations"]
+    assert (result.n_boxes, result.n_ignored) == (2, 12)
+    assert sum(not a["iscrowd"] for a in anns) == 2 and sum(a["iscrowd"] for a in anns) == 12
+    assert all(a["valid3D"] is not bool(a["iscrowd"]) for a in anns)
+    found = [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"],
+              "score": 0.5 if not a["iscrowd"] else 0.9} for a in anns]
+    folder = tmp_path / "eval"
+    folder.mkdir()
+    assert _coco_ap(dataset, found, folder) == pytest.approx(1.0)
+    unmarked = dict(dataset, annotations=[a for a in anns if not a["iscrowd"]])
+    assert _coco_ap(unmarked, found, folder) < 0.5

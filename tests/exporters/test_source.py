@@ -12,6 +12,7 @@ from support.reliability import record
 from exporters.source import inside, load_export
 from wildlift.annotate import service as annotate
 from wildlift.errors import ExportError
+from wildlift.service import open_for_reading
 
 
 def test_names_from_the_data_never_leave_the_export_folder(tmp_path):
@@ -46,3 +47,49 @@ def test_split_and_merged_tracks_keep_their_species_and_masks(survey, tmp_path):
     again = load_export(store).videos[0]
     assert np.array_equal(again.track_ids, before.track_ids) and again.rles == before.rles
     assert again.classes == before.classes
+
+
+def _tracks_at(store, frame: int) -> set[int]:
+    with open_for_reading(store) as opened:
+        return {r["track_id"] for r in opened.query(
+            "SELECT track_id FROM boxes WHERE frame = ?", [frame]).to_pylist()}
+
+
+def test_boxes_the_selection_leaves_out_of_an_exported_frame_are_unlabelled(survey):
+    (everything,) = load_export(survey.store).videos
+    (video,) = load_export(survey.store, only_reviewed=True).videos
+    unlabelled = video.unlabelled
+    assert sorted(set(unlabelled.frames)) == sorted(set(video.frames)) == [0, 2]
+    for frame in (0, 2):
+        exported = set(video.track_ids[video.rows_at(frame)])
+        rows = unlabelled.rows_at(frame)
+        others = [i for i in everything.rows_at(frame) if everything.track_ids[i] not in exported]
+        assert len(rows) == len(others) == 6
+        for j, i in zip(rows, others, strict=True):  # both in track order
+            box = unlabelled.box(int(j))
+            np.testing.assert_allclose(box.center, everything.boxes[int(i)].center)
+            np.testing.assert_allclose(box.rotation, everything.boxes[int(i)].rotation)
+            np.testing.assert_array_equal(unlabelled.bbox2d[j], everything.bbox2d[i])
+            assert unlabelled.classes[j] == everything.classes[i]
+    # Without a selection, nothing is left out: every detection of the survey has a box.
+    assert len(everything.unlabelled) == 0
+
+
+def test_a_rejected_box_is_no_animal(survey):
+    track, frame = survey.rejected
+    (video,) = load_export(survey.store, where=f"b.frame = {frame}").videos
+    assert set(video.track_ids) == _tracks_at(survey.store, frame) - {track}
+    assert len(video.unlabelled) == 0  # neither its box nor its detection
+
+
+def test_detections_without_a_box_are_unlabelled(strays):
+    (video,) = load_export(strays.store).videos
+    unlabelled = video.unlabelled
+    assert list(unlabelled.frames) == [strays.untracked[0], strays.dropped[0]]
+    assert list(unlabelled.box_rows) == [-1, -1] and unlabelled.box(0) is None
+    assert unlabelled.classes == ["zebra", "zebra"]
+    np.testing.assert_array_equal(unlabelled.bbox2d, [strays.untracked[1], strays.dropped[1]])
+    assert np.isnan(unlabelled.occlusion_pct).all()
+    # Only in exported frames: a selection without frame 3 keeps frame 4's.
+    (video,) = load_export(strays.store, where="b.frame <> 3").videos
+    assert list(video.unlabelled.frames) == [strays.dropped[0]]

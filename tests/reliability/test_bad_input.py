@@ -290,6 +290,34 @@ def test_sql_that_writes_or_reads_files(store):
                 "not allowed", "SQL that updates (Python API)")
 
 
+# --- exports --------------------------------------------------------------------------------
+
+
+def test_export_options_that_name_no_policy_or_no_column(store, tmp_path):
+    for case, args, expect in (
+            ("an export's --unlabelled that is no policy",
+             ["export", "kitti", "--store", str(store), str(tmp_path / "k"), "--unlabelled",
+              "sometimes"], "--unlabelled 'sometimes': expected one of ignore, skip-frame"),
+            ("a catalog --where naming no column",
+             ["export", "catalog", "--store", str(store), str(tmp_path / "c"), "--where",
+              "b.no_such_column = 1"], "no_such_column"),
+            ("a catalog --where of two statements",
+             ["export", "catalog", "--store", str(store), str(tmp_path / "d"), "--where",
+              "1 = 1; DROP TABLE boxes"], "one SQL predicate")):
+        _refused(args, store=store, expect=expect, case=case)
+        assert not (tmp_path / args[4]).exists(), f"{case}: the export folder was written"
+    from exporters.catalog import export_catalog
+    from exporters.kitti import export_kitti
+    from exporters.source import ExportSet
+
+    _raises(InputError, lambda: export_kitti(ExportSet([], 0), tmp_path / "e", store_path=store,
+                                             unlabelled="sometimes"),
+            "--unlabelled", "an export's --unlabelled that is no policy")
+    _raises(InputError, lambda: export_catalog(store, tmp_path / "f", where="1; 2"),
+            "one SQL predicate", "a catalog --where of two statements")
+    assert not (tmp_path / "e").exists() and not (tmp_path / "f").exists()
+
+
 # --- stores ---------------------------------------------------------------------------------
 
 
