@@ -1,12 +1,15 @@
 """WildLIFT-V benchmarks: occlusion speed (ours vs trimesh vs a per-ray loop, against the
-paper's bound), viewpoint classification against the simulator's truth per species, and
-occlusion error against the renderer's own measurement; writes its section of
-BENCHMARKS.md. Run: .venv/bin/python benchmarks/viewpoint_bench.py [SCENARIO ...]
+paper's bound), viewpoint classification against the simulator's truth per species,
+occlusion error against the renderer's own measurement, and the time of the report against
+the report as it was before (`REPORT_BASELINE`); writes its section of BENCHMARKS.md.
+Run: .venv/bin/python benchmarks/viewpoint_bench.py [SCENARIO ...], or with --report-only
+to print the report timing alone (BENCHMARKS.md untouched).
 
 Each flight (seed 0, 512x288, the suite's 200 frames) runs through the whole pipeline
 (`annotate_bench.pipeline`: ingest with the SRT, the `synthetic` reconstruction and
 segmentation, lifting, tracking, `fit_video`), then `compute_viewpoints` with the defaults;
-two flights at a time in worker processes. The occlusion timing runs afterwards, alone.
+two flights at a time in worker processes. The occlusion and report timings run
+afterwards, alone.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import datetime as dt
 import multiprocessing
 import os
 import shutil
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,12 +38,16 @@ from store_bench import cpu_model, write_section  # noqa: E402
 
 from wildlift import service as store_service  # noqa: E402
 from wildlift.eval.viewpoints import score_against_truth, true_box_occlusion  # noqa: E402
+from wildlift.viewpoint.report import default_workers  # noqa: E402
 from wildlift.viewpoint.service import compute_viewpoints  # noqa: E402
 from wildlift.viewpoint.visibility import VIEW_FACES  # noqa: E402
 
 DEFAULT = ("zebra-herd", "elephant-group", "giraffe-trees", "mixed")
 PAPER_ACCURACY = {"rhino": 0.95, "elephant": 0.91, "zebra": 0.86}
 THRESHOLD = 0.1  # the paper's, on both sides
+REPORT_BASELINE = "7d21301"
+"""The last commit before the report was rewritten for its readers and for speed."""
+REPORT_SCENARIO, REPORT_FRAMES, REPORT_REPEATS = "mixed", 40, 3
 
 
 def flight_scores(scenario: str, seed: int, frames: int, work: str) -> dict:
@@ -64,6 +73,85 @@ def flight_scores(scenario: str, seed: int, frames: int, work: str) -> dict:
             "true_box_occlusion": true_boxes,
             "unmatched": scores.unmatched, "boxes": boxes, "frames": run.n_frames, "tracks": run.n_tracks,
             "viewpoint_s": viewpoint_s, "seconds": time.perf_counter() - began}
+
+
+def _baseline_package(work: Path) -> Path:
+    """A folder holding ``baseline_report``: REPORT_BASELINE's report.py and plots.py from
+    git, its report's import of plots pointed at the old plots; everything else they import
+    is today's, the same for both versions."""
+    package = work / "baseline" / "baseline_report"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    for name in ("report", "plots"):
+        text = subprocess.run(
+            ["git", "show", f"{REPORT_BASELINE}:wildlift/viewpoint/{name}.py"], cwd=ROOT,
+            check=True, capture_output=True, text=True).stdout
+        old_import = "from wildlift.viewpoint import plots"
+        if name == "report":
+            if text.count(old_import) != 1:
+                raise RuntimeError(f"{REPORT_BASELINE}'s report.py no longer imports plots "
+                                   "as expected")
+            text = text.replace(old_import, "from baseline_report import plots")
+        (package / f"{name}.py").write_text(text)
+    return package.parent
+
+
+# One report in a fresh process, as `wildlift viewpoints --report` draws it: the imports
+# are left out of the time, the first drawing's font loading is in it (for every version).
+_ONE_REPORT = """
+import resource, sys, time
+from pathlib import Path
+store, out, version, baseline = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], sys.argv[4]
+if version == "baseline":
+    sys.path.insert(0, baseline)
+    from baseline_report.report import write_report
+    options = {}
+else:
+    from wildlift.viewpoint.report import write_report
+    options = {"workers": 1} if version == "ours, in this process" else {}
+cpu = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+start = time.perf_counter()
+write_report(store, "v", out, **options)
+wall = time.perf_counter() - start
+used = sum(resource.getrusage(w).ru_utime + resource.getrusage(w).ru_stime
+           - c.ru_utime - c.ru_stime for w, c in zip((resource.RUSAGE_SELF,
+                                                      resource.RUSAGE_CHILDREN), cpu))
+print(wall, used)
+"""
+REPORT_VERSIONS = ("baseline", "ours, in this process", "ours")
+
+
+def report_timing(work: Path) -> dict:
+    """Seconds (wall and CPU, worker processes included) of the report of one simulated
+    flight: the baseline's, ours drawn in its own process (``workers=1``) and ours as the
+    CLI draws it (default workers); each in a fresh process, interleaved, the order
+    rotating; medians of REPORT_REPEATS."""
+    _, store, _ = pipeline(REPORT_SCENARIO, 0, REPORT_FRAMES, work)
+    compute_viewpoints(store, "v")
+    with store_service.open_for_reading(store) as opened:
+        tracks = opened.query("SELECT count(*) AS n FROM coverage").to_pylist()[0]["n"]
+    baseline = _baseline_package(work)
+    wall: dict[str, list[float]] = {v: [] for v in REPORT_VERSIONS}
+    cpu: dict[str, list[float]] = {v: [] for v in REPORT_VERSIONS}
+    files: dict[str, tuple[int, int, int]] = {}
+    for k in range(REPORT_REPEATS):
+        for i in range(len(REPORT_VERSIONS)):
+            version = REPORT_VERSIONS[(i + k) % len(REPORT_VERSIONS)]
+            out = work / f"report-{REPORT_VERSIONS.index(version)}-{k}"
+            done = subprocess.run([sys.executable, "-c", _ONE_REPORT, str(store), str(out),
+                                   version, str(baseline)], cwd=ROOT, check=True,
+                                  capture_output=True, text=True)
+            seconds, used = map(float, done.stdout.split())
+            wall[version].append(seconds)
+            cpu[version].append(used)
+            listing = list(out.iterdir())
+            files[version] = (sum(p.suffix == ".png" for p in listing),
+                              sum(p.suffix == ".pdf" for p in listing),
+                              sum(p.stat().st_size for p in listing))
+    median = {v: statistics.median(s) for v, s in wall.items()}
+    return {"tracks": tracks, "frames": REPORT_FRAMES, "wall": wall, "cpu": cpu,
+            "median": median, "cpu_median": {v: statistics.median(s) for v, s in cpu.items()},
+            "files": files, "workers": default_workers()}
 
 
 def _auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
@@ -109,6 +197,9 @@ def main(names: list[str]) -> None:
     load = os.getloadavg()[0]
     occ = occlusion_bench.run()
     print("occlusion", occ, flush=True)
+    with tempfile.TemporaryDirectory(prefix="wildlift-report-bench-") as scratch:
+        rep = report_timing(Path(scratch))
+    print("report", rep, flush=True)
 
     by_species: dict[str, list] = {}
     for r in results:
@@ -209,4 +300,8 @@ the projection):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or list(DEFAULT))
+    if sys.argv[1:] == ["--report-only"]:
+        with tempfile.TemporaryDirectory(prefix="wildlift-report-bench-") as scratch:
+            print(report_timing(Path(scratch)))
+    else:
+        main(sys.argv[1:] or list(DEFAULT))

@@ -18,8 +18,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Colormap, Normalize, to_rgb
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.patches import Circle, Patch, Rectangle
+from matplotlib.textpath import text_to_path
 from matplotlib.ticker import MaxNLocator
+from PIL import Image
 
 from wildlift.errors import InputError
 
@@ -93,7 +96,9 @@ def filmstrip(
     """One row of exemplar crops per face, a dominant-face timeline, and the missing viewpoints.
 
     exemplars: face -> [(frame, Q in [0, 1], crop HxWx3 uint8 RGB)]; faces left out or with no
-    exemplars (and nothing ``elsewhere``) get a grey "not captured" cell. elsewhere: face ->
+    exemplars (and nothing ``elsewhere``) get a grey cell: "not captured" for the ``missing``
+    faces, "no clear frame" for the others (seen, but hidden or poor in every frame, so no
+    frame ranks as an exemplar). elsewhere: face ->
     [(frame, Q of this face, the face whose row shows that frame's crop)], exemplars of this
     face drawn once, under another face: a text cell here, and the crop's caption names this
     face. timeline_frames (T,) int, strictly increasing; timeline_dominant (T,) int, an index
@@ -195,7 +200,7 @@ def _filmstrip_figure(
     top, below = title_h + 0.6, 1.85  # title and note; timeline, its ticks, caption, legend
     width = max(6.5, _LABEL_W + grid_w + _RIGHT_PAD)
     height = top + grid_h + below
-    fig = _new_figure(width, height, layout=None)
+    fig = _new_figure(width, height)
     fig.suptitle(str(title), fontweight="bold", y=1.0 - 0.12 / height, va="top")
     note = "missing: " + ", ".join(gone) if gone else "all viewpoints captured"
     fig.text(0.5, 1.0 - (title_h + 0.35) / height, note, ha="center", va="center")
@@ -212,7 +217,8 @@ def _filmstrip_figure(
         if not row and not refs:
             ax.add_patch(Rectangle((_CELL_GAP / 2, y), _CELL_W, _CELL_H, facecolor=NOT_SEEN_GREY,
                                    edgecolor="#222222", linewidth=1.0))
-            ax.text(_CELL_GAP / 2 + _CELL_W / 2, y + _CELL_H / 2, "not captured", ha="center",
+            empty = "not captured" if name in gone else "no clear frame"
+            ax.text(_CELL_GAP / 2 + _CELL_W / 2, y + _CELL_H / 2, empty, ha="center",
                     va="center", gid=f"crop:{name}:none")
             continue
         for j, (frame, q, crop) in enumerate(row):
@@ -221,7 +227,8 @@ def _filmstrip_figure(
             scale = min(_CELL_W / w, _CELL_H / h)
             x0, y0 = x + (_CELL_W - w * scale) / 2, y + (_CELL_H - h * scale) / 2
             x1, y1 = x0 + w * scale, y0 + h * scale
-            ax.imshow(crop, extent=(x0, x1, y1, y0), aspect="auto", gid=f"crop:{name}:{j}")
+            ax.imshow(_at_size(crop, w * scale * DPI, h * scale * DPI), extent=(x0, x1, y1, y0),
+                      aspect="auto", interpolation="none", gid=f"crop:{name}:{j}")
             ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor=colour,
                                    linewidth=2.0))
             caption = f"frame {frame}  Q {q:.2f}"
@@ -273,7 +280,8 @@ def _quality_heatmap_figure(
     q = _values("quality", quality, (fr.size, len(names)), "(T, F)", 0.0, 1.0, allow_nan=True)
 
     fig = _new_figure(min(14.0, max(6.5, 3.0 + 0.3 * fr.size)), max(2.8, 1.5 + 0.45 * len(names)))
-    ax = fig.add_subplot(label="quality")
+    ax, cax = _heatmap_axes(fig, str(title), _text_width(names, weight="bold") + 0.25,
+                            label="quality")
     im = ax.imshow(
         q.T,
         aspect="auto",
@@ -288,8 +296,7 @@ def _quality_heatmap_figure(
         tick.set_fontweight("bold")
     _frame_ticks(ax, fr)
     ax.set_xlabel("frame (black: face not visible)")
-    ax.set_title(str(title))
-    fig.colorbar(im, ax=ax, label="Q")
+    fig.colorbar(im, cax=cax, label="Q")
     return fig
 
 
@@ -303,20 +310,25 @@ def _unfolded_box_figure(*, title: str, faces: Sequence[str], quality: np.ndarra
     q = _values("quality", quality, (len(names),), "(F,)", 0.0, 1.0, allow_nan=True)
 
     cmap, norm = colormaps[QUALITY_CMAP], Normalize(0.0, 1.0)
-    fig = _new_figure(5.8, 5.0)
-    ax = fig.add_subplot(label="net")
-    side = 1.0 - 2 * _NET_GAP  # the gap keeps neighbouring face-coloured borders apart
+    width, height = 5.8, 5.0
+    fig = _new_figure(width, height)
+    top = _title(fig, str(title))
+    side = min(width - 1.5, height - top - 0.2)  # the net's square, the colour bar beside it
+    bottom = 0.1 + (height - top - 0.2 - side) / 2
+    ax = fig.add_axes(_inches(fig, 0.2, bottom, side, side), label="net")
+    cax = fig.add_axes(_inches(fig, 0.55 + side, bottom + 0.1 * side, 0.15, 0.8 * side))
+    gap = 1.0 - 2 * _NET_GAP  # the gap keeps neighbouring face-coloured borders apart
     for name, value, colour in zip(names, q, face_colours(names), strict=True):
         x, y = NET_CELLS[name]
         corner = (x + _NET_GAP, y + _NET_GAP)
         if np.isnan(value):
             fill = to_rgb(NOT_SEEN_GREY)
-            cell = Rectangle(corner, side, side, facecolor=fill, edgecolor=colour, linewidth=3,
+            cell = Rectangle(corner, gap, gap, facecolor=fill, edgecolor=colour, linewidth=3,
                              hatch="//", hatchcolor="#8C8C8C")
             text = f"{name}\nN/A"
         else:
             fill = cmap(norm(value))
-            cell = Rectangle(corner, side, side, facecolor=fill, edgecolor=colour, linewidth=3)
+            cell = Rectangle(corner, gap, gap, facecolor=fill, edgecolor=colour, linewidth=3)
             text = f"{name}\nQ {value:.2f}"
         ax.add_patch(cell)
         ax.text(x + 0.5, y + 0.5, text, ha="center", va="center", fontsize=11,
@@ -327,8 +339,7 @@ def _unfolded_box_figure(*, title: str, faces: Sequence[str], quality: np.ndarra
     ax.set_ylim(0.0, 3.0)
     ax.set_aspect("equal")
     ax.set_axis_off()
-    ax.set_title(str(title))
-    fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="Q", shrink=0.8)
+    fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax, label="Q")
     return fig
 
 
@@ -339,8 +350,11 @@ def _coverage_pie_figure(*, title: str, faces: Sequence[str], coverage: np.ndarr
     total = float(c.sum())
     p = c / total if total > 0 else np.zeros_like(c)
 
-    fig = _new_figure(6.4, 4.6)
-    ax = fig.add_subplot(label="pie")
+    width, height = 6.4, 4.6
+    fig = _new_figure(width, height)
+    top = _title(fig, str(title))
+    side = height - top - 0.2  # the pie's square, the legend to its right
+    ax = fig.add_axes(_inches(fig, 0.3, 0.1, side, side), label="pie")
     if total > 0:
         keep = np.flatnonzero(c > 0)
         ax.pie(
@@ -363,8 +377,7 @@ def _coverage_pie_figure(*, title: str, faces: Sequence[str], coverage: np.ndarr
         Patch(facecolor=colour, label=f"{name} {_percent(share)}")
         for name, share, colour in zip(names, p, colours, strict=True)
     ]
-    ax.legend(handles=handles, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False)
-    ax.set_title(str(title))
+    ax.legend(handles=handles, loc="center left", bbox_to_anchor=(1.05, 0.5), frameon=False)
     return fig
 
 
@@ -381,7 +394,9 @@ def _occlusion_heatmap_figure(
 
     fig = _new_figure(min(14.0, max(6.5, 3.0 + 0.3 * fr.size)),
                       min(20.0, max(3.0, 1.6 + 0.28 * len(labels))))
-    ax = fig.add_subplot(label="occlusion")
+    rows = _tick_indices(len(labels), 40)
+    shown = [labels[i] for i in rows]
+    ax, cax = _heatmap_axes(fig, str(title), _text_width(shown) + 0.55, label="occlusion")
     im = ax.imshow(
         occ,
         aspect="auto",
@@ -390,23 +405,55 @@ def _occlusion_heatmap_figure(
         vmin=0.0,
         vmax=100.0,
     )
-    rows = _tick_indices(len(labels), 40)
-    ax.set_yticks(rows, [labels[i] for i in rows])
+    ax.set_yticks(rows, shown)
     ax.set_ylabel("track")
     _frame_ticks(ax, fr)
     ax.set_xlabel("frame (grey: track absent)")
-    ax.set_title(str(title))
-    fig.colorbar(im, ax=ax, label="occlusion %")
+    fig.colorbar(im, cax=cax, label="occlusion %")
     return fig
 
 
 # ----------------------------------------------------------------------------- drawing helpers
 
 
-def _new_figure(width: float, height: float, *, layout: str | None = "constrained") -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout=layout, facecolor="white")
+def _new_figure(width: float, height: float) -> Figure:
+    # Every figure is laid out by hand, in inches: a layout engine measures every text and
+    # axis again at each draw, which costs a quarter of the drawing.
+    fig = Figure(figsize=(width, height), dpi=DPI, facecolor="white")
     FigureCanvasAgg(fig)
     return fig
+
+
+def _inches(fig: Figure, left: float, bottom: float, width: float,
+            height: float) -> tuple[float, float, float, float]:
+    """A rectangle given in inches from the lower left, in figure fractions."""
+    w, h = fig.get_size_inches()
+    return left / w, bottom / h, width / w, height / h
+
+
+def _text_width(texts: Iterable[str], *, size: float = 10.0, weight: str = "normal") -> float:
+    """Inches of the widest of ``texts`` in the default font, for a margin."""
+    prop = FontProperties(size=size, weight=weight)
+    return max((text_to_path.get_text_width_height_descent(t, prop, ismath=False)[0]
+                for t in texts), default=0.0) / 72.0
+
+
+def _title(fig: Figure, title: str) -> float:
+    """Centre ``title`` at the top of ``fig``; returns the inches it takes."""
+    height = fig.get_size_inches()[1]
+    fig.suptitle(title, y=1.0 - 0.08 / height, va="top")
+    return 0.2 + 0.22 * (1 + title.count("\n"))
+
+
+def _heatmap_axes(fig: Figure, title: str, left: float, *, label: str):
+    """The axes of a heatmap ``left`` inches in (its tick labels), its colour bar at the right,
+    the title above and the frame axis below."""
+    width, height = fig.get_size_inches()
+    top, bottom, bar, gap, right = _title(fig, title), 0.62, 0.15, 0.2, 0.75
+    tall = height - top - bottom
+    ax = fig.add_axes(_inches(fig, left, bottom, width - left - gap - bar - right, tall),
+                      label=label)
+    return ax, fig.add_axes(_inches(fig, width - right - bar, bottom, bar, tall))
 
 
 def _outputs(out: Path) -> tuple[Path, Path]:
@@ -421,9 +468,6 @@ def _save(fig: Figure, paths: tuple[Path, Path]) -> list[Path]:
     png.parent.mkdir(parents=True, exist_ok=True)
     # No software/date stamps, so the same arrays give the same bytes.
     fig.savefig(png, format="png", dpi=DPI, metadata={"Software": None})
-    # The PNG's draw laid the figure out; the PDF reuses that layout instead of solving it
-    # again (positions are figure fractions and sizes points, the same in both).
-    fig.set_layout_engine("none")
     fig.savefig(pdf, format="pdf", metadata={"CreationDate": None})
     return [png, pdf]
 
@@ -443,6 +487,19 @@ def _frame_ticks(ax, frames: np.ndarray) -> None:
     # Columns are frame indices; labels are the actual frame numbers, which may have gaps.
     idx = _tick_indices(frames.size, 10)
     ax.set_xticks(idx, [str(int(frames[i])) for i in idx])
+
+
+def _at_size(crop: np.ndarray, width_px: float, height_px: float) -> np.ndarray:
+    """``crop`` (H, W, 3) resampled to the pixels it covers in the PNG: drawn unsampled, the
+    PNG copies it and the PDF embeds it as is, instead of matplotlib resampling it for each
+    (a third of a filmstrip's drawing). Lanczos when shrinking; nearest when enlarging, so
+    a small crop shows its own pixels."""
+    size = (max(1, round(width_px)), max(1, round(height_px)))
+    if size == (crop.shape[1], crop.shape[0]):
+        return crop
+    smaller = size[0] < crop.shape[1]
+    resample = Image.Resampling.LANCZOS if smaller else Image.Resampling.NEAREST
+    return np.asarray(Image.fromarray(crop).resize(size, resample))
 
 
 def _ink(fill) -> str:

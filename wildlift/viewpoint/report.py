@@ -83,7 +83,7 @@ def write_report(store_path: Path, video_id: str, directory: Path, *,
                             [video_id]).num_rows:
             raise _no_run(video_id)
     # The workers start now, so that their imports overlap the reading of the store.
-    with _Painter(_default_workers() if workers is None else workers) as painter:
+    with _Painter(default_workers() if workers is None else workers) as painter:
         return _write_report(store_path, video_id, Path(directory), painter)
 
 
@@ -264,7 +264,9 @@ class _Painter:
             self._pool.shutdown(wait=kind is None, cancel_futures=kind is not None)
 
 
-def _default_workers() -> int:
+def default_workers() -> int:
+    """Processes ``write_report`` draws with by default: one per CPU it may run on, at most 4
+    (a report has a few dozen pictures)."""
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min(4, cpus or 1))
 
@@ -397,8 +399,11 @@ def _terms_html(s: ViewpointSettings, run: dict[str, Any]) -> str:
          f"{g.consistently_occluded_pct:g} % of it is hidden."),
         ("exemplars", "Exemplars (the filmstrip)",
          f"Up to {g.exemplars} frames per face, best first by Q (1 - O / 100), at least "
-         f"{g.min_separation} frames apart. A frame that is an exemplar of several faces is "
-         "drawn once, under the face it shows best; the other faces' rows say where it is."),
+         f"{g.min_separation} frames apart; a frame needs {g.never_seen_q:g} by that measure, "
+         "so a face hidden or poor in every frame has none (\"no clear frame\"). A frame "
+         "that is an exemplar of several faces is drawn once, under the face it shows best "
+         "by the same measure (a flank half hidden behind another animal shows less than "
+         "the top); the other faces' rows say where it is."),
         ("suggestion", "Where to fly next",
          f"For each face not covered, where a camera would see it well: "
          f"{s.suggest_elevation_deg:g}° up on that side of the animal, or straight above it "

@@ -244,10 +244,11 @@ def test_occlusion_heatmap_draws_absent_light_grey(tmp_path):
 # ----------------------------------------------------------------------------- filmstrip
 
 
-def test_filmstrip_names_the_missing_viewpoints_under_the_title():
+def test_filmstrip_names_the_missing_viewpoints_and_tells_unseen_from_unclear():
     texts = _texts(plots._filmstrip_figure(**_film_kwargs()))
     assert "track 7 zebra" in texts and "missing: front, back" in texts
-    assert texts.count("not captured") == 3  # front, back and right (empty list)
+    assert texts.count("not captured") == 2  # front and back, the missing faces
+    assert texts.count("no clear frame") == 1  # right: seen, but no exemplar (empty list)
     assert "frame 3  Q 0.63" in texts and "frame 5  Q 0.90" in texts
 
 
@@ -273,11 +274,13 @@ def test_filmstrip_rows_follow_faces_and_crops_keep_their_shape():
     assert labels == sorted(labels)  # top to bottom in face order
     for j, (_, _, crop) in enumerate(kwargs["exemplars"]["left"]):
         image = _gid(fig, f"crop:left:{j}")
-        assert image.get_array().shape == crop.shape
         x0, x1, y1, y0 = image.get_extent()
         (px0, py0), (px1, py1) = image.axes.transData.transform([(x0, y0), (x1, y1)])
         assert abs(px1 - px0) / abs(py1 - py0) == pytest.approx(crop.shape[1] / crop.shape[0],
                                                                 rel=0.02)
+        # Resampled to the pixels it covers, so the PNG copies it one to one.
+        height, width = image.get_array().shape[:2]
+        assert (width, height) == (round(abs(px1 - px0)), round(abs(py1 - py0)))
     # Every crop lies in one axes, whatever the number of exemplars.
     assert len({_gid(fig, f"crop:left:{j}").axes for j in range(3)}) == 1
     assert sorted(a.get_label() for a in fig.axes) == ["crops", "timeline"]
