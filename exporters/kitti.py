@@ -47,17 +47,17 @@ Conventions
   detection refuses empty ones).
 - **DontCare**: in a written frame, every animal that is not written gets KITTI's
   ``DontCare -1 -1 -10 x1 y1 x2 y2 -1 -1 -1 -1000 -1000 -1000 -10`` line, after the
-  objects (OpenPCDet and mmdetection3d take the lines before the first DontCare as the
-  objects), so that a detector is not taught that it is background and the evaluation
-  does not count a detection on it as false: the boxes ``--where`` / ``--only-reviewed``
-  left out, the detections with no box (`VideoExport.unlabelled`), and written-frame
-  boxes KITTI cannot hold (skipped above) that are still in the picture. The region is the
-  mask's box (its pixel edges, ``x1 - 0.5 .. x2 - 0.5``, as the projected boxes are in
-  K's pixel coordinates), else the box's projected extent (cut at a near plane), clipped
-  like ``bbox``; an animal whose region misses the image gets none. With
-  ``unlabelled="skip-frame"`` such frames get no sample instead. `KittiResult` counts the
-  lines (``n_ignored``) and the frames left out (``n_skipped_frames``); DontCare lines are
-  never counted as boxes.
+  objects (the KITTI readers of OpenPCDet and mmdetection3d count the other lines and take
+  that many from the top as the objects), so that a detector is not taught that it is
+  background and the evaluation does not count a detection on it as false: the boxes
+  ``--where`` / ``--only-reviewed`` left out, the detections with no box
+  (`VideoExport.unlabelled`), and written-frame boxes KITTI cannot hold (skipped above)
+  that are still in the picture. The region is the mask's box (its pixel edges,
+  ``x1 - 0.5 .. x2 - 0.5``, as the projected boxes are in K's pixel coordinates), else the
+  box's projected extent (cut at a near plane), clipped like ``bbox``; an animal whose
+  region misses the image gets none. With ``unlabelled="skip-frame"`` such frames get no
+  sample instead. `KittiResult` counts the lines (``n_ignored``) and the frames left out
+  (``n_skipped_frames``); DontCare lines are never counted as boxes.
 - **Units** are reconstruction units, not the metres KITTI assumes: scale the
   reconstruction first (e.g. by a reference body length) if metres matter.
 - ``velodyne=True``: ``velodyne/NNNNNN.bin``, float32 ``x y z intensity`` rows, the frame's

@@ -76,26 +76,26 @@ box a fit or a person set.
 
 Ignore regions
 --------------
-Omni3D's JSON has no ignore field of its own: cubercnn decides per annotation
-(``is_ignore`` in ``cubercnn/data/datasets.py``), and an annotation with ``valid3D`` false
-(or ``behind_camera`` true) is ignored whatever its other values. It keeps such an
-annotation as a region of category -1: proposals and anchors inside it are neither
-foreground nor background in training, and its evaluation does not count a detection on
-it as false. COCO tools (pycocotools' ``COCOeval``, detectors built on it) know only
-``iscrowd``: a crowd annotation is a region to ignore. So every animal of an exported
-frame that is not exported (`VideoExport.unlabelled`: the boxes ``--where`` /
-``--only-reviewed`` left out, the detections with no box) is written as an annotation with
-``valid3D`` false and ``iscrowd`` 1 (no ``ignore`` key: mmdetection drops annotations that
-carry one instead of ignoring their region), after the frame's boxes and with the
-animal's category. Its ``bbox`` (COCO's) is the region: the mask's box as
-``bbox2D_tight``, else the box's projection clipped to the image (cut at a near plane). A
-left-out box keeps its 3D values (it is a box; valid3D false only keeps it out of
-training), a detection has none (-1, ``behind_camera`` false). cubercnn's training loader
+Omni3D's JSON has no ignore field of its own: cubercnn decides per annotation (its
+``is_ignore``), and an annotation with ``valid3D`` false (or ``behind_camera`` true) is
+ignored whatever its other values. It keeps such an annotation as a region of category -1:
+proposals and anchors inside it are neither foreground nor background in training, and
+its evaluation does not count a detection on it as false. COCO tools (pycocotools'
+``COCOeval``, detectors built on it) know only ``iscrowd``: a crowd annotation is a region
+to ignore. So every animal of an exported frame that is not exported
+(`VideoExport.unlabelled`: the boxes ``--where`` / ``--only-reviewed`` left out, the
+detections with no box) is written as an annotation with ``valid3D`` false and
+``iscrowd`` 1 (no ``ignore`` key: mmdetection drops an annotation that carries one
+instead of ignoring its region), after the frame's boxes and with the animal's category.
+Its ``bbox`` (COCO's) is the region: the mask's box as ``bbox2D_tight``, else the box's
+projection clipped to the image (cut at a near plane). A left-out box keeps its 3D values
+(it is a box; ``valid3D`` false keeps it out of 3D training and makes it a region), a
+detection has none (-1, ``behind_camera`` false). cubercnn's training loader, by default,
 takes an annotation's 2D box from ``bbox2D_proj`` whatever its value, so where there is no
 projection (no box, or a corner behind the camera) ``bbox2D_proj`` and ``bbox2D_trunc``
 carry the region too, or the region would vanish. An animal whose region misses the image
 gets none. With ``unlabelled="skip-frame"`` such frames are left out instead. The
-result's ``n_boxes`` counts the exported boxes only; ``n_ignored`` the ignore annotations,
+result's ``n_boxes`` counts the exported boxes only, ``n_ignored`` the ignore annotations,
 ``n_skipped_frames`` the frames left out.
 """
 
