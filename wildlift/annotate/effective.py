@@ -23,11 +23,12 @@ BoxValue = tuple[np.ndarray, np.ndarray, np.ndarray]  # center (3,), dims (3,), 
 
 @dataclass
 class TrackState:
-    """What is known of one track: automatic fits, explicit edits (with their source),
-    keyframes (frame -> "full" | "semantic") and labelled frames (frame -> 6 labels on
-    that frame's box axes)."""
+    """What is known of one track: automatic fits (and the tracker track whose detection
+    each was fitted to), explicit edits (with their source), keyframes (frame -> "full" |
+    "semantic") and labelled frames (frame -> 6 labels on that frame's box axes)."""
 
     fits: dict[int, BoxValue] = field(default_factory=dict)
+    detected: dict[int, int] = field(default_factory=dict)
     edits: dict[int, tuple[BoxValue, str]] = field(default_factory=dict)
     keyframes: dict[int, str] = field(default_factory=dict)
     labels: dict[int, dict[str, str]] = field(default_factory=dict)
@@ -205,7 +206,7 @@ def merged_states(kept: TrackState, merged: TrackState, plan: MergePlan
                   ) -> tuple[TrackState, TrackState]:
     """Both tracks' inputs after the merge (see `split_inputs`)."""
     parts = {name: split_inputs(getattr(kept, name), getattr(merged, name), plan)
-             for name in ("fits", "edits", "keyframes", "labels")}
+             for name in ("fits", "detected", "edits", "keyframes", "labels")}
     return (TrackState(**{name: a for name, (a, _) in parts.items()}),  # type: ignore[arg-type]
             TrackState(**{name: b for name, (_, b) in parts.items()}))  # type: ignore[arg-type]
 

@@ -44,7 +44,7 @@ from wildlift.service import (
     open_for_reading,
     parse_as_of,
 )
-from wildlift.views.annotate import track_state
+from wildlift.views.annotate import store_reads, track_state
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5
@@ -486,7 +486,8 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
                 f"one frame are two animals. Say whose box joins the merged track there "
                 f"(--prefer {track_id} or --prefer {other_track_id}; the other stays on "
                 f"track {other_track_id}), or reject the wrong boxes first")
-        states = [track_state(opened.query, video_id, t) for t in (track_id, other_track_id)]
+        states = [track_state(*store_reads(opened), video_id, t)
+                  for t in (track_id, other_track_id)]
         versions = opened.stream_version(stream), opened.stream_version(other)
     changed = merge_changes(*states, plan)
     if changed:

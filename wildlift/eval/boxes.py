@@ -315,7 +315,7 @@ def matched_boxes(store_path: Path, video_id: str, flight_dir: Path, *,
     where = "" if source is None else " AND b.source = ?"
     boxes = _read(store_path, "SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, "
                   "b.qw, b.qx, b.qy, b.qz, d.rle FROM boxes b JOIN detections d ON "
-                  "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.track_id "
+                  "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.det_track_id "
                   f"WHERE b.video_id = ?{where} ORDER BY b.track_id, b.frame",
                   [video_id] if source is None else [video_id, source]).to_pylist()
     size = _read(store_path, "SELECT height, width FROM videos WHERE video_id = ?",

@@ -111,8 +111,10 @@ def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> Vi
         rows = opened.query("""
             SELECT fv.frame, fv.track_id, fv.face, fv.visible, fv.cos_view, fv.occlusion_pct,
                    fv.e, d.rle
-            FROM face_visibility fv JOIN detections d ON d.video_id = fv.video_id
-                 AND d.frame = fv.frame AND d.track_id = fv.track_id AND d.dropped IS NULL
+            FROM face_visibility fv
+            JOIN boxes b USING (video_id, track_id, frame)
+            JOIN detections d ON d.video_id = fv.video_id AND d.frame = fv.frame
+                 AND d.track_id = b.det_track_id AND d.dropped IS NULL
             WHERE fv.video_id = ? ORDER BY fv.frame, fv.track_id, fv.face""",
                             [video_id]).to_pylist()
         size = opened.query("SELECT height, width FROM videos WHERE video_id = ?",

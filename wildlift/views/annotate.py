@@ -88,49 +88,58 @@ class AnnotateProjector(Projector):
 # --- reading a track's state -------------------------------------------------------------
 
 
-Fetch = Callable[[str, list[Any]], pa.Table]
-"""Runs one SELECT with parameters: a connection's or a store's ``query``."""
+Rows = Callable[[str, list[Any]], list[tuple]]
+"""Runs one SELECT with parameters and returns its rows."""
+Table = Callable[[str, list[Any]], pa.Table]
+"""Runs one SELECT with parameters and returns it as Arrow."""
 
 
-def track_state(fetch: Fetch, video: str, track: int,
+def track_state(rows: Rows, table: Table, video: str, track: int,
                 fit_frames: tuple[int, int] | None = None) -> TrackState:
     """The track's inputs; fits only within ``fit_frames`` (inclusive; None: all), plus
     those at its keyframes and labelled frames, which interpolation and label transfer
-    read. Works on the projector's connection and on an opened store alike."""
+    read. Works on the projector's connection and on an opened store alike (`store_reads`)."""
     state = TrackState()
     args = [video, track]
-    keys = fetch("SELECT frame, mode FROM keyframes WHERE video_id = ? AND track_id = ?",
-                 args).to_pydict()
-    state.keyframes.update(zip(keys["frame"], keys["mode"], strict=True))
-    labels = fetch(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE video_id = ? AND "
-                   "track_id = ?", args).to_pylist()
-    for row in labels:
-        state.labels[row.pop("frame")] = row
-    edits = fetch("SELECT frame, center, dims, quat, source FROM box_edits WHERE "
-                  "video_id = ? AND track_id = ?", args).to_pylist()
-    for r in edits:
-        state.edits[r["frame"]] = ((np.array(r["center"]), np.array(r["dims"]),
-                                    np.array(r["quat"])), r["source"])
+    state.keyframes.update(rows("SELECT frame, mode FROM keyframes WHERE video_id = ? AND "
+                                "track_id = ?", args))
+    for row in rows(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE video_id = ? AND "
+                    "track_id = ?", args):
+        state.labels[row[0]] = dict(zip(_FACE_COLUMNS, row[1:], strict=True))
+    for frame, c, d, q, source in rows("SELECT frame, center, dims, quat, source FROM "
+                                       "box_edits WHERE video_id = ? AND track_id = ?", args):
+        state.edits[frame] = ((np.array(c), np.array(d), np.array(q)), source)
     anchors = sorted(set(state.keyframes) | set(state.labels))
     if fit_frames is None:
         where, params = "TRUE", args
     else:
         where = "(frame IN (SELECT unnest(?::BIGINT[])) OR frame BETWEEN ? AND ?)"
         params = [*args, anchors, *fit_frames]
-    fits = fetch(f"SELECT frame, center, dims, quat FROM box_fits WHERE video_id = ? AND "
-                 f"track_id = ? AND {where}", params)
+    fits = table(f"SELECT frame, center, dims, quat, det_track_id FROM box_fits WHERE "
+                 f"video_id = ? AND track_id = ? AND {where}", params)
     # Whole columns at once: a keyframe span holds about a thousand fits.
     frames = fits.column("frame").to_pylist()
     arrays = [np.asarray(fits.column(name).combine_chunks().flatten()).reshape(len(frames), n)
               for name, n in (("center", 3), ("dims", 3), ("quat", 4))]
     for i, frame in enumerate(frames):
         state.fits[frame] = (arrays[0][i], arrays[1][i], arrays[2][i])
+    state.detected.update(zip(frames, fits.column("det_track_id").to_pylist(), strict=True))
     return state
+
+
+def store_reads(opened: Any) -> tuple[Rows, Table]:
+    """`track_state`'s readers on an opened store (or its snapshot)."""
+    def rows(sql: str, params: list[Any]) -> list[tuple]:
+        table = opened.query(sql, params)
+        return list(zip(*(c.to_pylist() for c in table.columns), strict=True))
+
+    return rows, opened.query
 
 
 def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
            fit_frames: tuple[int, int] | None) -> TrackState:
-    return track_state(lambda sql, params: con.sql(sql, params=params).to_arrow_table(),
+    return track_state(lambda sql, params: con.execute(sql, params).fetchall(),
+                       lambda sql, params: con.sql(sql, params=params).to_arrow_table(),
                        video, track, fit_frames)
 
 
@@ -148,8 +157,8 @@ def _rewrite(con: duckdb.DuckDBPyConnection, video: str, track: int, state: Trac
     boxes = effective_boxes(state, frames)
     in_boxes = [b for b in boxes if boxes_range is None
                 or boxes_range[0] <= b.frame <= boxes_range[1]]
-    _replace(con, "boxes", video, track, boxes_range, _box_rows(con, video, track, in_boxes,
-                                                                position))
+    _replace(con, "boxes", video, track, boxes_range,
+             _box_rows(con, video, track, in_boxes, state.detected, position))
     labels = effective_labels(state, [b for b in boxes if labels_range is None
                                       or labels_range[0] <= b.frame <= labels_range[1]])
     _replace(con, "face_labels", video, track, labels_range, pa.table({
@@ -160,14 +169,9 @@ def _rewrite(con: duckdb.DuckDBPyConnection, video: str, track: int, state: Trac
 
 
 def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
-              boxes: list[EffectiveBox], position: int) -> pa.Table:
+              boxes: list[EffectiveBox], detected: dict[int, int], position: int) -> pa.Table:
     reviews = dict(con.execute("SELECT frame, verdict FROM reviews WHERE video_id = ? AND "
                                "track_id = ?", [video, track]).fetchall())
-    frames = [b.frame for b in boxes]
-    detected = dict(con.execute(
-        "SELECT frame, det_track_id FROM box_fits WHERE video_id = ? AND track_id = ? AND "
-        "frame BETWEEN ? AND ?", [video, track, min(frames, default=0),
-                                  max(frames, default=-1)]).fetchall())
     c = np.array([b.center for b in boxes]).reshape(-1, 3)
     d = np.array([b.dims for b in boxes]).reshape(-1, 3)
     q = np.array([b.quat_wxyz for b in boxes]).reshape(-1, 4)
