@@ -335,6 +335,12 @@ def query(path: Path, sql: str, as_of: str | None = None) -> QueryResult:
         return QueryResult(table.column_names, rows, store.snapshot_age, notes)
 
 
+def viewpoint_notes(path: Path, video_ids: Collection[str] = ()) -> list[str]:
+    """`stale_notes` for a command that reads the viewpoint views (the exports)."""
+    with open_for_reading(path) as store:
+        return stale_notes(store, path, VIEWPOINT_VIEWS, video_ids)
+
+
 def stale_notes(opened: Any, path: Path, tables: Collection[str],
                 video_ids: Collection[str] = ()) -> list[str]:
     """A line for each video (of ``video_ids``, default all) whose viewpoint views are older

@@ -4,11 +4,13 @@ commands exist, select what they are told, and fail in one line."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from click.testing import CliRunner
 
 from exporters.source import load_export
+from wildlift.annotate import service as annotate
 from wildlift.cli import main
 
 
@@ -117,3 +119,20 @@ def test_replay_writes_a_recording(survey, tmp_path):
     result = run("replay", "--store", str(survey.store), str(tmp_path / "survey.rrd"))
     assert result.exit_code == 0, result.output
     assert (tmp_path / "survey.rrd").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_an_export_says_when_its_viewpoint_views_are_older_than_the_boxes(survey, tmp_path):
+    store = tmp_path / "store"
+    shutil.copytree(survey.store, store)
+    fresh = run("export", "csv", "--store", str(store), str(tmp_path / "a"))
+    assert fresh.exit_code == 0 and fresh.stderr == "", fresh.output
+    track, frame = survey.accepted
+    annotate.review(store, "herd", track, frame, "rejected")
+    for fmt in ("csv", "kitti", "catalog"):
+        stale = run("export", fmt, "--store", str(store), str(tmp_path / f"b-{fmt}"))
+        assert stale.exit_code == 0, stale.output
+        assert stale.stderr.startswith("note: the viewpoint views of video 'herd' are from "
+                                       "before its boxes changed"), (fmt, stale.stderr)
+    mot = run("export", "mot", "--store", str(store), str(tmp_path / "c"))
+    assert mot.exit_code == 0 and mot.stderr == ""  # MOT reads no viewpoint view

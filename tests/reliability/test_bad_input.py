@@ -270,10 +270,61 @@ def test_edits_naming_what_does_not_exist(store):
              ["edit", "set-box", "--store", str(store), "v", str(track), "99999", "--center",
               "1,2,3"], "no frame 99999"),
             ("review of a video that does not exist",
-             ["edit", "accept", "--store", str(store), "nope", str(track), "0"], "nope"),
+             ["edit", "accept", "--store", str(store), "nope", str(track), "0"],
+             "video 'nope' is not in the store \\(it has v\\)"),
+            ("history of a video that does not exist",
+             ["history", "--store", str(store), "--video", "nope"], "not in the store"),
+            ("annotation tool for a video that does not exist",
+             ["annotate", "--store", str(store), "nope", "--port", "0"], "not in the store"),
             ("keyframe of a track that does not exist",
              ["edit", "keyframe", "--store", str(store), "v", "999", "0"], "track 999")):
         _refused(args, store=store, expect=expect, case=case)
+
+
+def test_merges_that_would_drop_boxes_and_splits_that_make_nothing(store):
+    with service.open_for_reading(store) as opened:
+        a, b = [r["track_id"] for r in opened.query(
+            "SELECT x.track_id FROM (SELECT DISTINCT track_id FROM boxes) x ORDER BY 1 LIMIT 2"
+        ).to_pylist()]
+        first = opened.query("SELECT min(frame) AS f FROM boxes WHERE track_id = ?",
+                             [a]).to_pylist()[0]["f"]
+    for case, args, expect in (
+            ("merge of two tracks that share frames",
+             ["edit", "merge", "--store", str(store), "v", str(a), str(b)],
+             "both have a box at .* frames .*--prefer"),
+            ("merge preferring a third track",
+             ["edit", "merge", "--store", str(store), "v", str(a), str(b), "--prefer", "999"],
+             "give one of the two tracks"),
+            ("merge of a track with itself",
+             ["edit", "merge", "--store", str(store), "v", str(a), str(a)], "itself"),
+            ("split at a track's first frame",
+             ["edit", "split", "--store", str(store), "v", str(a), str(first)],
+             "split after it")):
+        _refused(args, store=store, expect=expect, case=case)
+
+
+def test_another_file_or_another_flights_telemetry_for_a_known_video(store, flight,
+                                                                     tmp_path):
+    other = tmp_path / "video.mp4"
+    other.write_bytes((flight / "video.mp4").read_bytes() + b"\0")
+    _refused(["ingest", "--store", str(store), str(other), "--video-id", "v"], store=store,
+             expect="video id 'v' is already .*--replace",
+             case="another file under a known video id")
+    _raises(InputError, lambda: rt.ingest(store, other, video_id="v"), "--replace",
+            "another file under a known video id")
+    blocks = (flight / "video.SRT").read_text().strip().split("\n\n")
+    cut = tmp_path / "cut.SRT"
+    cut.write_text("\n\n".join(blocks[:2]) + "\n")
+    _refused(["ingest", "--store", str(store), str(flight / "video.mp4"), "--telemetry",
+              str(cut), "--video-id", "v"], store=store,
+             expect="only 3 of the 6 frames .* frames 3-5 have none.*--partial-telemetry",
+             case="telemetry for part of the video")
+    real = tmp_path / "card" / "DJI_0001.MP4"
+    real.parent.mkdir()
+    real.write_bytes((flight / "video.mp4").read_bytes())
+    _refused(["run", "--store", str(store), str(real), "--prompt", "zebra"], store=store,
+             expect="not a `wildlift sim` flight.*--reconstruct cut3r",
+             case="real footage run with no backend named")
 
 
 def test_sql_that_writes_or_reads_files(store):
@@ -285,6 +336,8 @@ def test_sql_that_writes_or_reads_files(store):
                        "SELECT * FROM read_text('/etc/hostname')")):
         _refused(["query", "--store", str(store), sql], store=store,
                  expect="not allowed|one statement", case=case)
+    _refused(["query", "--store", str(store), "SELECT left FROM face_labels"], store=store,
+             expect='quote "left" to name a column', case="SQL naming a keyword column bare")
     with service.open_for_reading(store) as opened:
         _raises(ReadOnlyQueryError, lambda o=opened: o.query("UPDATE events SET payload = '{}'"),
                 "not allowed", "SQL that updates (Python API)")
