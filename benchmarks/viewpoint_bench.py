@@ -154,6 +154,21 @@ def report_timing(work: Path) -> dict:
             "files": files, "workers": default_workers()}
 
 
+def _report_rows(rep: dict) -> list[str]:
+    base = rep["median"]["baseline"]
+    names = {"baseline": f"baseline ({REPORT_BASELINE})",
+             "ours, in this process": "ours, drawn in its own process (`workers=1`)",
+             "ours": f"**ours, {rep['workers']} worker processes (the default)**"}
+    rows = []
+    for version in REPORT_VERSIONS:
+        runs = ", ".join(f"{s:.1f}" for s in rep["wall"][version])
+        pngs, pdfs, size = rep["files"][version]
+        rows.append(f"| {names[version]} | **{rep['median'][version]:.1f}** ({runs}) | "
+                    f"{base / rep['median'][version]:.1f}x | "
+                    f"{rep['cpu_median'][version]:.1f} | {pngs}, {pdfs} | {size / 2**20:.1f} |")
+    return rows
+
+
 def _auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
     if labels.all() or not labels.any():
         return None
@@ -197,6 +212,7 @@ def main(names: list[str]) -> None:
     load = os.getloadavg()[0]
     occ = occlusion_bench.run()
     print("occlusion", occ, flush=True)
+    report_load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="wildlift-report-bench-") as scratch:
         rep = report_timing(Path(scratch))
     print("report", rep, flush=True)
@@ -230,6 +246,7 @@ def main(names: list[str]) -> None:
     stage_rows = [f"| {r['scenario']} | {r['tracks']} | {r['frames']} | {r['boxes']} | "
                   f"{r['viewpoint_s']:.2f} | {1e3 * r['viewpoint_s'] / r['frames']:.1f} |"
                   for r in results]
+    report_rows = _report_rows(rep)
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
     text = f"""## Viewpoints (WildLIFT-V): occlusion speed, viewpoint classification, occlusion error
 
@@ -294,6 +311,33 @@ the projection):
 | scenario | tracks | frames | boxes | seconds | ms per frame |
 |---|---|---|---|---|---|
 {chr(10).join(stage_rows)}
+
+### Report time
+
+`write_report` (what `wildlift viewpoints --report` adds) for a {rep["frames"]}-frame
+simulated flight (`{REPORT_SCENARIO}`, seed 0, 512x288, {rep["tracks"]} tracks: per track a
+filmstrip, a quality heatmap, the unfolded box and a coverage pie, plus the occlusion
+heatmap, each as PNG and PDF, and the page). Each report is drawn in a fresh Python
+process, as the CLI draws it (the imports are not timed; the first drawing's font loading
+is); the three versions alternate, the order rotating, {REPORT_REPEATS} reports each;
+medians, all runs in brackets. The baseline is `wildlift/viewpoint/report.py` and
+`plots.py` of commit {REPORT_BASELINE} (the report before it defined its terms, said where
+to fly next and was made faster), taken from git into a package of their own; everything
+they import is today's code, the same for all three. CPU: the process and its workers
+together (the workers' imports included). 1-minute load average {report_load:.1f} before
+this timing.
+
+| version | seconds | vs baseline | CPU seconds | files (PNG, PDF) | MiB |
+|---|---|---|---|---|---|
+{chr(10).join(report_rows)}
+
+Goal: the report of a 40-frame flight in at most 10 s on this machine. Where the time went
+in the baseline (cProfile): two full matplotlib draws per picture (PNG, then PDF), each
+solving the constrained layout again, one axes per exemplar crop (25 to a filmstrip), and
+matplotlib resampling every crop and heatmap for the PDF. Now: layouts fixed in inches,
+all crops of a filmstrip in one axes, resampled once to the pixels they cover and drawn
+unsampled (heatmap cells too), each exemplar frame drawn once per track, and the pictures
+drawn by worker processes that start while the store is read.
 """
     write_section("viewpoint", text)
     print(text)
@@ -302,6 +346,6 @@ the projection):
 if __name__ == "__main__":
     if sys.argv[1:] == ["--report-only"]:
         with tempfile.TemporaryDirectory(prefix="wildlift-report-bench-") as scratch:
-            print(report_timing(Path(scratch)))
+            print("\n".join(_report_rows(report_timing(Path(scratch)))))
     else:
         main(sys.argv[1:] or list(DEFAULT))

@@ -16,7 +16,7 @@ import math
 import multiprocessing
 import os
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -210,6 +210,7 @@ def _write_report(store_path: Path, video_id: str, directory: Path, painter: _Pa
         title=f"Video {video_id}: share of each animal's visible faces hidden by other animals",
         track_labels=[name_of[t] for t in tracks], frames=np.array(frames_all),
         occlusion=occlusion)]))
+    painter.finish()
     for section, drawing in pending:
         section.paths = [p for done in drawing for p in done()]
     top = [
@@ -235,26 +236,40 @@ def _by_track(rows: list[dict[str, Any]]) -> dict[int, list[dict[str, Any]]]:
 
 
 class _Painter:
-    """Draws the pictures: in worker processes, started at once so that their imports
-    overlap the reading, or in this process for one worker. ``draw`` returns a callable
-    that waits for the picture's paths."""
+    """Draws the pictures with ``workers`` processes: this one and ``workers - 1`` spawned
+    helpers, started at once so that their imports overlap the reading. ``draw`` queues a
+    picture and returns a callable for its paths, valid after ``finish``."""
 
     def __init__(self, workers: int) -> None:
         self._pool: ProcessPoolExecutor | None = None
+        self._jobs: list[tuple[Future | None, Callable[..., list[Path]], Path, dict]] = []
+        self._paths: list[list[Path] | None] = []
         if workers > 1:
             # spawn, as the rest of WildLIFT: forking this process would copy the threads
             # DuckDB, Arrow and OpenCV run.
-            self._pool = ProcessPoolExecutor(workers,
+            self._pool = ProcessPoolExecutor(workers - 1,
                                              mp_context=multiprocessing.get_context("spawn"))
-            for _ in range(workers):
-                self._pool.submit(plots.face_colours, ())  # each worker imports plots
+            for _ in range(workers - 1):
+                self._pool.submit(plots.face_colours, ())  # each helper imports plots
 
     def draw(self, picture: Callable[..., list[Path]], out: Path,
              **kwargs: Any) -> Callable[[], list[Path]]:
-        if self._pool is None:
-            paths = picture(out, **kwargs)
-            return lambda: paths
-        return self._pool.submit(picture, out, **kwargs).result
+        future = None if self._pool is None else self._pool.submit(picture, out, **kwargs)
+        k = len(self._jobs)
+        self._jobs.append((future, picture, out, kwargs))
+        self._paths.append(None)
+        return lambda: self._paths[k]  # type: ignore[return-value]
+
+    def finish(self) -> None:
+        """Draw here, from the last, every picture no helper has started (the helpers take
+        them from the first), then wait for the helpers'."""
+        for k in reversed(range(len(self._jobs))):
+            future, picture, out, kwargs = self._jobs[k]
+            if future is None or future.cancel():
+                self._paths[k] = picture(out, **kwargs)
+        for k, (future, *_) in enumerate(self._jobs):
+            if self._paths[k] is None and future is not None:
+                self._paths[k] = future.result()
 
     def __enter__(self) -> _Painter:
         return self
