@@ -29,9 +29,19 @@ _unlabelled = click.option(
 
 
 def _select(store_path: Path, videos, where, only_reviewed):
+    """The boxes to export; none is refused (an empty training set looks like a finished
+    one), saying which option left nothing."""
     from exporters.source import load_export
+    from wildlift.errors import ExportError
 
-    return load_export(store_path, videos, where=where, only_reviewed=only_reviewed)
+    data = load_export(store_path, videos, where=where, only_reviewed=only_reviewed)
+    if not data.n_boxes:
+        why = ("--only-reviewed keeps the boxes a person accepted or set, and none is"
+               if only_reviewed and where is None else
+               "no box matches the selection" if where is not None or only_reviewed else
+               "the store has no boxes; run `wildlift fit` (or `wildlift run`) first")
+        raise ExportError(f"nothing to export: {why}; nothing was written")
+    return data
 
 
 def _report(result, note: str = "", *, store_path: Path | None = None, videos=()) -> None:

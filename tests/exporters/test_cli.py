@@ -53,12 +53,17 @@ def test_bad_requests_fail_in_one_line(survey, tmp_path):
           "1 = 1; DROP TABLE boxes"], "one SQL predicate"),
         (["export", "csv", "--store", str(survey.store), str(tmp_path / "c"), "--reference",
           "zebra=big"], "SPECIES=METRES"),
+        (["export", "kitti", "--store", str(survey.store), str(tmp_path / "d"), "--where",
+          "b.frame < 0"], "nothing to export: no box matches the selection"),
+        (["export", "mot", "--store", str(survey.store), str(tmp_path / "e"), "--where",
+          "b.frame < 0"], "nothing was written"),
     ]
     for args, message in cases:
         result = run(*args)
         assert result.exit_code == 1, (args, result.output)
         assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())
+    for folder in "ade":
+        assert not (tmp_path / folder).exists() or not any((tmp_path / folder).iterdir())
 
 
 @pytest.mark.slow
