@@ -263,7 +263,8 @@ class _Painter:
     def finish(self) -> None:
         """Draw here, from the last, every picture no helper has started (the helpers take
         them from the first), then wait for the helpers'."""
-        for k in reversed(range(len(self._jobs))):
+        order = range(len(self._jobs))
+        for k in order if self._pool is None else reversed(order):
             future, picture, out, kwargs = self._jobs[k]
             if future is None or future.cancel():
                 self._paths[k] = picture(out, **kwargs)

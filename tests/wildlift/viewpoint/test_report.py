@@ -221,9 +221,10 @@ def test_titles_name_the_track_its_class_and_the_video(store, drawn):
     assert headings == [f"Track {t} · {classes[t]}" for t in tracks]
     assert _text(page.xpath("//h1")[0]) == "WildLIFT-V viewpoint report: video v"
     for kind in ("filmstrip", "quality_heatmap", "unfolded_box", "coverage_pie"):
-        titles = [c["title"] for c in calls[kind]]
-        assert [t.split("\n")[0] for t in titles] == [
-            f"Track {t} · {classes[t]} · video v" for t in tracks], kind
+        titles = {int(c["out"].name.split("-")[1]): c["title"] for c in calls[kind]}
+        assert sorted(titles) == tracks, kind
+        for t in tracks:
+            assert titles[t].split("\n")[0] == f"Track {t} · {classes[t]} · video v", kind
     (occ,) = calls["occlusion_heatmap"]
     assert occ["track_labels"] == [f"Track {t} · {classes[t]}" for t in tracks]
 
