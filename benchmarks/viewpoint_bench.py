@@ -158,7 +158,8 @@ def _report_rows(rep: dict) -> list[str]:
     base = rep["median"]["baseline"]
     names = {"baseline": f"baseline ({REPORT_BASELINE})",
              "ours, in this process": "ours, drawn in its own process (`workers=1`)",
-             "ours": f"**ours, {rep['workers']} worker processes (the default)**"}
+             "ours": f"**ours, {rep['workers']} processes (the default here: this one and "
+                     f"{rep['workers'] - 1} spawned)**"}
     rows = []
     for version in REPORT_VERSIONS:
         runs = ", ".join(f"{s:.1f}" for s in rep["wall"][version])
@@ -337,7 +338,7 @@ solving the constrained layout again, one axes per exemplar crop (25 to a filmst
 matplotlib resampling every crop and heatmap for the PDF. Now: layouts fixed in inches,
 all crops of a filmstrip in one axes, resampled once to the pixels they cover and drawn
 unsampled (heatmap cells too), each exemplar frame drawn once per track, and the pictures
-drawn by worker processes that start while the store is read.
+shared between this process and spawned helpers that start while the store is read.
 """
     write_section("viewpoint", text)
     print(text)

@@ -466,7 +466,10 @@ def _on_the_animal(azimuth: float | None, elevation: float) -> str:
     if azimuth is None:
         return f"straight above it (elevation {elevation:.0f}°)"
     side = _SIDES[RING[round(azimuth / 45.0) % 8]]
-    return f"{side}, {elevation:.0f}° up (azimuth {azimuth:+.0f}°)"
+    whole = round(azimuth)
+    # Signed only where the sign says left (+) or right (-): ahead is 0, behind 180.
+    signed = f"{abs(whole)}" if whole in (0, 180, -180) else f"{whole:+d}"
+    return f"{side}, {elevation:.0f}° up (azimuth {signed}°)"
 
 
 def _by_compass(bearing: float | None, elevation_world: float | None) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import lxml.html
 import pytest
@@ -131,7 +132,8 @@ def test_where_to_fly_next_lists_every_suggestion_readably(store, drawn):
         if s["azimuth_deg"] is None:
             assert r["camera, on the animal"].startswith("straight above")
         else:
-            assert f"azimuth {s['azimuth_deg']:+.0f}°" in r["camera, on the animal"]
+            (azimuth,) = re.findall(r"azimuth ([+-]?\d+)°", r["camera, on the animal"])
+            assert (int(azimuth) - s["azimuth_deg"]) % 360 == pytest.approx(0.0, abs=0.5)
             assert f"{s['elevation_deg']:.0f}° up" in r["camera, on the animal"]
         if s["bearing_deg"] is not None:  # the simulator's SRT has the gimbal yaw
             assert f"{s['bearing_deg']:.0f}° (" in r["camera, by the compass"]
@@ -151,7 +153,9 @@ def test_compass_points_and_sides_read_as_words():
     assert report._by_compass(None, 90.0) == "overhead"
     assert report._by_compass(None, None).startswith("unknown")
     assert report._on_the_animal(90.0, 30.0) == "on its left, 30° up (azimuth +90°)"
-    assert report._on_the_animal(180.0, 30.0).startswith("behind it")
+    assert report._on_the_animal(180.0, 30.0) == "behind it, 30° up (azimuth 180°)"
+    assert report._on_the_animal(0.0, 30.0) == "in front of it, 30° up (azimuth 0°)"
+    assert report._on_the_animal(-90.0, 30.0) == "on its right, 30° up (azimuth -90°)"
     assert report._on_the_animal(None, 90.0).startswith("straight above it")
 
 
