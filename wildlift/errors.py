@@ -59,11 +59,11 @@ def shown(value: object, width: int = 40) -> str:
     return text if len(text) <= width else text[: width - 1] + "…"
 
 
-def frame_ranges(frames: Sequence[int], most: int = 6) -> str:
-    """``0-93, 95, 97-99`` for ascending frame numbers, cut after ``most`` runs, so that a
-    message can name the frames it is about and stay one line."""
+def number_ranges(numbers: Sequence[int], most: int = 6) -> str:
+    """``0-93, 95, 97-99`` for ascending numbers (frames, tracks), cut after ``most`` runs,
+    so that a message can name what it is about and stay one line."""
     runs: list[list[int]] = []
-    for f in frames:
+    for f in numbers:
         if runs and f == runs[-1][1] + 1:
             runs[-1][1] = f
         else:

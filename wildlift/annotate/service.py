@@ -21,7 +21,7 @@ from wildlift.annotate.faces import complete_labels
 from wildlift.annotate.fit import Box, apply_heading, fit_obb, propose_heading, up_world
 from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
 from wildlift.annotate.proportions import apply_proportions, species_ratios
-from wildlift.errors import InputError, frame_ranges
+from wildlift.errors import InputError, number_ranges
 from wildlift.events import (
     BoxesFitted,
     BoxReviewed,
@@ -163,7 +163,7 @@ def _missing_track(opened: Any, video_id: str, track_id: int) -> InputError:
                              [video_id]).to_pylist()[0]["n"]
     if has_boxes:
         return InputError(f"video {video_id!r} has no boxes for track {track_id}; its tracks "
-                          f"are {frame_ranges(_tracks(opened, video_id))}")
+                          f"are {number_ranges(_tracks(opened, video_id))}")
     videos = [r["video_id"] for r in opened.query(
         "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
     if video_id in videos:
@@ -482,7 +482,7 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
         if plan.unresolved:
             raise InputError(
                 f"tracks {track_id} and {other_track_id} both have a box at "
-                f"{len(plan.unresolved)} frames ({frame_ranges(plan.unresolved)}): two boxes in "
+                f"{len(plan.unresolved)} frames ({number_ranges(plan.unresolved)}): two boxes in "
                 f"one frame are two animals. Say whose box joins the merged track there "
                 f"(--prefer {track_id} or --prefer {other_track_id}; the other stays on "
                 f"track {other_track_id}), or reject the wrong boxes first")
@@ -493,7 +493,7 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
     if changed:
         raise InputError(
             f"merging tracks {track_id} and {other_track_id} would change or add boxes at "
-            f"frames {frame_ranges(changed)}: full keyframes of the two would interpolate across "
+            f"frames {number_ranges(changed)}: full keyframes of the two would interpolate across "
             "them; unset the keyframes at the ends first (wildlift edit keyframe --unset)")
     return _commit(store_path, stream, [TracksMerged(
         video_id=video_id, track_id=track_id, merged_track_id=other_track_id,

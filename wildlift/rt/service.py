@@ -19,7 +19,7 @@ import pyarrow as pa
 
 from store import AppendBatch, ArtifactRef, ArtifactStore, uuid7
 from wildlift import __version__
-from wildlift.errors import InputError, TelemetryError, frame_ranges
+from wildlift.errors import InputError, TelemetryError, number_ranges
 from wildlift.events import (
     DetectionsRecorded,
     DomainEvent,
@@ -210,7 +210,7 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
             missing = [f.frame for f, c in zip(frames, cues, strict=True) if c is None]
             gap = (f"{telemetry}: only {matched} of the {len(frames)} frames have a telemetry "
                    f"cue (its {len(parsed.cues)} cues span {span} of a "
-                   f"{info.duration_s:.1f} s video); frames {frame_ranges(missing)} have none")
+                   f"{info.duration_s:.1f} s video); frames {number_ranges(missing)} have none")
             if matched < TELEMETRY_MIN_SHARE * len(frames) and not partial_telemetry:
                 raise TelemetryError(f"{gap}; is it this video's whole flight log? Pass "
                                      "--partial-telemetry to use it anyway")
