@@ -324,8 +324,8 @@ is); the three versions alternate, the order rotating, {REPORT_REPEATS} reports 
 medians, all runs in brackets. The baseline is `wildlift/viewpoint/report.py` and
 `plots.py` of commit {REPORT_BASELINE} (the report before it defined its terms, said where
 to fly next and was made faster), taken from git into a package of their own; everything
-they import is today's code, the same for all three. CPU: the process and its workers
-together (the workers' imports included). 1-minute load average {report_load:.1f} before
+they import is today's code, the same for all three. CPU: the process and its helpers
+together (the helpers' imports included). 1-minute load average {report_load:.1f} before
 this timing.
 
 | version | seconds | vs baseline | CPU seconds | files (PNG, PDF) | MiB |
