@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 
 from wildlift.annotate.fit import up_world
-from wildlift.annotate.service import track_classes
 from wildlift.errors import ExportError, InputError, shown
 from wildlift.geometry import OrientedBoxes
 from wildlift.io.cut3r import Cut3rLayout
 from wildlift.service import open_for_reading
 from wildlift.viewpoint.visibility import semantic_boxes
+from wildlift.views.annotate import track_classes
 
 REVIEWED_SOURCES = ("edited", "snapped", "proportions", "copied", "propagated")
 """Box sources that mean a person set the box; with ``reviewed = 'accepted'`` these make a

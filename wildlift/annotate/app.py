@@ -78,6 +78,7 @@ from wildlift.io import rle as rle_io
 from wildlift.rt.service import _load, _reconstructions, load_video
 from wildlift.rt.types import Reconstruction
 from wildlift.service import append, default_actor, open_for_reading, open_store
+from wildlift.views.annotate import track_classes
 
 _log = logging.getLogger(__name__)
 
@@ -452,7 +453,7 @@ class AnnotationApp:
                 WHERE b.video_id = ? ORDER BY b.track_id, b.frame""", [self.video_id])
             streams = opened.query("SELECT stream_id, version FROM streams WHERE "
                                    "starts_with(stream_id, ?)", [prefix]).to_pylist()
-            classes = edits.track_classes(opened, self.video_id)
+            classes = track_classes(opened, self.video_id)
         n = table.num_rows
         col = {name: table.column(name).to_numpy(zero_copy_only=False)
                for name in table.column_names}

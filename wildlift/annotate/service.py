@@ -44,7 +44,7 @@ from wildlift.service import (
     open_for_reading,
     parse_as_of,
 )
-from wildlift.views.annotate import store_reads, track_state
+from wildlift.views.annotate import store_reads, track_classes, track_state
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5
@@ -380,15 +380,6 @@ def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
     """(M,) whether each point lies in ``box``."""
     local = (points_world - box.center) @ box.rotation
     return (np.abs(local) <= box.dims / 2).all(axis=1)
-
-
-def track_classes(opened: Any, video_id: str) -> dict[int, str]:
-    """``{track_id: class}`` of the video's tracks as people left them: a split's new
-    track has the class of the tracker's track it descends from (``track_lineage``)."""
-    return {r["track_id"]: r["class"] for r in opened.query(
-        "SELECT l.track_id, t.class FROM track_lineage l JOIN tracklets t ON "
-        "t.video_id = l.video_id AND t.track_id = l.origin_track_id WHERE l.video_id = ? AND "
-        "t.class IS NOT NULL", [video_id]).to_pylist()}
 
 
 def proportions(store_path: Path, video_id: str, track_id: int, frame: int, *,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
@@ -601,16 +602,34 @@ def _dominant(dominant: np.ndarray, shape: tuple[int, ...], n_faces: int) -> np.
     return d.astype(np.int64)
 
 
+def _by_face(value: Any, names: tuple[str, ...], what: str, shape: str) -> None:
+    """Refuse ``value`` unless it maps some of ``names`` to lists of ``shape`` items."""
+    if not isinstance(value, Mapping):
+        raise InputError(f"{what} must map face names to {shape} lists")
+    unknown = [k for k in value if k not in names]
+    if unknown:
+        raise InputError(f"{what} given for unknown faces {unknown}; faces are {list(names)}")
+
+
+def _frame_q(where: str, frame: Any, q: Any) -> tuple[int, float]:
+    """An exemplar's frame and Q, checked."""
+    if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
+        raise InputError(f"{where}: frame must be an integer, got {frame!r}")
+    try:
+        q = float(q)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: Q must be a number, got {q!r}") from None
+    if not 0.0 <= q <= 1.0:  # also rejects NaN
+        raise InputError(f"{where}: Q must lie in [0, 1], got {q!r}")
+    return int(frame), q
+
+
 def _elsewhere(
     names: tuple[str, ...],
     rows: list[list[tuple[int, float, np.ndarray]]],
     elsewhere: Mapping[str, Sequence[tuple[int, float, str]]],
 ) -> list[list[tuple[int, float, str]]]:
-    if not isinstance(elsewhere, Mapping):
-        raise InputError("elsewhere must map face names to (frame, Q, face) lists")
-    unknown = [k for k in elsewhere if k not in names]
-    if unknown:
-        raise InputError(f"elsewhere given for unknown faces {unknown}; faces are {list(names)}")
+    _by_face(elsewhere, names, "elsewhere", "(frame, Q, face)")
     shown = {(name, frame) for name, row in zip(names, rows, strict=True) for frame, _, _ in row}
     out = []
     for name in names:
@@ -622,18 +641,11 @@ def _elsewhere(
                 raise InputError(f"elsewhere {k} of face {name!r} is not (frame, Q, face)"
                                  ) from None
             where = f"elsewhere {k} of face {name!r}"
-            if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
-                raise InputError(f"{where}: frame must be an integer, got {frame!r}")
-            try:
-                q = float(q)
-            except (TypeError, ValueError):
-                raise InputError(f"{where}: Q must be a number, got {q!r}") from None
-            if not 0.0 <= q <= 1.0:
-                raise InputError(f"{where}: Q must lie in [0, 1], got {q!r}")
-            if under == name or (under, int(frame)) not in shown:
+            frame, q = _frame_q(where, frame, q)
+            if under == name or (under, frame) not in shown:
                 raise InputError(f"{where}: no other face's row shows frame {frame} under "
                                  f"{under!r}")
-            refs.append((int(frame), q, str(under)))
+            refs.append((frame, q, str(under)))
         out.append(refs)
     return out
 
@@ -641,11 +653,7 @@ def _elsewhere(
 def _exemplars(
     names: tuple[str, ...], exemplars: Mapping[str, Sequence[tuple[int, float, np.ndarray]]]
 ) -> list[list[tuple[int, float, np.ndarray]]]:
-    if not isinstance(exemplars, Mapping):
-        raise InputError("exemplars must map face names to (frame, Q, crop) lists")
-    unknown = [k for k in exemplars if k not in names]
-    if unknown:
-        raise InputError(f"exemplars given for unknown faces {unknown}; faces are {list(names)}")
+    _by_face(exemplars, names, "exemplars", "(frame, Q, crop)")
     rows = []
     for name in names:
         row = []
@@ -655,14 +663,7 @@ def _exemplars(
             except (TypeError, ValueError):
                 raise InputError(f"exemplar {k} of face {name!r} is not (frame, Q, crop)") from None
             where = f"exemplar {k} of face {name!r}"
-            if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
-                raise InputError(f"{where}: frame must be an integer, got {frame!r}")
-            try:
-                q = float(q)
-            except (TypeError, ValueError):
-                raise InputError(f"{where}: Q must be a number, got {q!r}") from None
-            if not 0.0 <= q <= 1.0:  # also rejects NaN
-                raise InputError(f"{where}: Q must lie in [0, 1], got {q!r}")
+            frame, q = _frame_q(where, frame, q)
             crop = np.asarray(crop)
             if (crop.ndim != 3 or crop.shape[2] != 3 or 0 in crop.shape[:2]
                     or crop.dtype != np.uint8):
@@ -670,6 +671,6 @@ def _exemplars(
                     f"{where}: crop must be an HxWx3 uint8 RGB image, "
                     f"got shape {crop.shape} dtype {crop.dtype}"
                 )
-            row.append((int(frame), q, crop))
+            row.append((frame, q, crop))
         rows.append(row)
     return rows

@@ -33,6 +33,7 @@ from wildlift.viewpoint.coverage import GradeSettings
 from wildlift.viewpoint.directions import RING
 from wildlift.viewpoint.service import Scene, ViewpointSettings, load_scene
 from wildlift.viewpoint.visibility import VIEW_FACES, QualitySettings
+from wildlift.views.annotate import track_classes
 
 
 def place_exemplars(
@@ -115,12 +116,13 @@ def _write_report(store_path: Path, video_id: str, directory: Path, painter: _Pa
                                  "track_id", [video_id]).to_pylist()
         suggestions = opened.query("SELECT * FROM viewpoint_suggestions WHERE video_id = ? "
                                    "ORDER BY track_id", [video_id]).to_pylist()
+        # As people left the tracks: a split's new track has its tracker track's class.
+        classes = track_classes(opened, video_id)
     if not runs:
         raise InputError(f"video {video_id!r}: the viewpoint run shown in the views is not in "
                          "viewpoint_runs; run `wildlift viewpoints` again")
     run = runs[0]
     settings = _recorded_settings(run["settings"])
-    classes = {t["track_id"]: t["class"] for t in summary["tracklets"]}
     tracks = [c["track_id"] for c in coverage]
     name_of = {t: _track_name(t, classes.get(t)) for t in tracks}
     faces_of, exemplars_of, per_frame_of = (_by_track(rows) for rows in

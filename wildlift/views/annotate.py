@@ -136,6 +136,15 @@ def store_reads(opened: Any) -> tuple[Rows, Table]:
     return rows, opened.query
 
 
+def track_classes(opened: Any, video_id: str) -> dict[int, str]:
+    """``{track_id: class}`` of the video's tracks as people left them: a split's new
+    track has the class of the tracker's track it descends from (``track_lineage``)."""
+    return {r["track_id"]: r["class"] for r in opened.query(
+        "SELECT l.track_id, t.class FROM track_lineage l JOIN tracklets t ON "
+        "t.video_id = l.video_id AND t.track_id = l.origin_track_id WHERE l.video_id = ? AND "
+        "t.class IS NOT NULL", [video_id]).to_pylist()}
+
+
 def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
            fit_frames: tuple[int, int] | None) -> TrackState:
     return track_state(lambda sql, params: con.execute(sql, params).fetchall(),
