@@ -4,6 +4,7 @@ package: the layers point ``exporters -> wildlift``)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import click
@@ -44,16 +45,20 @@ def _select(store_path: Path, videos, where, only_reviewed):
     return data
 
 
-def _report(result, note: str = "", *, store_path: Path | None = None, videos=()) -> None:
-    """The summary line, then a note for each exported video whose viewpoint views (the
-    occlusion, the coverage, the face rows of --where) are older than its boxes."""
-    from wildlift.service import viewpoint_notes
-
+def _report(result, note: str = "", *, notes: Sequence[str] = ()) -> None:
+    """The summary line, then ``notes``: a line for each exported video whose viewpoint
+    views (the occlusion, the coverage, the face rows of --where) are older than its boxes."""
     click.echo(f"{result.n_boxes} boxes from {result.n_videos} videos -> {result.out_dir} "
                f"({len(result.files)} files, {result.n_bytes:,} bytes){note}")
-    if store_path is not None:
-        for line in viewpoint_notes(store_path, videos):
-            click.echo(f"note: {line}", err=True)
+    for line in notes:
+        click.echo(f"note: {line}", err=True)
+
+
+def _viewpoint_notes(store_path: Path, videos) -> list[str]:
+    """The notes of an export that reads the views itself (the catalog, the replay)."""
+    from wildlift.service import viewpoint_notes
+
+    return viewpoint_notes(store_path, videos)
 
 
 def _unlabelled_note(result, unlabelled: str, regions: str) -> str:
@@ -105,8 +110,7 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabel
     data = _select(store_path, videos, where, only_reviewed)
     result = export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne,
                           unlabelled=unlabelled)
-    _report(result, _unlabelled_note(result, unlabelled, "DontCare regions"),
-            store_path=store_path, videos=videos)
+    _report(result, _unlabelled_note(result, unlabelled, "DontCare regions"), notes=data.notes)
     click.echo(f"skipped {result.n_behind} boxes behind the camera and {result.n_outside} "
                f"outside the image; largest box tilt KITTI cannot hold: "
                f"{result.max_tilt_deg:.2f} degrees")
@@ -135,8 +139,7 @@ def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabe
     unlabelled_policy(unlabelled)
     data = _select(store_path, videos, where, only_reviewed)
     result = export_omni3d(data, out_dir, split=split, unlabelled=unlabelled)
-    _report(result, _unlabelled_note(result, unlabelled, "ignore regions"),
-            store_path=store_path, videos=videos)
+    _report(result, _unlabelled_note(result, unlabelled, "ignore regions"), notes=data.notes)
 
 
 @export.command()
@@ -166,8 +169,8 @@ def catalog(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> No
     result = export_catalog(store_path, out_dir, videos=videos, where=where,
                             only_reviewed=only_reviewed)
     _report(result, "; only the selected boxes' rows (see selection in catalog.json)"
-            if where is not None or only_reviewed else "", store_path=store_path,
-            videos=videos)
+            if where is not None or only_reviewed else "",
+            notes=_viewpoint_notes(store_path, videos))
 
 
 @export.command("csv")
@@ -193,7 +196,7 @@ def csv_(store_path: Path, out_dir: Path, videos, where, only_reviewed, referenc
 
     data = _select(store_path, videos, where, only_reviewed)
     _report(export_csv(data, out_dir, metres_per_unit=metres_per_unit(data, reference),
-                       coverage_store=store_path), store_path=store_path, videos=videos)
+                       coverage_store=store_path), notes=data.notes)
 
 
 @export.command()
@@ -214,8 +217,7 @@ def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
 
     data = _select(store_path, videos, where, only_reviewed)
     # MOT rows read no viewpoint view, unless --where selects by face rows.
-    _report(export_mot(data, out_dir), store_path=store_path if where else None,
-            videos=videos)
+    _report(export_mot(data, out_dir), notes=data.notes if where else ())
 
 
 @click.command(context_settings=CONTEXT_SETTINGS)
@@ -237,4 +239,4 @@ def replay(store_path: Path, out_rrd: Path, videos, max_points) -> None:
     from exporters.replay import replay as record
 
     _report(record(store_path, out_rrd, videos=videos, max_points=max_points),
-            store_path=store_path, videos=videos)
+            notes=_viewpoint_notes(store_path, videos))

@@ -26,9 +26,10 @@ from wildlift.annotate.fit import up_world
 from wildlift.errors import ExportError, InputError, shown
 from wildlift.geometry import OrientedBoxes
 from wildlift.io.cut3r import Cut3rLayout
-from wildlift.service import open_for_reading
+from wildlift.service import open_for_reading, stale_notes
 from wildlift.viewpoint.visibility import semantic_boxes
 from wildlift.views.annotate import track_classes
+from wildlift.views.viewpoint import VIEWPOINT_VIEWS
 
 REVIEWED_SOURCES = ("edited", "snapped", "proportions", "copied", "propagated")
 """Box sources that mean a person set the box; with ``reviewed = 'accepted'`` these make a
@@ -139,6 +140,9 @@ class ExportSet:
     videos: list[VideoExport]
     position: int
     """The log position the views reflected when they were read."""
+    notes: list[str] = field(default_factory=list)
+    """One line for each video whose viewpoint views (the occlusion, the face rows of
+    ``where``) are older than its boxes."""
 
     @property
     def n_boxes(self) -> int:
@@ -198,7 +202,8 @@ def load_export(store_path: Path, video_ids: Sequence[str] = (), *, where: str |
         for video_id in video_ids or known:
             out.append(_video(opened, video_id, selected, has_viewpoints))
         position = opened.head_position()
-    return ExportSet([v for v in out if v is not None], position)
+        notes = stale_notes(opened, Path(store_path), VIEWPOINT_VIEWS, video_ids)
+    return ExportSet([v for v in out if v is not None], position, notes)
 
 
 def _video(opened: Any, video_id: str, selected: str, has_viewpoints: bool

@@ -384,7 +384,6 @@ class _Plan:
         self.settings = settings
         self.force = force
         self.partial_telemetry = partial_telemetry
-        self.warnings: list[str] = []
         self.current: dict[str, str | None] = {}
         """Each finished stage's run (new or reused): the inputs of the stages after it."""
         self.ran: list[str] = []
@@ -400,14 +399,13 @@ class _Plan:
             self.current[stage] = decision.existing
             return StageReport(stage, "skipped", time.perf_counter() - started,
                                decision.existing, decision.reason)
-        self.warnings = []
-        run_id, detail = self._run(stage)
+        run_id, detail, warnings = self._run(stage)
         self.current[stage] = run_id
         self.ran.append(stage)
         if decision.reason:
             detail = f"{detail} ({decision.reason})"
         return StageReport(stage, "ran", time.perf_counter() - started, run_id, detail,
-                           tuple(self.warnings))
+                           warnings)
 
     # -- deciding --------------------------------------------------------------------------
 
@@ -517,7 +515,8 @@ class _Plan:
 
     # -- running ---------------------------------------------------------------------------
 
-    def _run(self, stage: str) -> tuple[str, str]:
+    def _run(self, stage: str) -> tuple[str, str, tuple[str, ...]]:
+        """The stage's new run, what it made, and its warnings."""
         from wildlift.annotate.service import fit_video
         from wildlift.rt import service as rt
         from wildlift.viewpoint.service import compute_viewpoints
@@ -527,30 +526,29 @@ class _Plan:
             r = rt.ingest(path, self.video, telemetry=self.telemetry, prompt=self.prompt,
                           fps=self.fps, video_id=vid, replace="ingest" in self.force,
                           partial_telemetry=self.partial_telemetry)
-            self.warnings.extend(r.warnings)
             c = r.counts
             detail = f"{c['frames']:,} frames"
             if "matched" in c:
                 detail += f", {c['matched']:,} matched to telemetry"
-            return r.run_id, detail
+            return r.run_id, detail, r.warnings
         if stage == "reconstruct":
             r = rt.reconstruct(path, vid, self.recon_backend)
-            return r.run_id, f"{r.counts['frames']:,} frames ({self.recon_backend.name})"
+            return r.run_id, f"{r.counts['frames']:,} frames ({self.recon_backend.name})", ()
         if stage == "segment":
             r = rt.segment(path, vid, self.seg_backend, self.prompt)
             return r.run_id, (f"{r.counts['detections']:,} detections in "
-                              f"{r.counts['frames']:,} frames ({self.seg_backend.name})")
+                              f"{r.counts['frames']:,} frames ({self.seg_backend.name})"), ()
         if stage == "track":
             r = rt.track_video(path, vid, lift_config=self.settings.lift,
                                tracker_config=self.settings.tracker)
             c = r.counts
             return r.run_id, (f"{c['tracks']:,} tracks, {c['assigned']:,} detections assigned, "
-                              f"{c['dropped']:,} dropped")
+                              f"{c['dropped']:,} dropped"), ()
         if stage == "fit":
             f = fit_video(path, vid, trim=self.settings.trim,
                           depth_median=self.settings.depth_median)
-            return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks"
+            return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", ()
         v = compute_viewpoints(path, vid, self.settings.viewpoints)
         grades = " ".join(f"{t}:{g}" for t, g in sorted(v.grades.items()))
         return v.run_id, (f"{v.n_tracks:,} tracks over {v.n_frames:,} frames"
-                          + (f", grades {grades}" if grades else ""))
+                          + (f", grades {grades}" if grades else "")), ()

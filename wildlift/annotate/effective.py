@@ -215,10 +215,9 @@ def merge_changes(kept: TrackState, merged: TrackState, plan: MergePlan) -> tupl
     """Frames whose box the merge would change or make appear, ascending: a merge only
     moves boxes between the two tracks, but a full keyframe that joins A interpolates
     over A's frames between it and A's own keyframes (and over B's, the other way)."""
-    after = {"A": {}, "B": {}}
     new_a, new_b = merged_states(kept, merged, plan)
-    for name, state in (("A", new_a), ("B", new_b)):
-        after[name] = {b.frame: b for b in effective_boxes(state)}
+    after = {name: {b.frame: b for b in effective_boxes(state)}
+             for name, state in (("A", new_a), ("B", new_b))}
     expected: dict[tuple[str, int], EffectiveBox] = {}
     for b in effective_boxes(kept):
         expected["B" if b.frame in plan.merged_wins else "A", b.frame] = b

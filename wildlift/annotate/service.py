@@ -44,7 +44,7 @@ from wildlift.service import (
     open_for_reading,
     parse_as_of,
 )
-from wildlift.views.annotate import store_reads, track_classes, track_state
+from wildlift.views.annotate import box_frames, store_reads, track_classes, track_state
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5
@@ -189,11 +189,15 @@ def _box(opened: Any, video_id: str, track_id: int, frame: int, *,
     raise InputError(f"track {track_id} of {video_id!r} has no box at frame {frame}")
 
 
-def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent], expected: int, *,
+def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent],
+            expected_version: int | None, read_version: int, *,
             checks: Sequence[tuple[str, int]] = (), new_track_id: int | None = None
             ) -> EditResult:
-    """Append ``events`` to ``stream`` at ``expected``, with the version ``checks`` of other
-    streams in the same transaction; through the holder's inbox while the store is held."""
+    """Append ``events`` to ``stream`` at the version the caller saw (``expected_version``)
+    or, without one, the version the edit read what it checked at, with the version
+    ``checks`` of other streams in the same transaction; through the holder's inbox while
+    the store is held."""
+    expected = read_version if expected_version is None else expected_version
     batches = [AppendBatch(stream_id=stream, expected_version=expected,
                            events=[e.to_new_event(actor=default_actor()) for e in events])]
     batches += [AppendBatch(stream_id=s, events=[], expected_version=v) for s, v in checks]
@@ -208,8 +212,9 @@ def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent], expect
 
 def _edit(store_path: Path, video_id: str, track_id: int, event: DomainEvent,
           expected_version: int | None, read_version: int) -> EditResult:
-    return _commit(store_path, track_stream(video_id, track_id), [event],
-                   read_version if expected_version is None else expected_version)
+    """One event on the track's stream (see `_commit`)."""
+    return _commit(store_path, track_stream(video_id, track_id), [event], expected_version,
+                   read_version)
 
 
 def set_box(store_path: Path, video_id: str, track_id: int, frame: int, *,
@@ -247,7 +252,8 @@ def set_boxes(store_path: Path, video_id: str, track_id: int, boxes: Sequence[di
     events = [BoxSet(video_id=video_id, track_id=track_id, frame=int(b["frame"]),
                      center=list(b["center"]), dims=list(b["dims"]), quat=list(b["quat"]),
                      source="edited") for b in boxes]
-    return _commit(store_path, track_stream(video_id, track_id), events, expected_version)
+    return _commit(store_path, track_stream(video_id, track_id), events, expected_version,
+                   expected_version)
 
 
 def _checked(store_path: Path, video_id: str, track_id: int, frame: int) -> int:
@@ -325,6 +331,14 @@ def _check_known(opened: Any, video_id: str, track_id: int | None) -> None:
 # --- tools that compute a box, then set it -------------------------------------------------
 
 
+def _seen(opened: Any, video_id: str, track_id: int, expected_version: int | None) -> int:
+    """The version a tool's box edit expects: the caller's, else the one the tool read the
+    box it computes from at (so the box is never written over a newer track)."""
+    if expected_version is not None:
+        return expected_version
+    return opened.stream_version(track_stream(video_id, track_id))
+
+
 def _box_value(row: dict[str, Any]) -> Box:
     return Box.from_quat([row["cx"], row["cy"], row["cz"]], [row["l"], row["w"], row["h"]],
                          [row["qw"], row["qx"], row["qy"], row["qz"]])
@@ -360,6 +374,7 @@ def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, meth
         raise InputError(f"snapping method must be ransac, percentile or track, got {method!r}")
     with open_for_reading(store_path) as opened:
         row = _box(opened, video_id, track_id, frame)
+        expected = _seen(opened, video_id, track_id, expected_version)
     box = _box_value(row)
     scene, animal = _frame_points(store_path, video_id, row, frame)
     if method == "track":
@@ -373,7 +388,7 @@ def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, meth
             around = around[~box_contains(box, around)]
         center = snap_ransac(box, around) if method == "ransac" else snap_percentile(box, around)
     return set_box(store_path, video_id, track_id, frame, center=[float(v) for v in center],
-                   expected_version=expected_version, source="snapped")
+                   expected_version=expected, source="snapped")
 
 
 def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
@@ -391,9 +406,10 @@ def proportions(store_path: Path, video_id: str, track_id: int, frame: int, *,
         box = _box(opened, video_id, track_id, frame)
         if species is None:
             species = track_classes(opened, video_id).get(track_id, "generic")
+        expected = _seen(opened, video_id, track_id, expected_version)
     dims = apply_proportions(np.array([box["l"], box["w"], box["h"]]), species_ratios(species))
     return set_box(store_path, video_id, track_id, frame, dims=[float(v) for v in dims],
-                   expected_version=expected_version, source="proportions")
+                   expected_version=expected, source="proportions")
 
 
 def copy_box(store_path: Path, video_id: str, track_id: int, frame: int, direction: str, *,
@@ -410,10 +426,11 @@ def copy_box(store_path: Path, video_id: str, track_id: int, frame: int, directi
             _box(opened, video_id, track_id, frame, nearest=True)  # names an unknown track
             raise InputError(f"track {track_id} has no box before/after frame {frame} "
                              f"({direction})")
+        expected = _seen(opened, video_id, track_id, expected_version)
     r = rows[0]
     return set_box(store_path, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
                    dims=[r["l"], r["w"], r["h"]], quat=[r["qw"], r["qx"], r["qy"], r["qz"]],
-                   expected_version=expected_version, source="copied")
+                   expected_version=expected, source="copied")
 
 
 def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int, *,
@@ -430,21 +447,14 @@ def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int, *
     events = [BoxSet(video_id=video_id, track_id=track_id, frame=r["frame"],
                      center=[r["cx"], r["cy"], r["cz"]], dims=dims, quat=quat,
                      source="propagated") for r in rows]
-    return _commit(store_path, track_stream(video_id, track_id), events,
-                   version if expected_version is None else expected_version)
+    return _commit(store_path, track_stream(video_id, track_id), events, expected_version,
+                   version)
 
 
 def _tracks(opened: Any, video_id: str) -> list[int]:
     return [r["track_id"] for r in opened.query(
         "SELECT DISTINCT track_id FROM boxes WHERE video_id = ? ORDER BY 1",
         [video_id]).to_pylist()]
-
-
-def _box_frames(opened: Any, video_id: str, track_id: int) -> dict[int, bool]:
-    """``{frame: rejected}`` of the track's boxes."""
-    return {r["frame"]: r["reviewed"] == "rejected" for r in opened.query(
-        "SELECT frame, reviewed FROM boxes WHERE video_id = ? AND track_id = ?",
-        [video_id, track_id]).to_pylist()}
 
 
 def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *,
@@ -464,12 +474,14 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
                          f"{other_track_id}")
     stream, other = track_stream(video_id, track_id), track_stream(video_id, other_track_id)
     with open_for_reading(store_path) as opened:
+        tracks = _tracks(opened, video_id)
         for t in (track_id, other_track_id):
-            if t not in _tracks(opened, video_id):
+            if t not in tracks:
                 raise _missing_track(opened, video_id, t)
         choice = None if prefer is None else "kept" if prefer == track_id else "merged"
-        plan = plan_merge(_box_frames(opened, video_id, track_id),
-                          _box_frames(opened, video_id, other_track_id), choice)
+        rows, table = store_reads(opened)
+        plan = plan_merge(box_frames(rows, video_id, track_id),
+                          box_frames(rows, video_id, other_track_id), choice)
         if plan.unresolved:
             raise InputError(
                 f"tracks {track_id} and {other_track_id} both have a box at "
@@ -477,8 +489,7 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
                 f"one frame are two animals. Say whose box joins the merged track there "
                 f"(--prefer {track_id} or --prefer {other_track_id}; the other stays on "
                 f"track {other_track_id}), or reject the wrong boxes first")
-        states = [track_state(*store_reads(opened), video_id, t)
-                  for t in (track_id, other_track_id)]
+        states = [track_state(rows, table, video_id, t) for t in (track_id, other_track_id)]
         versions = opened.stream_version(stream), opened.stream_version(other)
     changed = merge_changes(*states, plan)
     if changed:
@@ -488,8 +499,7 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
             "them; unset the keyframes at the ends first (wildlift edit keyframe --unset)")
     return _commit(store_path, stream, [TracksMerged(
         video_id=video_id, track_id=track_id, merged_track_id=other_track_id,
-        prefer=choice or "kept")],
-        versions[0] if expected_version is None else expected_version,
+        prefer=choice or "kept")], expected_version, versions[0],
         checks=[(other, versions[1])])
 
 
@@ -512,6 +522,5 @@ def split(store_path: Path, video_id: str, track_id: int, frame: int, *,
     new = int(used) + 1
     return _commit(store_path, track_stream(video_id, track_id),
                    [TrackSplit(video_id=video_id, track_id=track_id, frame=frame,
-                               new_track_id=new)],
-                   version if expected_version is None else expected_version,
+                               new_track_id=new)], expected_version, version,
                    new_track_id=new)

@@ -139,8 +139,11 @@ def choose_video_id(store_path: Path, video: Path, sha256: str | None = None) ->
     the store has another file under that name (every `wildlift sim` flight is
     ``video.mp4``; DJI cards restart at DJI_0001): then the name and the first 8 hex digits
     of the file's sha256. The file is hashed only when its name is taken."""
+    return _free_video_id(video, _known_videos(store_path), sha256)
+
+
+def _free_video_id(video: Path, known: dict[str, dict[str, Any]], sha256: str | None) -> str:
     stem = default_video_id(video)
-    known = _known_videos(store_path)
     if stem not in known or known[stem]["sha256"] == (sha := sha256 or sha256_of(video)):
         return stem
     return f"{stem}-{sha[:8]}"
@@ -168,9 +171,10 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
     check_prompt(prompt)
     info = probe(video)
     frames = sample(info, fps)
-    vid = video_id or choose_video_id(store_path, video, info.sha256)
+    known = _known_videos(store_path)
+    vid = video_id or _free_video_id(video, known, info.sha256)
     events: list[DomainEvent] = []
-    previous = _known_videos(store_path).get(vid)
+    previous = known.get(vid)
     if previous is not None and previous["sha256"] != info.sha256:
         if not replace:
             raise InputError(

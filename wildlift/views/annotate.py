@@ -145,9 +145,20 @@ def track_classes(opened: Any, video_id: str) -> dict[int, str]:
         "t.class IS NOT NULL", [video_id]).to_pylist()}
 
 
+def box_frames(rows: Rows, video: str, track: int) -> dict[int, bool]:
+    """``{frame: rejected}`` of the track's boxes (what `plan_merge` reads)."""
+    return {f: verdict == "rejected" for f, verdict in rows(
+        "SELECT frame, reviewed FROM boxes WHERE video_id = ? AND track_id = ?",
+        [video, track])}
+
+
+def _rows(con: duckdb.DuckDBPyConnection) -> Rows:
+    return lambda sql, params: con.execute(sql, params).fetchall()
+
+
 def _state(con: duckdb.DuckDBPyConnection, video: str, track: int,
            fit_frames: tuple[int, int] | None) -> TrackState:
-    return track_state(lambda sql, params: con.execute(sql, params).fetchall(),
+    return track_state(_rows(con),
                        lambda sql, params: con.sql(sql, params=params).to_arrow_table(),
                        video, track, fit_frames)
 
@@ -341,17 +352,10 @@ def _reviewed(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) ->
 _INPUTS = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews")
 
 
-def _box_frames(con: duckdb.DuckDBPyConnection, video: str, track: int) -> dict[int, bool]:
-    """``{frame: rejected}`` of the track's boxes."""
-    return {f: verdict == "rejected" for f, verdict in con.execute(
-        "SELECT frame, reviewed FROM boxes WHERE video_id = ? AND track_id = ?",
-        [video, track]).fetchall()}
-
-
 def _merged(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
     video, kept, gone = p["video_id"], p["track_id"], p["merged_track_id"]
-    plan = plan_merge(_box_frames(con, video, kept), _box_frames(con, video, gone),
-                      p["prefer"])
+    rows = _rows(con)
+    plan = plan_merge(box_frames(rows, video, kept), box_frames(rows, video, gone), p["prefer"])
     for table in _INPUTS:
         # The rule of `split_inputs`, in SQL; -1 holds A's rows on their way to B.
         con.execute(f"UPDATE {table} SET track_id = -1 WHERE video_id = ? AND track_id = ? "

@@ -10,8 +10,9 @@ The views are stale once a video's boxes change after the run read them (an edit
 label, a review, a merge or split, a new fit): an edit of one animal moves the occlusion
 of the others, so staleness is per video. The projector also reads the events that
 change boxes, only to record the first such position after each run
-(``viewpoint_runs.boxes_changed_at``) and to set ``coverage.stale``; `stale_videos` lists
-them for the commands that read these views.
+(``viewpoint_runs.boxes_changed_at``; for edits made while the run computed, the latest of
+them) and to set ``coverage.stale``; `stale_videos` lists them for the commands that read
+these views.
 """
 
 from __future__ import annotations
