@@ -237,8 +237,13 @@ class Store:
         return self._writer().append_batches(batches)
 
     def ingest_inbox(self) -> IngestReport:
-        """Commit every pending inbox segment exactly once, oldest first."""
+        """Commit every pending inbox segment exactly once, oldest first.
+
+        A committed segment leaves the inbox only once the snapshot shows it, so that the
+        process that wrote it, seeing it gone, reads its own write from ``views/`` next.
+        """
         writer = self._writer()
+        committed: list[Path] = []
         ingested: list[tuple[str, int]] = []
         skipped: list[str] = []
         rejected: list[tuple[str, str]] = []
@@ -276,8 +281,14 @@ class Store:
                     self._reject(writer, path, str(error))
                     rejected.append((path.name, str(error)))
                     continue
-                path.unlink()
+                committed.append(path)
                 ingested.append((path.name, sum(r.n_events for r in results if not r.duplicate)))
+        if committed:
+            # Bookkept as ingested already: a crash before the unlink only leaves a
+            # segment that the next pass skips.
+            self.write_snapshot()
+            for path in committed:
+                path.unlink()
         if ingested or skipped or rejected:
             fsync_dir(self.inbox)
         return IngestReport(ingested, skipped, rejected)

@@ -524,7 +524,9 @@ class _Plan:
         path, vid = self.store_path, self.video_id
         if stage == "ingest":
             r = rt.ingest(path, self.video, telemetry=self.telemetry, prompt=self.prompt,
-                          fps=self.fps, video_id=vid, replace="ingest" in self.force,
+                          # _decide_ingest refused another file unless forced, and what
+                          # follows an ingest runs again here.
+                          fps=self.fps, video_id=vid, replace=True,
                           partial_telemetry=self.partial_telemetry)
             c = r.counts
             detail = f"{c['frames']:,} frames"
@@ -547,7 +549,7 @@ class _Plan:
         if stage == "fit":
             f = fit_video(path, vid, trim=self.settings.trim,
                           depth_median=self.settings.depth_median)
-            return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", ()
+            return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", f.warnings
         v = compute_viewpoints(path, vid, self.settings.viewpoints)
         grades = " ".join(f"{t}:{g}" for t, g in sorted(v.grades.items()))
         return v.run_id, (f"{v.n_tracks:,} tracks over {v.n_frames:,} frames"

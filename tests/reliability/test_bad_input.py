@@ -316,9 +316,12 @@ def test_another_file_or_another_flights_telemetry_for_a_known_video(store, flig
     cut = tmp_path / "cut.SRT"
     cut.write_text("\n\n".join(blocks[:2]) + "\n")
     _refused(["ingest", "--store", str(store), str(flight / "video.mp4"), "--telemetry",
-              str(cut), "--video-id", "v"], store=store,
+              str(cut), "--video-id", "w"], store=store,
              expect="only 3 of the 6 frames .* frames 3-5 have none.*--partial-telemetry",
              case="telemetry for part of the video")
+    _refused(["ingest", "--store", str(store), str(flight / "video.mp4"), "--video-id", "v"],
+             store=store, expect="already ingested and has its .* runs.*--replace",
+             case="the same video again after later stages ran on it")
     real = tmp_path / "card" / "DJI_0001.MP4"
     real.parent.mkdir()
     real.write_bytes((flight / "video.mp4").read_bytes())

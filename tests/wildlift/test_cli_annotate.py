@@ -120,13 +120,16 @@ def test_edits_go_through_the_process_that_holds_the_store(store):
         out = run("edit", "accept", "--store", store, "v", "1", "3").stdout.strip()
         assert out == (f"track:v:1: now at version 1 (applied by process {holder.pid}, which "
                        "holds the store)")
+        # The next edit reads the first one from the snapshot: no conflict with it.
+        out = run("edit", "accept", "--store", store, "v", "1", "5").stdout.strip()
+        assert out.startswith("track:v:1: now at version 2 (applied by process")
         # An edit made on a version the track has moved past is refused, in one line.
         result = run("edit", "reject", "--store", store, "v", "1", "4",
                      "--expected-version", "0", code=1)
         assert result.stderr.startswith(f"Error: process {holder.pid}, which holds the store, "
-                                        "refused it (stream 'track:v:1' is at version 1")
+                                        "refused it (stream 'track:v:1' is at version 2")
         assert len(result.stderr.strip().splitlines()) == 1
-    assert (_box(store, 3)["reviewed"], _box(store, 4)["reviewed"]) == ("accepted", None)
+    assert [_box(store, f)["reviewed"] for f in (3, 4, 5)] == ["accepted", None, "accepted"]
     assert len(list((Path(store) / "inbox" / "rejected").glob("*.parquet"))) == 1
 
 
@@ -141,3 +144,11 @@ def test_an_unknown_video_or_track_is_named_not_sent_to_fit(store):
     result = run("history", "--store", store, "--video", "v", "--track", "9", code=1)
     assert "no boxes for track 9" in result.stderr
     assert run("history", "--store", store, "--video", "v").stdout == ""  # known, no edits yet
+
+
+def test_a_split_past_the_tracks_last_box_is_refused(store):
+    result = run("edit", "split", "--store", store, "v", "1", "10", code=1)
+    assert result.stderr.strip() == "Error: track 1 ends at frame 9; split at or before it"
+    assert run("history", "--store", store, "--video", "v").stdout == ""
+    assert "frames 9 on are track 2" in run("edit", "split", "--store", store, "v", "1",
+                                             "9").stdout

@@ -148,3 +148,24 @@ def test_the_refusal_share_is_the_one_the_help_states():
     for command in ("ingest", "run"):
         text = " ".join(run(command, "--help").stdout.split())
         assert f"under {TELEMETRY_MIN_SHARE:.0%}".replace("%", " %") in text
+
+
+def test_ingesting_a_video_again_after_later_stages_is_refused_unless_replaced(tmp_path,
+                                                                               flight):
+    store = str(tmp_path / "s")
+    run("store", "init", "--store", store)
+    run("ingest", "--store", store, str(flight / "video.mp4"), "--video-id", "z")
+    run("ingest", "--store", store, str(flight / "video.mp4"), "--video-id", "z")  # nothing yet
+    run("reconstruct", "--store", store, "z", "--backend", "synthetic", "--input", str(flight))
+    cameras = "SELECT count(cam2world) AS n FROM frames"
+    result = run("ingest", "--store", store, str(flight / "video.mp4"), "--video-id", "z",
+                 code=1)
+    assert result.stderr.strip() == (
+        "Error: video 'z' is already ingested and has its reconstruct runs; ingesting it "
+        "again clears them from the views (their events stay): pass --replace to start it "
+        "over, or use `wildlift run`, which reruns what follows")
+    assert json.loads(run("query", "--store", store, "--format", "json", cameras).stdout) == [
+        {"n": 8}]
+    run("ingest", "--store", store, str(flight / "video.mp4"), "--video-id", "z", "--replace")
+    assert json.loads(run("query", "--store", store, "--format", "json", cameras).stdout) == [
+        {"n": 0}]

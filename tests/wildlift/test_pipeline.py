@@ -273,3 +273,18 @@ def test_a_rerun_of_real_footage_needs_no_backend_options_again(tmp_path, flight
     assert first.video_id == "DJI_0068" and len(first.ran) == len(STAGES)
     again = run_video(store, real, prompt=["zebra"], force=["fit"])
     assert again.ran == ["fit", "viewpoints"]
+
+
+@pytest.mark.slow
+def test_a_new_tracking_run_warns_about_tracks_people_edited(first, flight, tmp_path):
+    from wildlift.annotate import service as annotate
+
+    store = _copy(first, tmp_path)
+    with service.open_for_reading(store) as opened:
+        track, frame = opened.query("SELECT track_id, frame FROM boxes ORDER BY 1, 2 LIMIT 1"
+                                    ).to_pylist()[0].values()
+    annotate.review(store, "z", track, frame, "accepted")
+    assert _run(store, flight, force=["fit"]).warnings == []  # the same tracking run
+    warnings = _run(store, flight, force=["track"]).warnings
+    assert len(warnings) == 1 and f"tracks {track} of 'z' were edited on an earlier " \
+        "tracking run" in warnings[0]

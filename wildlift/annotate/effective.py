@@ -9,7 +9,7 @@ frames does not swap the labels); a track nobody labelled gets the automatic lab
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -137,6 +137,25 @@ def affected_label_frames(state: TrackState, frame: int, first: int, last: int
     before = [f for f in others if f < frame]
     after = [f for f in others if f > frame]
     return (before[-1] if before else first, after[0] if after else last)
+
+
+def route_fits(frames: Sequence[int], owners: Mapping[int, int], tracker: int) -> list[int]:
+    """The track each new fit of a tracker track goes to, for its ``frames``: the track
+    that holds the track's earlier fit at that frame (``owners``, frame -> track; merges
+    and splits moved them), else the one holding the nearest earlier-fitted frame (the
+    earlier of two as near), else the tracker track itself."""
+    if not owners:
+        return [tracker] * len(frames)
+    known = np.array(sorted(owners))
+    out = []
+    for f in frames:
+        if f in owners:
+            out.append(owners[f])
+            continue
+        i = int(np.searchsorted(known, f))
+        near = [known[j] for j in (i - 1, i) if 0 <= j < len(known)]
+        out.append(owners[int(min(near, key=lambda k: (abs(k - f), k)))])
+    return out
 
 
 # --- merging two tracks -------------------------------------------------------------------

@@ -59,6 +59,8 @@ class FitResult:
     n_boxes: int
     n_skipped: int
     up: str
+    warnings: tuple[str, ...] = ()
+    """What the user should know (one line each)."""
 
 
 def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02,
@@ -130,9 +132,27 @@ def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02,
     events.append(FittingRan(video_id=video_id, run_id=run_id, track_run_id=track_run,
                              settings={"trim": trim, "lift": dataclasses.asdict(lift_config)},
                              n_tracks=len(fitted), n_boxes=n_boxes))
+    warnings = _edited_on_another_run(store_path, video_id, track_run)
     _append(store_path, video_id, events, "fit", run_id)
     return FitResult(video_id, run_id, len(fitted), n_boxes, skipped,
-                     "gimbal" if use_gimbal else "none")
+                     "gimbal" if use_gimbal else "none", warnings)
+
+
+def _edited_on_another_run(store_path: Path, video_id: str, track_run: str
+                           ) -> tuple[str, ...]:
+    """A warning when people edited tracks that were fitted on another tracking run: a new
+    tracking run's ids need not be the same animals, and its merges and splits are gone
+    (the edits stay in the log and apply by track id)."""
+    edited = _read(store_path, "SELECT DISTINCT h.track_id FROM history h JOIN box_fits f "
+                   "USING (video_id, track_id) WHERE h.video_id = ? AND f.track_run_id <> ? "
+                   "ORDER BY 1", [video_id, track_run]).to_pylist()
+    if not edited:
+        return ()
+    tracks = number_ranges([r["track_id"] for r in edited])
+    return (f"tracks {tracks} of {video_id!r} were edited on an earlier tracking run; this fit "
+            "is of a new one, whose track ids need not be the same animals and which has "
+            "none of the merges and splits: check those tracks (their edits stay applied by "
+            "track id, and in the history)",)
 
 
 # --- edits -------------------------------------------------------------------------------
@@ -507,12 +527,17 @@ def split(store_path: Path, video_id: str, track_id: int, frame: int, *,
           expected_version: int | None = None) -> EditResult:
     """From ``frame`` on, the track is a new animal with a new track id (in the result)."""
     with open_for_reading(store_path) as opened:
-        first = opened.query("SELECT min(frame) AS first FROM boxes WHERE video_id = ? AND "
-                             "track_id = ?", [video_id, track_id]).to_pylist()[0]["first"]
+        span = opened.query("SELECT min(frame) AS first, max(frame) AS last FROM boxes "
+                            "WHERE video_id = ? AND track_id = ?",
+                            [video_id, track_id]).to_pylist()[0]
+        first, last = span["first"], span["last"]
         if first is None:
             raise _missing_track(opened, video_id, track_id)
         if frame <= first:
             raise InputError(f"track {track_id} starts at frame {first}; split after it")
+        if frame > last:
+            # Nothing would move: the new track would hold no box.
+            raise InputError(f"track {track_id} ends at frame {last}; split at or before it")
         # A fresh id, above every id the video's tracks ever had.
         used = opened.query("SELECT max(t) AS t FROM (SELECT max(track_id) AS t FROM "
                             "track_lineage WHERE video_id = ? UNION ALL SELECT max(track_id) "

@@ -67,6 +67,8 @@ def fit(store_path: Path, video_id: str, trim: float, depth_median: int) -> None
     r = service.fit_video(store_path, video_id, trim=trim, depth_median=depth_median)
     click.echo(f"{r.video_id}: fit run {r.run_id}: {r.n_boxes} boxes on {r.n_tracks} tracks, "
                f"{r.n_skipped} clusters skipped, vertical from {r.up}")
+    for warning in r.warnings:
+        click.echo(f"warning: {warning}", err=True)
 
 
 @click.group(context_settings=CONTEXT_SETTINGS)

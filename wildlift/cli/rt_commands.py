@@ -47,8 +47,10 @@ def _prompt(value: str | None) -> list[str]:
 @click.option("--video-id", help="Name of the video in the store (default: the file name, or "
                                  "the name and the start of its hash when another file has it).")
 @click.option("--replace", is_flag=True,
-              help="Make VIDEO the video of --video-id although the store has another file "
-                   "under it (recorded; the earlier file's runs stay in the history).")
+              help="Start the video over: make VIDEO the video of its id although the store "
+                   "has another file under it (recorded), or ingest the same file again "
+                   "after later stages ran (their rows leave the views; every run stays in "
+                   "the history).")
 @click.option("--partial-telemetry", is_flag=True,
               help="Use telemetry that has cues for under 90 % of the frames (refused "
                    "otherwise; frames without a cue are named either way).")

@@ -164,9 +164,11 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
     """Register ``video``, sample its frames and match ``telemetry`` to them by time.
 
     A different file under a video id the store has is refused unless ``replace`` (then
-    recorded as `VideoReplaced`); without ``video_id`` one is chosen that does not collide
-    (`choose_video_id`). Telemetry that covers under `TELEMETRY_MIN_SHARE` of the frames is
-    refused unless ``partial_telemetry``; any frame without a cue is named in a warning.
+    recorded as `VideoReplaced`), and so is the same file again once later stages ran on
+    it (a new ingest clears their rows from the views); without ``video_id`` one is chosen
+    that does not collide (`choose_video_id`). Telemetry that covers under
+    `TELEMETRY_MIN_SHARE` of the frames is refused unless ``partial_telemetry``; any frame
+    without a cue is named in a warning.
     """
     check_prompt(prompt)
     info = probe(video)
@@ -175,6 +177,16 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
     vid = video_id or _free_video_id(video, known, info.sha256)
     events: list[DomainEvent] = []
     previous = known.get(vid)
+    if previous is not None and previous["sha256"] == info.sha256 and not replace:
+        # Ingesting again starts the video over: its views lose what later stages made.
+        later = [r["stage"] for r in _read(
+            store_path, "SELECT DISTINCT stage FROM rt_runs WHERE video_id = ? AND stage <> "
+            "'ingest' ORDER BY stage", [vid]).to_pylist()]
+        if later:
+            raise InputError(
+                f"video {vid!r} is already ingested and has its {', '.join(later)} runs; "
+                "ingesting it again clears them from the views (their events stay): pass "
+                "--replace to start it over, or use `wildlift run`, which reruns what follows")
     if previous is not None and previous["sha256"] != info.sha256:
         if not replace:
             raise InputError(

@@ -10,6 +10,9 @@ Merges and splits move a track's inputs to another track id; each fit keeps the 
 tracker's track it was fitted to (``det_track_id``, on ``boxes`` too), which is how a box
 finds its detection afterwards, and ``track_lineage`` records where every track id came
 from (a split's new track descends from its parent's tracker track, whose class it has).
+A refit of the same tracking run puts each new fit where that tracker track's fit is now
+(`route_fits`), so merges and splits survive it; fits of another tracking run are of other
+identities and go to their own track ids.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from wildlift.annotate.effective import (
     effective_boxes,
     effective_labels,
     plan_merge,
+    route_fits,
 )
 from wildlift.annotate.faces import complete_labels
 
@@ -43,7 +47,7 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(Projector):
     name = "annotate"
-    version = 2
+    version = 3
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
               "face_labels", "history", "track_lineage")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
@@ -54,7 +58,7 @@ class AnnotateProjector(Projector):
         faces = ", ".join(f'"{c}" VARCHAR' for c in _FACE_COLUMNS)
         con.execute(f"CREATE TABLE box_fits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], heading_confidence DOUBLE, n_points BIGINT, "
-                    "fit_run_id VARCHAR, det_track_id BIGINT)")
+                    "fit_run_id VARCHAR, det_track_id BIGINT, track_run_id VARCHAR)")
         con.execute(f"CREATE TABLE box_edits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], source VARCHAR, global_position BIGINT)")
         con.execute(f"CREATE TABLE keyframes ({key}, mode VARCHAR)")
@@ -250,33 +254,54 @@ def _track_bounds(con: duckdb.DuckDBPyConnection, video: str, track: int) -> tup
 
 
 def _fitted(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
-    video, track = p["video_id"], p["track_id"]
-    con.execute("DELETE FROM box_fits WHERE video_id = ? AND track_id = ?", [video, track])
+    video, tracker = p["video_id"], p["track_id"]
+    # A refit of the same tracking run puts each fit on the track that holds the tracker
+    # track's fit there now: the merges and splits people made stay made.
+    owners = dict(con.execute(
+        "SELECT frame, track_id FROM box_fits WHERE video_id = ? AND det_track_id = ? AND "
+        "track_run_id = ?", [video, tracker, p["track_run_id"]]).fetchall())
+    before = {t for (t,) in con.execute("SELECT DISTINCT track_id FROM box_fits WHERE "
+                                        "video_id = ? AND det_track_id = ?",
+                                        [video, tracker]).fetchall()}
+    con.execute("DELETE FROM box_fits WHERE video_id = ? AND det_track_id = ?",
+                [video, tracker])
     boxes = p["boxes"]
     n = len(boxes)
+    frames = [b["frame"] for b in boxes]
+    tracks = route_fits(frames, owners, tracker)
     rows = pa.table({
-        "video_id": [video] * n, "track_id": [track] * n, "frame": [b["frame"] for b in boxes],
+        "video_id": [video] * n, "track_id": pa.array(tracks, pa.int64()), "frame": frames,
         "center": pa.array([b["center"] for b in boxes], _LIST),
         "dims": pa.array([b["dims"] for b in boxes], _LIST),
         "quat": pa.array([b["quat"] for b in boxes], _LIST),
         "heading_confidence": [float(b["heading_confidence"]) for b in boxes],
         "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n,
-        "det_track_id": [track] * n})
+        "det_track_id": [tracker] * n, "track_run_id": [p["track_run_id"]] * n})
     with registered(con, "_annotate_batch", rows):
         con.execute("INSERT INTO box_fits SELECT * FROM _annotate_batch")
     con.execute("INSERT INTO track_lineage VALUES (?, ?, ?, NULL, NULL) ON CONFLICT DO NOTHING",
-                [video, track, track])
-    _rewrite(con, video, track, _state(con, video, track, None), None, None, meta[0])
+                [video, tracker, tracker])
+    for t in sorted(before | set(tracks) | {tracker}):
+        _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
 
 
 def _fitting_ran(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
-    # Tracks of an earlier run that this run did not fit are gone from the views.
-    stale = [r[0] for r in con.execute(
+    # The fits of tracker tracks this run did not fit are gone; a track left without any
+    # fit is gone from the views, the others are recomputed without them.
+    video = p["video_id"]
+    stale = [t for (t,) in con.execute(
         "SELECT DISTINCT track_id FROM box_fits WHERE video_id = ? AND fit_run_id <> ?",
-        [p["video_id"], p["run_id"]]).fetchall()]
-    for table in ("box_fits", "boxes", "face_labels"):
-        con.execute(f"DELETE FROM {table} WHERE video_id = ? AND track_id IN "
-                    "(SELECT unnest(?::BIGINT[]))", [p["video_id"], stale])
+        [video, p["run_id"]]).fetchall()]
+    con.execute("DELETE FROM box_fits WHERE video_id = ? AND fit_run_id <> ?",
+                [video, p["run_id"]])
+    for t in stale:
+        if con.execute("SELECT count(*) FROM box_fits WHERE video_id = ? AND track_id = ?",
+                       [video, t]).fetchall()[0][0]:
+            _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
+        else:
+            for table in ("boxes", "face_labels"):
+                con.execute(f"DELETE FROM {table} WHERE video_id = ? AND track_id = ?",
+                            [video, t])
 
 
 def _box_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:

@@ -13,6 +13,7 @@ from wildlift.annotate.effective import (
     merge_changes,
     merged_states,
     plan_merge,
+    route_fits,
     split_inputs,
 )
 
@@ -93,3 +94,12 @@ def test_a_keyframe_that_would_interpolate_over_the_other_tracks_boxes_is_a_chan
 def test_prefer_must_name_a_side():
     with pytest.raises(ValueError, match="prefer"):
         plan_merge({}, {}, "first")
+
+
+def test_refit_fits_go_where_the_tracks_earlier_fits_are():
+    owners = {0: 1, 1: 1, 5: 7, 6: 7}  # frames 0-1 on track 1, 5-6 moved to track 7
+    assert route_fits([0, 1, 5, 6], owners, 1) == [1, 1, 7, 7]
+    # A frame the earlier fit had not: the nearest fitted frame's track (the earlier on a tie).
+    assert route_fits([2, 3, 4, 9], owners, 1) == [1, 1, 7, 7]
+    assert route_fits([3], {1: 1, 5: 7}, 1) == [1]
+    assert route_fits([0, 4], {}, 3) == [3, 3]

@@ -3,6 +3,7 @@ the edits arrive in, and an incremental update equals a rebuild."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -12,7 +13,7 @@ from wildlift import service as store_service
 from wildlift.annotate import service
 from wildlift.annotate.interpolate import interpolate_boxes
 from wildlift.errors import ConcurrencyError, InputError
-from wildlift.events import BoxesFitted, video_stream
+from wildlift.events import BoxesFitted, FittingRan, video_stream
 from wildlift.geometry import axis_angle_to_matrix, matrix_to_quat
 
 VIDEO, TRACK, N = "v1", 1, 40
@@ -328,3 +329,40 @@ def test_merges_and_splits_rebuild_to_the_same_views(store):
     with store_service.open_store(store) as opened:
         opened.rebuild("annotate")
     assert read() == before
+
+
+def _refit(path, run: str, track_run: str = "track-1") -> None:
+    """A new fit run of both tracker tracks, boxes moved a little."""
+    events = []
+    for track in (1, 2):
+        fitted = _fitted(track)
+        boxes = [{**b, "center": [b["center"][0], 0.5, 1.0]} for b in fitted.boxes]
+        events.append(dataclasses.replace(fitted, run_id=run, track_run_id=track_run,
+                                          boxes=boxes).to_new_event(actor="pipeline:fit@0"))
+    events.append(FittingRan(video_id=VIDEO, run_id=run, track_run_id=track_run,
+                             settings={}, n_tracks=2, n_boxes=2 * N).to_new_event(
+                                 actor="pipeline:fit@0"))
+    with store_service.open_store(path) as opened:
+        opened.append(video_stream(VIDEO), events)
+
+
+def _owners(path) -> dict[int, list[int]]:
+    with store_service.open_for_reading(path) as opened:
+        rows = opened.query("SELECT track_id, frame FROM boxes ORDER BY 1, 2").to_pylist()
+    out: dict[int, list[int]] = {}
+    for r in rows:
+        out.setdefault(r["track_id"], []).append(r["frame"])
+    return out
+
+
+def test_a_refit_keeps_the_merges_and_splits_people_made(store):
+    service.split(store, VIDEO, 2, 20)  # 2: 0-19, 3: 20-39
+    service.split(store, VIDEO, TRACK, 30)  # 1: 0-29, 4: 30-39
+    service.merge(store, VIDEO, 3, 4, prefer=3)  # 3: 20-39, 4 keeps its 30-39
+    before = _owners(store)
+    _refit(store, "fit-2")
+    assert _owners(store) == before
+    assert {r["cy"] for r in _rows(store, "boxes", track=3)} == {0.5}  # the new fits
+    # A refit of another tracking run is of other identities: they take their own ids.
+    _refit(store, "fit-3", track_run="track-2")
+    assert _owners(store) == {1: list(range(N)), 2: list(range(N))}
