@@ -122,6 +122,10 @@ class Store:
         )
         self._snapshot_position = -1
         self._snapshot_lock = threading.Lock()
+        # One ingest pass at a time: a pass unlinks its segments after the snapshot, so a
+        # second pass (the background thread beside a caller) would find them booked and
+        # unlink them first, before the snapshot shows them.
+        self._ingest_lock = threading.Lock()
         self._background: threading.Thread | None = None
         self._stop = threading.Event()
         self._closed = False
@@ -242,6 +246,10 @@ class Store:
         A committed segment leaves the inbox only once the snapshot shows it, so that the
         process that wrote it, seeing it gone, reads its own write from ``views/`` next.
         """
+        with self._ingest_lock:
+            return self._ingest_pass()
+
+    def _ingest_pass(self) -> IngestReport:
         writer = self._writer()
         committed: list[Path] = []
         ingested: list[tuple[str, int]] = []

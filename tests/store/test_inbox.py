@@ -50,6 +50,31 @@ def test_a_segment_seen_again_after_commit_is_skipped(store, registry, tmp_path)
     assert store.head_position() == 2 and not path.exists()
 
 
+def test_the_background_pass_and_a_caller_ingest_side_by_side(store, registry):
+    """The annotation server's background thread ingests beside its poll: two passes at
+    once must neither unlink a segment twice nor commit one twice."""
+    errors: list[BaseException] = []
+
+    def ingest() -> None:
+        try:
+            for _ in range(20):
+                store.ingest_inbox()
+        except BaseException as error:  # noqa: BLE001 -- reported by the assert below
+            errors.append(error)
+
+    for round_ in range(5):
+        for i in range(8):
+            batch = AppendBatch(stream_id=f"chat:{round_}-{i}", events=messages(1))
+            write_segment(store.inbox, [batch], registry)
+        threads = [threading.Thread(target=ingest) for _ in range(3)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    assert errors == []
+    assert store.head_position() == 40 and not pending_segments(store.inbox)
+
+
 def test_segments_keep_their_writers_order(store, registry):
     for start in range(0, 30, 5):
         batch = AppendBatch(
