@@ -113,3 +113,26 @@ def test_list_names_every_scenario_with_its_defaults():
     assert [line.split()[0] for line in lines] == list(SCENARIOS)
     assert "120 frames @ 7.5 fps" in lines[0]
     assert SCENARIOS["mixed"].description in lines[-1]
+
+
+def test_the_reconstruction_preset_is_recorded_and_followed(flight, tmp_path):
+    import json
+
+    from wildlift.rt.backends.synthetic import SyntheticReconstruction
+    from wildlift.sim import PRESETS
+
+    out, result = flight
+    assert "realistic reconstruction" in result.stdout
+    assert json.loads((out / "scene.json").read_text())["reconstruction"]["preset"] == "realistic"
+    assert SyntheticReconstruction(out).settings == PRESETS["realistic"]
+    result = sim(tmp_path / "harsh", "--reconstruction", "harsh")
+    scene = json.loads((tmp_path / "harsh" / "scene.json").read_text())
+    assert scene["reconstruction"]["preset"] == "harsh"
+    # The synthetic backend of `wildlift run` emulates the flight's own preset.
+    assert SyntheticReconstruction(tmp_path / "harsh").settings == PRESETS["harsh"]
+    # A flight from before the presets (no preset recorded) was made with harsh settings.
+    del scene["reconstruction"]["preset"]
+    (tmp_path / "harsh" / "scene.json").write_text(json.dumps(scene))
+    assert SyntheticReconstruction(tmp_path / "harsh").settings == PRESETS["harsh"]
+    bad = sim(tmp_path / "bad", "--reconstruction", "soft", ok=False)
+    assert bad.exit_code == 2 and "'soft' is not one of" in bad.output

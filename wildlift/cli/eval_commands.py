@@ -57,7 +57,18 @@ def eval_command(store_path: Path, video_id: str, flight: Path, fmt: str, baseli
               help="The write-up; only its generated part is replaced.")
 @click.option("--scenario", "scenarios", multiple=True,
               help="Only these scenarios (repeatable)  [default: the whole suite].")
-@click.option("--seeds", default="0,1", show_default=True, help="Comma-separated seeds.")
+@click.option("--seeds", default="0,1", show_default=True,
+              help="Comma-separated seeds, any (the suite's are 0 and 1; judge method "
+                   "changes on others).")
+@click.option("--reconstruction", "preset", type=click.Choice(["realistic", "harsh", "clean"]),
+              default="realistic", show_default=True,
+              help="The reconstruction emulator's preset (see `wildlift sim --help`).")
+@click.option("--min-confidence", type=float,
+              help="The lift's confidence threshold, for ablations  [default: the lift's].")
+@click.option("--compare", "compare", multiple=True,
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Another run's --raw folder (e.g. under another preset) whose headline "
+                   "figures go in a table beside this run's (repeatable).")
 @click.option("--frames", type=int, help="Frames per flight  [default: the suite's, 200].")
 @click.option("--workers", type=int, default=2, show_default=True,
               help="Flights run at once, one process each.")
@@ -66,7 +77,8 @@ def eval_command(store_path: Path, video_id: str, flight: Path, fmt: str, baseli
 @click.option("--from-raw", "from_raw", type=click.Path(exists=True, file_okay=False,
                                                         path_type=Path),
               help="Summarise measurements kept by an earlier --raw instead of running.")
-def eval_suite(out: Path, scenarios: tuple[str, ...], seeds: str, frames: int | None,
+def eval_suite(out: Path, scenarios: tuple[str, ...], seeds: str, preset: str,
+               min_confidence: float | None, compare: tuple[Path, ...], frames: int | None,
                workers: int, raw_dir: Path | None, from_raw: Path | None) -> None:
     """Run the simulator suite (scenarios x seeds) through every stage, score it with
     the baselines and the simulated annotator, and write the paper's Figure 2 tables,
@@ -75,35 +87,32 @@ def eval_suite(out: Path, scenarios: tuple[str, ...], seeds: str, frames: int | 
     Example:
 
     \b
-        wildlift eval-suite --out EVALUATION.md --raw ./eval-raw
-        wildlift eval-suite --scenario zebra-crossing --seeds 0 --frames 60 --out /tmp/e.md
+        wildlift eval-suite --out EVALUATION.md --raw ./eval-raw/realistic
+        wildlift eval-suite --reconstruction harsh --raw ./eval-raw/harsh --out /tmp/h.md
+        wildlift eval-suite --from-raw ./eval-raw/realistic --compare ./eval-raw/harsh
+        wildlift eval-suite --scenario zebra-crossing --seeds 31 --frames 60 --out /tmp/e.md
     """
     from wildlift.errors import InputError
     from wildlift.eval import suite
     from wildlift.eval.report import summarise
-    from wildlift.sim import SUITE
 
     began = time.perf_counter()
+    others = [suite.load_raw(folder) for folder in compare]
     if from_raw is not None:
         raws = suite.load_raw(from_raw)
         seconds = None
     else:
         try:
-            wanted = {int(s) for s in seeds.split(",") if s.strip()}
+            wanted = sorted({int(s) for s in seeds.split(",") if s.strip()})
         except ValueError:
             raise InputError(f"--seeds takes comma-separated integers, got {seeds!r}") from None
-        known = {e.scenario for e in SUITE}
-        unknown = sorted(set(scenarios) - known)
-        if unknown:
-            raise InputError(f"unknown scenario {', '.join(unknown)}; the suite has "
-                             f"{', '.join(sorted(known))}")
-        entries = [(e.scenario, e.seed, frames or e.frames) for e in SUITE
-                   if (not scenarios or e.scenario in scenarios) and e.seed in wanted]
+        entries = suite.suite_entries(scenarios, wanted, frames)
         raws = suite.run_suite(entries, workers=workers, raw_dir=raw_dir,
+                               options=suite.SuiteOptions(preset, min_confidence),
                                say=lambda line: click.echo(line, err=True))
         seconds = time.perf_counter() - began
     summary = summarise(raws)
     suite.write_evaluation(out, suite.markdown(summary, about=suite.describe_run(
-        raws, seconds=seconds)))
+        raws, seconds=seconds), raws=raws, compare=[(summarise(r), r) for r in others]))
     met = sum(ok for _, _, ok in suite.goals(summary))
     click.echo(f"{out}: {len(raws)} flights; {met} of {len(suite.goals(summary))} goals met")

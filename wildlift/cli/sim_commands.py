@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from wildlift.cli import CONTEXT_SETTINGS
-from wildlift.sim import SCENARIOS, SimOptions, simulate
+from wildlift.sim import PRESETS, SCENARIOS, SimOptions, reconstruction_preset, simulate
 from wildlift.sim.scenarios import DEFAULT_SIZE
 
 
@@ -56,6 +56,7 @@ Example:
 \b
     wildlift sim ./flight --scenario zebra-herd --seed 3 --frames 60
     wildlift sim ./small --size 256x144 --no-dense
+    wildlift sim ./upper-bound --scenario rhino-solo --reconstruction clean
 """
 
 
@@ -85,6 +86,16 @@ Example:
 @click.option("--fps", type=float, default=None, help="Frame rate (default: the scenario's).")
 @click.option("--no-dense", is_flag=True, help="Skip the ground-truth depth and instance maps.")
 @click.option(
+    "--reconstruction",
+    "preset",
+    type=click.Choice(list(PRESETS)),
+    default="realistic",
+    show_default=True,
+    help="How the emulated CUT3R errs: realistic (after CUT3R's published errors), harsh "
+    "(the first emulator's stress test) or clean (no error; the fit's upper bound). The "
+    "synthetic backend of `wildlift run` uses the same.",
+)
+@click.option(
     "--list",
     is_flag=True,
     is_eager=True,
@@ -100,6 +111,7 @@ def sim(
     size: tuple[int, int],
     fps: float | None,
     no_dense: bool,
+    preset: str,
 ) -> None:
     summary = simulate(
         out_dir,
@@ -108,6 +120,6 @@ def sim(
         frames=frames,
         size=size,
         fps=fps,
-        options=SimOptions(dense=not no_dense),
+        options=SimOptions(dense=not no_dense, reconstruction=reconstruction_preset(preset)),
     )
     click.echo(summary.line())

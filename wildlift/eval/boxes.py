@@ -39,7 +39,12 @@ from wildlift.annotate.service import DEPTH_MEDIAN
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes
 from wildlift.io import rle as rle_io
-from wildlift.sim.emulate import ReconstructionEmulator, ReconstructionSettings, ReconstructionTruth
+from wildlift.sim.emulate import (
+    ReconstructionEmulator,
+    ReconstructionSettings,
+    ReconstructionTruth,
+    scene_reconstruction,
+)
 
 
 def _gt(flight_dir: Path) -> Path:
@@ -83,21 +88,28 @@ def reconstruction_truth(flight_dir: Path) -> ReconstructionTruth:
     the ``precomputed`` backend reads), from ``ground_truth/reconstruction.parquet``."""
     gt = _gt(flight_dir)
     t = pq.read_table(gt / "reconstruction.parquet").to_pydict()
-    focal = json.loads((Path(flight_dir) / "scene.json").read_text())["reconstruction"]
+    drawn = json.loads((Path(flight_dir) / "scene.json").read_text())["reconstruction"]
+    field = None
+    if t.get("field_rows") and t["field_rows"][0]:
+        shape = (len(t["frame"]), t["field_rows"][0], t["field_cols"][0])
+        field = np.array(t["depth_field"], dtype=float).reshape(shape)
+    # Flights simulated before the presets kept the drawn focal error as focal_error.
+    focal = drawn.get("drawn_focal_error", drawn.get("focal_error", 0.0))
     return ReconstructionTruth(np.array(t["scale"], dtype=float),
                                np.array(t["recon_from_world"], dtype=float).reshape(-1, 4, 4),
-                               float(focal.get("focal_error", 0.0)))
+                               float(focal), field)
 
 
 def synthetic_reconstruction_truth(flight_dir: Path, *, seed: int = 0,
                                    settings: ReconstructionSettings | None = None
                                    ) -> ReconstructionTruth:
     """The truth of what the ``synthetic`` reconstruction backend (seed, settings) gives
-    for this flight: the same emulator on the same true cameras."""
+    for this flight: the same emulator on the same true cameras. ``settings`` default to
+    the flight's own, as the backend's do."""
     gt = _gt(flight_dir)
     cam2world, K = _cameras(gt)
     scene = json.loads((Path(flight_dir) / "scene.json").read_text())
-    emulator = ReconstructionEmulator(settings or ReconstructionSettings(),
+    emulator = ReconstructionEmulator(settings or scene_reconstruction(scene),
                                       np.random.default_rng(seed), cam2world=cam2world, K=K,
                                       width=scene["width"], height=scene["height"])
     return emulator.truth()
@@ -141,6 +153,100 @@ def true_boxes_in_recon(flight_dir: Path, frame: int, track_ids: Sequence[int], 
         center = boxes.center @ M[:3, :3].T + M[:3, 3]
         dims = s * boxes.dims
     return OrientedBoxes.from_matrices(center, dims, Q @ boxes.rotation)
+
+
+@lru_cache(maxsize=8)
+def _parts(gt: Path) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(frame, track_id) -> the body's ellipsoids: centres (P, 3), rotations (P, 3, 3),
+    semi-axes (P, 3), world frame."""
+    path = gt / "parts.parquet"
+    if not path.is_file():
+        raise InputError(f"{gt}: no parts.parquet (the flight was simulated before the "
+                         "bodies were recorded; simulate it again)")
+    t = pq.read_table(path).to_pydict()
+    rows: dict[tuple[int, int], list[int]] = {}
+    for i, key in enumerate(zip(t["frame"], t["track_id"], strict=True)):
+        rows.setdefault(key, []).append(i)
+    centers = np.column_stack([t["cx"], t["cy"], t["cz"]])
+    rotations = np.array(t["rotation"], dtype=float).reshape(-1, 3, 3)
+    semi = np.column_stack([t["a"], t["b"], t["c"]])
+    return {k: (centers[i], rotations[i], semi[i]) for k, i in rows.items()}
+
+
+def _unit_sphere(n: int) -> np.ndarray:
+    """``n`` near-uniform points (n, 3) on the unit sphere (a Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1 - 2 * k / n
+    phi = np.pi * (1 + 5 ** 0.5) * k
+    r = np.sqrt(1 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def body_surface(centers: np.ndarray, rotations: np.ndarray, semi_axes: np.ndarray,
+                 axes: np.ndarray, *, n: int = 128) -> np.ndarray:
+    """Points (P * (n + 2K), 3) on the surface of a union of ellipsoids (``centers (P, 3)``,
+    ``rotations (P, 3, 3)``, ``semi_axes (P, 3)``): ``n`` lattice points per ellipsoid and
+    its support points along +- each of ``axes (K, 3)``, so that the points' extent along
+    those axes is the body's own."""
+    sphere = _unit_sphere(n)
+    lattice = np.einsum("pij,pkj->pki", rotations, sphere[None] * semi_axes[:, None, :])
+    directions = np.concatenate([axes, -axes])  # (2K, 3)
+    local = np.einsum("pji,kj->pki", rotations, directions) * semi_axes[:, None, :]  # diag(a) R^T u
+    norm = np.linalg.norm(local, axis=-1, keepdims=True)
+    support = np.einsum("pij,pkj->pki", rotations, local * semi_axes[:, None, :] / norm)
+    return (np.concatenate([lattice, support], axis=1) + centers[:, None, :]).reshape(-1, 3)
+
+
+def reconstruction_boxes(flight_dir: Path, frames: Sequence[int], track_ids: Sequence[int], *,
+                         truth: ReconstructionTruth, model_size: int | None = None
+                         ) -> OrientedBoxes:
+    """The boxes a person would draw on the reconstruction (one per (frame, track_id)
+    pair), for acceptance against the reconstruction (``docs/emulation.md``).
+
+    The true body's surface, hidden side too, goes through the emulator's frame-wide
+    distortion (`wildlift.sim.emulate.frame_wide_points`: the frame's similarity, per-frame
+    scale, depth field and focal error). The box keeps the true box's up, carried into the
+    reconstruction, and turns its front the way the distortion turns it at the body's
+    centre (a person sees the sheared body); it then bounds the distorted points. Under
+    the ``clean`` preset this is the true box in the reconstruction.
+    """
+    from wildlift.io.cut3r import Cut3rLayout
+    from wildlift.sim.emulate import frame_wide_points
+
+    gt = _gt(flight_dir)
+    scene = json.loads((Path(flight_dir) / "scene.json").read_text())
+    size = model_size or scene_reconstruction(scene).model_size
+    layout = Cut3rLayout.for_frame(scene["width"], scene["height"], size)
+    cam2world, K = _cameras(gt)
+    animals, parts = _animals(gt), _parts(gt)
+    centers, dims, rotations = [], [], []
+    for frame, track_id in zip(frames, track_ids, strict=True):
+        key = (int(frame), int(track_id))
+        if key not in parts:
+            raise InputError(f"{flight_dir}: no body for (frame, track) {key}")
+        row = animals[key]
+        true = OrientedBoxes(row[None, 0:3], row[None, 3:6], row[None, 6:10])
+        R, c = true.rotation[0], true.center[0]
+        surface = body_surface(*parts[key], R.T)
+        step = 0.05 * float(np.max(row[3:6]))
+        probe = np.array([c, c + step * R[:, 0]])
+        mapped = frame_wide_points(np.concatenate([surface, probe]), key[0], truth,
+                                   cam2world=cam2world[key[0]], K=K[key[0]], layout=layout)
+        points, probe = mapped[:-2], mapped[-2:]
+        M = truth.recon_from_world[key[0]][:3, :3]
+        up = (M / np.cbrt(np.linalg.det(M))) @ R[:, 2]
+        front = probe[1] - probe[0]
+        front -= np.dot(front, up) * up
+        front /= np.linalg.norm(front)
+        axes = np.column_stack([front, np.cross(up, front), up])
+        local = points @ axes
+        low, high = local.min(axis=0), local.max(axis=0)
+        centers.append(axes @ ((low + high) / 2))
+        dims.append(high - low)
+        rotations.append(axes)
+    return OrientedBoxes.from_matrices(np.array(centers).reshape(-1, 3),
+                                       np.array(dims).reshape(-1, 3),
+                                       np.array(rotations).reshape(-1, 3, 3))
 
 
 @dataclass(frozen=True)
@@ -289,7 +395,8 @@ class BoxScores:
     front before (PCA's signs) and after the heading proposal, ``yaw_deg`` the sign-free
     yaw error (`yaw_error_deg`), ``purity`` of the
     detection's mask, ``range_m`` the true distance from the camera to the animal's
-    centre (metres). ``unmatched`` counts boxes whose mask touches no true animal."""
+    centre (metres). ``unmatched`` counts boxes whose mask touches no true animal.
+    ``iou_recon`` and ``yaw_recon_deg`` score the same boxes against the reconstruction."""
 
     frame: np.ndarray
     track_id: np.ndarray
@@ -301,6 +408,11 @@ class BoxScores:
     purity: np.ndarray
     range_m: np.ndarray
     unmatched: int
+    iou_recon: np.ndarray | None = None
+    """3D IoU with the box a person would draw on the reconstruction
+    (`reconstruction_boxes`); None when the flight records no bodies."""
+    yaw_recon_deg: np.ndarray | None = None
+    """The yaw error against that box."""
 
     def __len__(self) -> int:
         return len(self.iou)
@@ -358,6 +470,12 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
     eyes, animals = _cameras(gt)[0][:, :3, 3], _animals(gt)
     range_m = [float(np.linalg.norm(animals[(b["frame"], m.track_id)][:3] - eyes[b["frame"]]))
                for b, m in kept]
+    iou_recon = yaw_recon = None
+    if (gt / "parts.parquet").is_file():
+        seen = reconstruction_boxes(flight_dir, [b["frame"] for b, _ in kept],
+                                    [m.track_id for _, m in kept], truth=truth)
+        iou_recon = iou_3d(fitted, seen)
+        yaw_recon = yaw_error_deg(fitted.rotation, seen.rotation)
     return BoxScores(
         frame=np.array([b["frame"] for b, _ in kept]),
         track_id=np.array([b["track_id"] for b, _ in kept]),
@@ -368,4 +486,4 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
         yaw_deg=yaw_error_deg(fitted.rotation, true_boxes.rotation),
         purity=np.array([m.purity for _, m in kept]),
         range_m=np.array(range_m),
-        unmatched=len(boxes) - len(kept))
+        unmatched=len(boxes) - len(kept), iou_recon=iou_recon, yaw_recon_deg=yaw_recon)

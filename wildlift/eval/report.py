@@ -78,7 +78,7 @@ def _reconstruction_truth(store_path: Path, video_id: str, flight_dir: Path):  #
     if backend == "synthetic":
         return synthetic_reconstruction_truth(
             flight_dir, seed=int(settings.get("seed", 0)),
-            settings=ReconstructionSettings(**settings.get("settings", {}))), None
+            settings=ReconstructionSettings.from_dict(settings.get("settings", {}))), None
     if backend == "precomputed":
         return reconstruction_truth(flight_dir), None
     return None, f"the {backend} reconstruction has no known frame to carry the truth into"
@@ -213,10 +213,14 @@ def _box_material(store_path: Path, video_id: str, flight_dir: Path, truth: Any,
     from wildlift.eval.boxes import score_video
 
     scores = score_video(store_path, video_id, flight_dir, truth=truth)
-    return {"species": [species_of[int(k)] for k in scores.true_track_id],
-            "iou": scores.iou.tolist(), "yaw_deg": scores.yaw_deg.tolist(),
-            "dot_raw": scores.dot_raw.tolist(), "dot_fitted": scores.dot_fitted.tolist(),
-            "unmatched": scores.unmatched}
+    out = {"species": [species_of[int(k)] for k in scores.true_track_id],
+           "iou": scores.iou.tolist(), "yaw_deg": scores.yaw_deg.tolist(),
+           "dot_raw": scores.dot_raw.tolist(), "dot_fitted": scores.dot_fitted.tolist(),
+           "unmatched": scores.unmatched}
+    if scores.iou_recon is not None:
+        out["iou_recon"] = scores.iou_recon.tolist()
+        out["yaw_recon_deg"] = scores.yaw_recon_deg.tolist()
+    return out
 
 
 def _viewpoint_material(store_path: Path, video_id: str, flight_dir: Path
@@ -307,18 +311,30 @@ def _boxes(raws: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:
         b = raw.get("boxes")
         if not b:
             continue
+        recon = "iou_recon" in b
         for i, sp in enumerate(b["species"]):
             for group in (sp, ALL):
-                g = by.setdefault(group, {k: [] for k in ("iou", "yaw", "raw", "fitted")})
+                g = by.setdefault(group, {k: [] for k in ("iou", "yaw", "raw", "fitted",
+                                                          "iou_recon", "yaw_recon")})
                 g["iou"].append(b["iou"][i])
                 g["yaw"].append(b["yaw_deg"][i])
                 g["raw"].append(b["dot_raw"][i])
                 g["fitted"].append(b["dot_fitted"][i])
+                # NaN where a flight records no bodies: counted as not scored, not as 0.
+                g["iou_recon"].append(b["iou_recon"][i] if recon else np.nan)
+                g["yaw_recon"].append(b["yaw_recon_deg"][i] if recon else np.nan)
     out = {}
     for group, g in by.items():
         iou, yaw = np.array(g["iou"]), np.array(g["yaw"])
         ok = acceptable(iou, yaw)
+        iou_r, yaw_r = np.array(g["iou_recon"]), np.array(g["yaw_recon"])
+        scored = ~np.isnan(iou_r)
+        ok_r = acceptable(iou_r[scored], yaw_r[scored])
         out[group] = {"boxes": len(iou), "accepted": int(ok.sum()), "acceptance": float(ok.mean()),
+                      "recon_scored": int(scored.sum()), "accepted_recon": int(ok_r.sum()),
+                      "acceptance_recon": float(ok_r.mean()) if scored.any() else None,
+                      "median_iou_recon": (float(np.median(iou_r[scored])) if scored.any()
+                                           else None),
                       "iou_ge_0.5": float(np.mean(iou >= ACCEPT_IOU)),
                       "iou_ge_0.25": float(np.mean(iou >= 0.25)),
                       "yaw_ok": float(np.mean(yaw <= ACCEPT_YAW_DEG)),

@@ -10,6 +10,7 @@ the discussion written around it stays.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -18,6 +19,7 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -71,32 +73,69 @@ LABELS = {OURS: "**WildLIFT-RT**", f"{OURS}:normalised": "WildLIFT-RT, normalise
           "botsort:default": "BoT-SORT (defaults)", "botsort:matched": "BoT-SORT (matched)"}
 
 
+@dataclass(frozen=True)
+class SuiteOptions:
+    """What a suite run varies: the reconstruction emulator's ``preset`` and, for
+    ablations, the lift's ``min_confidence`` (None: the lift's default)."""
+
+    preset: str = "realistic"
+    min_confidence: float | None = None
+
+
+def suite_entries(scenarios: Sequence[str], seeds: Sequence[int], frames: int | None = None
+                  ) -> list[tuple[str, int, int]]:
+    """(scenario, seed, frames) for every scenario of the suite (or of ``scenarios``) and
+    every seed given, any seed: seeds other than the suite's are how method changes are
+    judged. Frames default to the scenario's in the suite."""
+    from wildlift.sim import SUITE
+
+    suite_frames = {e.scenario: e.frames for e in SUITE}
+    unknown = sorted(set(scenarios) - set(suite_frames))
+    if unknown:
+        raise InputError(f"unknown scenario {', '.join(unknown)}; the suite has "
+                         f"{', '.join(sorted(suite_frames))}")
+    if not seeds:
+        raise InputError("no seeds given")
+    chosen = [s for s in suite_frames if not scenarios or s in scenarios]
+    return [(s, seed, frames or suite_frames[s]) for s in chosen for seed in seeds]
+
+
 def run_flight(scenario: str, seed: int, frames: int, work: str,
-               size: tuple[int, int] = SIZE) -> dict[str, Any]:
+               size: tuple[int, int] = SIZE,
+               options: SuiteOptions = SuiteOptions()) -> dict[str, Any]:
     """One suite flight, simulated, run and measured in ``work`` (removed after)."""
-    from wildlift.pipeline import run_video
-    from wildlift.sim import simulate
+    from wildlift.pipeline import PipelineSettings, run_video
+    from wildlift.rt.lift import LiftConfig
+    from wildlift.sim import SimOptions, reconstruction_preset, simulate
 
     began = time.perf_counter()
     flight = Path(work) / f"{scenario}-{seed}"
     store = Path(work) / f"store-{scenario}-{seed}"
+    settings = PipelineSettings()
+    if options.min_confidence is not None:
+        settings = dataclasses.replace(settings, lift=LiftConfig(
+            min_confidence=options.min_confidence))
     try:
-        simulate(flight, scenario, seed, frames=frames, size=size)
+        simulate(flight, scenario, seed, frames=frames, size=size,
+                 options=SimOptions(reconstruction=reconstruction_preset(options.preset)))
         species = sorted({a["species"] for a in
                           json.loads((flight / "scene.json").read_text())["animals"]})
         run_video(store, flight / "video.mp4", prompt=species, telemetry=flight / "video.SRT",
-                  video_id="v")
+                  video_id="v", settings=settings)
         raw = measure_video(store, "v", flight, name=f"{scenario}-{seed}", annotator=True)
     finally:
         shutil.rmtree(flight, ignore_errors=True)
         shutil.rmtree(store, ignore_errors=True)
     raw["scenario"], raw["seed"] = scenario, seed
+    raw["reconstruction"] = options.preset
+    raw["min_confidence"] = settings.lift.min_confidence
     raw["seconds"] = time.perf_counter() - began
     return raw
 
 
 def run_suite(entries: Sequence[tuple[str, int, int]], *, workers: int = 2,
               size: tuple[int, int] = SIZE, raw_dir: Path | None = None,
+              options: SuiteOptions = SuiteOptions(),
               say: Callable[[str], None] = lambda _: None) -> list[dict[str, Any]]:
     """Run (scenario, seed, frames) entries in ``workers`` processes; each result is also
     written to ``raw_dir`` (when given) as it arrives, so a long run can be re-summarised."""
@@ -106,7 +145,8 @@ def run_suite(entries: Sequence[tuple[str, int, int]], *, workers: int = 2,
     with tempfile.TemporaryDirectory(prefix="wildlift-eval-suite-") as work:
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max(1, workers), mp_context=context) as pool:
-            futures = [pool.submit(run_flight, s, seed, n, work, size) for s, seed, n in entries]
+            futures = [pool.submit(run_flight, s, seed, n, work, size, options)
+                       for s, seed, n in entries]
             for future in futures:
                 raw = future.result()
                 results.append(raw)
@@ -171,17 +211,48 @@ def tracking_tables(summary: Mapping[str, Any], protocol: str) -> str:
 
 def boxes_table(summary: Mapping[str, Any]) -> str:
     boxes = summary["boxes"]
-    lines = ["| species | boxes | geometric acceptance | IoU >= 0.5 | yaw within "
-             f"{ACCEPT_YAW_DEG:.0f} deg | median IoU | heading flips (motion heading) | "
+    lines = ["| species | boxes | acceptable against the truth | IoU >= 0.5 | yaw within "
+             f"{ACCEPT_YAW_DEG:.0f} deg | median IoU | acceptable against the "
+             "reconstruction | median IoU there | heading flips (motion heading) | "
              "flips of PCA's signs | paper acceptance | paper flips |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for group in _groups(boxes):
         b = boxes[group]
         p = PAPER_BOXES.get(group)
+        recon = (f"{b['accepted_recon']} ({_pct(b['acceptance_recon'])})"
+                 if b.get("acceptance_recon") is not None else "n/a")
         lines.append(f"| {group} | {b['boxes']} | {b['accepted']} ({_pct(b['acceptance'])}) | "
                      f"{_pct(b['iou_ge_0.5'])} | {_pct(b['yaw_ok'])} | {b['median_iou']:.3f} | "
+                     f"{recon} | {_f(b.get('median_iou_recon'))} | "
                      f"{b['flips']} ({_pct(b['flip_rate'])}) | {_pct(b['flip_rate_pca'])} | "
                      f"{_pct(p[0]) if p else '-'} | {_pct(p[1]) if p else '-'} |")
+    return "\n".join(lines)
+
+
+def preset_of(raws: Sequence[Mapping[str, Any]]) -> str:
+    """The reconstruction preset a run's flights were simulated with (runs from before
+    the presets: harsh); "mixed" when they differ."""
+    presets = {r.get("reconstruction", "harsh") for r in raws}
+    return presets.pop() if len(presets) == 1 else "mixed"
+
+
+def headline_table(runs: Sequence[tuple[Mapping[str, Any], Sequence[Mapping[str, Any]]]]
+                   ) -> str:
+    """The headline figures of several runs (summary, raws) side by side, one row each."""
+    lines = ["| reconstruction | flights | IDF1 | predicted / true identities | acceptable "
+             "against the truth | against the reconstruction | heading flips | keyframe "
+             "ratio | viewpoint accuracy |", "|---|---|---|---|---|---|---|---|---|"]
+    for summary, raws in runs:
+        ours = summary["tracking"]["detections"].get(ALL, {}).get(OURS)
+        boxes = summary["boxes"].get(ALL, {})
+        effort = summary["effort"].get(ALL, {})
+        views = summary["viewpoints"].get(ALL, {})
+        ids = f"{ours['IDs']:.0f} / {ours['GT_IDs']:.0f}" if ours else "n/a"
+        lines.append(
+            f"| {preset_of(raws)} | {len(raws)} | {_f(ours['IDF1']) if ours else 'n/a'} | "
+            f"{ids} | {_pct(boxes.get('acceptance'))} | {_pct(boxes.get('acceptance_recon'))} "
+            f"| {_pct(boxes.get('flip_rate'))} | {_pct(effort.get('keyframe_ratio'))} | "
+            f"{_f(views.get('accuracy'))} |")
     return "\n".join(lines)
 
 
@@ -250,8 +321,12 @@ def goals(summary: Mapping[str, Any]) -> list[tuple[str, str, bool]]:
                     off <= 0.05))
     boxes = summary["boxes"].get(ALL)
     if boxes:
-        out.append(("geometric acceptance >= 93 %", _pct(boxes["acceptance"]),
+        out.append(("geometric acceptance >= 93 % against the truth", _pct(boxes["acceptance"]),
                     boxes["acceptance"] >= 0.93))
+        if boxes.get("acceptance_recon") is not None:
+            out.append(("geometric acceptance >= 93 % against the reconstruction (the "
+                        "paper's sense)", _pct(boxes["acceptance_recon"]),
+                        boxes["acceptance_recon"] >= 0.93))
         out.append(("heading flips <= 3 % after the motion heading", _pct(boxes["flip_rate"]),
                     boxes["flip_rate"] <= 0.03))
     views = {g: v for g, v in summary["viewpoints"].items() if g not in (ALL, "occlusion")}
@@ -263,8 +338,11 @@ def goals(summary: Mapping[str, Any]) -> list[tuple[str, str, bool]]:
     return out
 
 
-def markdown(summary: Mapping[str, Any], *, about: str = "") -> str:
-    """The generated part of EVALUATION.md."""
+def markdown(summary: Mapping[str, Any], *, about: str = "",
+             compare: Sequence[tuple[Mapping[str, Any], Sequence[Mapping[str, Any]]]] = (),
+             raws: Sequence[Mapping[str, Any]] = ()) -> str:
+    """The generated part of EVALUATION.md; ``compare`` holds other runs (summary, raws)
+    whose headline figures go beside this run's (``raws``)."""
     rows = [f"| {g} | {m} | {'met' if ok else '**not met**'} |" for g, m, ok in goals(summary)]
     methods = ", ".join(LABELS.get(m, m).strip("*") for m in next(
         iter(summary["tracking"]["detections"].values()), {}))
@@ -280,7 +358,12 @@ def markdown(summary: Mapping[str, Any], *, about: str = "") -> str:
         "### (a') Tracking against every visible animal (segmentation misses and merges "
         "count)", "", tracking_tables(summary, "visible"),
         f"### (b) Boxes: geometric acceptance (3D IoU >= {ACCEPT_IOU} and yaw within "
-        f"{ACCEPT_YAW_DEG:.0f} degrees) and heading flips", "", boxes_table(summary), "",
+        f"{ACCEPT_YAW_DEG:.0f} degrees) and heading flips", "",
+        "Against the truth: the true box carried into the reconstruction by its similarity "
+        "(the measure of training-data quality). Against the reconstruction: the box a "
+        "person would draw on the point cloud, the true body put through the emulator's "
+        "frame-wide distortion (the paper's 93 % was such a judgement; "
+        "docs/emulation.md).", "", boxes_table(summary), "",
         "### (b') Annotation effort: the simulated annotator", "",
         "At the worst unacceptable frame it sets the true box and a full keyframe through the "
         "edit service, until every frame of the track is acceptable.", "",
@@ -288,6 +371,10 @@ def markdown(summary: Mapping[str, Any], *, about: str = "") -> str:
         "### (c) Viewpoints: visibility per face against the true boxes (threshold 0.1 on "
         "n . v for both)", "", viewpoint_tables(summary), "",
         "Notes: " + ("; ".join(summary["notes"]) if summary["notes"] else "none") + ".", "",
+        *(["### Under each reconstruction preset", "",
+           "The same flights under each of the reconstruction emulator's presets "
+           "(`--reconstruction`), this run first:", "",
+           headline_table([(summary, raws), *compare]), ""] if compare else []),
         END])
 
 
@@ -315,5 +402,12 @@ def describe_run(raws: Sequence[Mapping[str, Any]], *, seconds: float | None,
     return (f"Generated by `wildlift eval-suite` from {len(raws)} simulated flights ({flights}; "
             f"{frames:,} frames at {size[0]}x{size[1]}){took} on {describe_machine()}. Every "
             "stage ran with the commands' defaults and the simulator's reconstruction and "
-            "segmentation backends (seed 0).")
+            f"segmentation backends (seed 0), the reconstruction under the `{preset_of(raws)}` "
+            f"preset{_confidence_note(raws)}.")
+
+
+def _confidence_note(raws: Sequence[Mapping[str, Any]]) -> str:
+    values = {r.get("min_confidence", 1.0) for r in raws}
+    return "" if values == {1.0} else (
+        f", the lift's confidence threshold {', '.join(f'{v:g}' for v in sorted(values))}")
 

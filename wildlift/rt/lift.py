@@ -34,7 +34,9 @@ class LiftConfig:
     ``iqr_factor`` is k of the IQR filter (the paper's 1.5); a cluster with fewer than
     ``min_points`` points under its mask or after the filter is dropped (a prior
     implementation used 5, the least a box fit is worth); pixels whose confidence is
-    below ``min_confidence`` are ignored (CUT3R's confidence is >= 1, so 1.0 keeps all).
+    below ``min_confidence`` are ignored (CUT3R's confidence is >= 1, so 1.0 keeps all;
+    its demo shows points from 1.5, which drops the smeared band at depth edges but, on
+    the simulator's small animals, too much of each mask to fit: docs/emulation.md).
     ``depth_median`` (odd, 0 = off) replaces each pixel's depth by the median over the
     mask's pixels in that window around it before the points are made: per-pixel depth
     noise and flying pixels lie along the viewing ray, where they stretch a box far more
@@ -50,6 +52,9 @@ class LiftConfig:
     def __post_init__(self) -> None:
         if not self.iqr_factor >= 0:
             raise InputError(f"iqr_factor must be >= 0, got {self.iqr_factor}")
+        if not self.min_confidence >= 1.0:
+            raise InputError(f"min_confidence must be >= 1 (CUT3R's confidence is), got "
+                             f"{self.min_confidence}")
         if self.min_points < 1:
             raise InputError(f"min_points must be >= 1, got {self.min_points}")
         if self.depth_median < 0 or (self.depth_median and self.depth_median % 2 == 0):

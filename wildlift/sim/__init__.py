@@ -5,8 +5,10 @@ renders it and writes video, DJI-style SRT, ground-truth tables and the emulated
 and Grounded-SAM-2 outputs to a folder.
 """
 
+from wildlift.sim.emulate import PRESETS as PRESETS
 from wildlift.sim.emulate import ReconstructionSettings as ReconstructionSettings
 from wildlift.sim.emulate import SegmentationSettings as SegmentationSettings
+from wildlift.sim.emulate import reconstruction_preset as reconstruction_preset
 from wildlift.sim.scenarios import SCENARIOS as SCENARIOS
 from wildlift.sim.scenarios import SUITE as SUITE
 from wildlift.sim.scenarios import Scene as Scene

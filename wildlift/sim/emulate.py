@@ -1,10 +1,28 @@
 """Emulators that degrade exact ground truth the way the real models do.
 
 `ReconstructionEmulator` imitates CUT3R on aerial video: a world anchored at the first
-camera with an unknown global scale, depth error that grows with distance, slow drift of
-scale and pose over the sequence, a few per-cent error in the estimated focal length,
-"flying pixels" that hang between foreground and background at depth edges, and a
-confidence map that is low where those errors are large.
+camera with an unknown global scale, depth error that is a share of the distance, slow
+drift of scale and pose over the sequence, a per-frame scale inconsistency, an error in
+the estimated focal length, depth smeared across discontinuities and a confidence map
+that is low where those errors are large. Three presets (`PRESETS`) say how much of
+each; ``docs/emulation.md`` sets out the evidence for every parameter:
+
+- ``realistic`` (the default) follows what is published of CUT3R and its family.
+  CUT3R's own tables (Wang et al., CVPR 2025, arXiv 2501.12387, Tables 1-3) give video
+  depth AbsRel / delta<1.25 of 0.078 / 93.7 % (Bonn) and 0.118 / 88.1 % (KITTI) after
+  per-sequence scale, i.e. sigma_log of about 0.11-0.14 in all, relative to distance (not
+  growing with d squared), and pose RPE rotation of 0.47-0.62 degrees. Its DPT head works
+  on 16 px tokens upsampled bilinearly, so the output is smooth (FlashDepth, arXiv
+  2504.07093: "blurry depth"; Fin3R, arXiv 2511.22429); DUSt3R-family models put points
+  between foreground and background at discontinuities, a ramp rather than random pixels;
+  confidence is 1 + exp(x) >= 1 and, by its loss C * err - 0.2 log C, near 0.2 / err.
+  How the total error splits between frame-wide and object-scale parts is not published,
+  and no figure exists for drone ranges (20-90 m): those splits are guesses, named so.
+- ``harsh``, the emulator's first settings unchanged (so every earlier figure can be
+  reproduced): noise 1 % of d * (d / 50 m), 60 % of it blurred over 6 px, flying pixels on
+  60 % of the edge pixels, confidence falling with distance.
+- ``clean``: no depth error, no edges, no drift, no focal error: the upper bound of what
+  fitting can do.
 
 `SegmentationEmulator` imitates Grounded-SAM-2: masks whose boundaries wander by a pixel
 or two and hug the body (thin legs vanish), animals missed when mostly hidden or too
@@ -17,55 +35,224 @@ Both are seeded; their settings are frozen dataclasses whose defaults are named 
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 
+from wildlift.errors import InputError
 from wildlift.geometry import axis_angle_to_matrix, invert_pose, pixel_rays
 from wildlift.io import rle
 from wildlift.io.cut3r import Cut3rFrame, Cut3rLayout
 from wildlift.io.gsam2 import Detection
 from wildlift.sim.render import ANIMAL_BASE, VEGETATION_BASE
 
+CONFIDENCE_MODES = ("error", "distance")
+
 
 @dataclass(frozen=True)
 class ReconstructionSettings:
-    """How the emulated reconstruction departs from the truth.
+    """How the emulated reconstruction departs from the truth (defaults: ``realistic``).
 
-    Depth noise has standard deviation ``depth_noise * d * (d / noise_reference_m)`` at
-    true depth d (relative error ``depth_noise`` at the reference distance, growing
-    linearly with distance), a ``noise_smoothness`` share of it spatially smooth (a
-    network's errors are correlated, not white). Scale and pose drift are random walks
-    per frame; the global scale is drawn log-uniformly from ``scale_range`` unless
-    ``scale`` is given.
+    Depth at true depth d (metres) becomes, before the global and per-frame scale,
+    ``d * (1 + white_noise * n_white + patch_noise * n_patch) * exp(field)`` plus the
+    harsh preset's ``depth_noise * d * (d / noise_reference_m) * n_harsh``: n_white is
+    white, n_patch unit noise correlated over ``patch_correlation_px`` model pixels and
+    ``field`` a log-depth field of standard deviation ``field_sigma_log`` correlated over
+    ``field_correlation_px``, AR(1) in time with ``field_rho`` per frame. A correlation
+    length is the lag at which the autocorrelation falls to 1/e. Across every depth
+    discontinuity (a relative jump over ``edge_threshold`` between neighbours) the depth
+    is blurred with a Gaussian of ``edge_blur_px``: the band of pixels within two sigma
+    of the jump holds points between foreground and background, with confidence drawn
+    uniformly from ``edge_confidence``. ``flying_fraction`` of the edge pixels instead get
+    a random depth between near and far (the harsh preset's model).
+
+    Confidence (``confidence``): "error" is ``confidence_alpha * mean depth / |3D error|``
+    of the error actually drawn, times a lognormal of ``confidence_spread``; "distance"
+    (harsh) falls with distance and at edges. Both are clipped to [1, ``max_confidence``].
+
+    Scale and pose drift are random walks per frame (``scale_drift`` in log scale,
+    ``rotation_drift_deg``, ``translation_drift`` as a share of the mean range);
+    ``scale_jitter`` is an independent log-scale error per frame; the global scale is drawn
+    log-uniformly from ``scale_range`` unless ``scale`` is given; ``focal_error`` is the
+    std of the sequence's relative focal error. ``preset`` names the preset these
+    settings came from (recorded with every run).
     """
 
+    preset: str = "realistic"
     model_size: int = 512
     scale: float | None = None
-    scale_range: tuple[float, float] = (0.2, 5.0)
-    depth_noise: float = 0.01
+    scale_range: tuple[float, float] = (0.5, 2.0)  # guess: CUT3R's scale is near metric
+    white_noise: float = 0.001  # guess: the 16 px tokens leave little per-pixel noise
+    patch_noise: float = 0.005  # guess: the object-scale part of the total error
+    patch_correlation_px: float = 16.0  # evidence: DPT head on 16 px tokens
+    field_sigma_log: float = 0.05  # guess: the frame-wide part, within sigma_log 0.11-0.14
+    field_correlation_px: float = 256.0  # guess: "frame-wide", half the model width
+    field_rho: float = 0.95  # guess: a recurrent state changes slowly frame to frame
+    depth_noise: float = 0.0
     noise_reference_m: float = 50.0
     noise_smoothness: float = 0.6
-    scale_drift: float = 0.0015  # std of the log-scale step per frame
-    rotation_drift_deg: float = 0.02  # std of the rotation step per frame, degrees
-    translation_drift: float = 0.0005  # std of the step per frame, share of the mean range
-    focal_error: float = 0.03  # std of the relative focal error of the sequence
-    edge_threshold: float = 0.04  # relative depth jump between neighbours that is an edge
-    flying_fraction: float = 0.6  # share of edge pixels that become flying pixels
+    edge_threshold: float = 0.04
+    edge_blur_px: float = 1.25  # evidence: a ramp, 1-1.5 px at 512 px (qualitative)
+    edge_confidence: tuple[float, float] = (1.0, 1.5)  # evidence: under the demo's 1.5
+    flying_fraction: float = 0.0
+    confidence: str = "error"
+    confidence_alpha: float = 0.2  # evidence: alpha of CUT3R's confidence loss
+    confidence_spread: float = 0.3  # guess
+    max_confidence: float = 50.0  # guess
+    scale_drift: float = 0.0015  # guess: drift shows after 20-100 frames
+    scale_jitter: float = 0.03  # inference: KITTI video 0.118 vs single frame 0.092
+    rotation_drift_deg: float = 0.1  # evidence: RPE rotation 0.47-0.62 deg per pair
+    translation_drift: float = 0.0005  # guess
+    focal_error: float = 0.05  # guess: intrinsics are solved from the pointmap
     sky_depth_factor: float = 3.0  # sky depth, in units of the farthest ground depth
-    max_confidence: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.confidence not in CONFIDENCE_MODES:
+            raise InputError(f"confidence must be one of {', '.join(CONFIDENCE_MODES)}, got "
+                             f"{self.confidence!r}")
+        if not 0.0 <= self.field_rho <= 1.0:
+            raise InputError(f"field_rho must be in [0, 1], got {self.field_rho}")
+        for name in ("white_noise", "patch_noise", "field_sigma_log", "depth_noise",
+                     "edge_blur_px", "scale_drift", "scale_jitter", "rotation_drift_deg",
+                     "translation_drift", "focal_error"):
+            if getattr(self, name) < 0:
+                raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.field_sigma_log > 0 and self.field_correlation_px <= 0:
+            raise InputError("field_correlation_px must be > 0")
+        if self.patch_noise > 0 and self.patch_correlation_px <= 0:
+            raise InputError("patch_correlation_px must be > 0")
+
+    @classmethod
+    def from_dict(cls, document: Mapping[str, Any]) -> ReconstructionSettings:
+        """Settings recorded by `settings_dict`. A record without ``preset`` was written
+        before the presets existed, with the ``harsh`` settings as defaults."""
+        base = PRESETS["harsh" if "preset" not in document else "realistic"]
+        fields = {f.name for f in dataclasses.fields(cls)}
+        known = {k: tuple(v) if isinstance(v, list) else v for k, v in document.items()
+                 if k in fields}
+        if isinstance(known.get("model_size"), tuple):  # scene.json before the presets
+            del known["model_size"]
+        return dataclasses.replace(base, **known)
+
+
+PRESETS: dict[str, ReconstructionSettings] = {
+    "realistic": ReconstructionSettings(),
+    "harsh": ReconstructionSettings(
+        preset="harsh", scale_range=(0.2, 5.0), white_noise=0.0, patch_noise=0.0,
+        field_sigma_log=0.0, depth_noise=0.01, edge_blur_px=0.0, flying_fraction=0.6,
+        confidence="distance", max_confidence=30.0, scale_jitter=0.0,
+        rotation_drift_deg=0.02, focal_error=0.03),
+    "clean": ReconstructionSettings(
+        preset="clean", white_noise=0.0, patch_noise=0.0, field_sigma_log=0.0,
+        edge_blur_px=0.0, scale_drift=0.0, scale_jitter=0.0, rotation_drift_deg=0.0,
+        translation_drift=0.0, focal_error=0.0),
+}
+"""The named reconstruction settings (``wildlift sim --reconstruction PRESET``)."""
+
+
+def reconstruction_preset(name: str) -> ReconstructionSettings:
+    """The preset called ``name``."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise InputError(f"unknown reconstruction preset {name!r}; known: "
+                         f"{', '.join(PRESETS)}") from None
+
+
+def scene_reconstruction(document: Mapping[str, Any]) -> ReconstructionSettings:
+    """The reconstruction settings a flight's ``scene.json`` was simulated with. Flights
+    from before the presets recorded no preset (and wrote the drawn focal error over its
+    std): they were made with the ``harsh`` settings."""
+    recorded = document.get("reconstruction", {})
+    if "preset" not in recorded:
+        return PRESETS["harsh"]
+    return ReconstructionSettings.from_dict(recorded)
+
+
+FIELD_CELL_PX = 32  # grid spacing of the frame-wide field, model pixels
 
 
 @dataclass(frozen=True)
 class ReconstructionTruth:
     """What the emulator did, per frame (F,): the true ``scale (F,)`` (reconstruction units
     per metre of depth), ``recon_from_world (F, 4, 4)`` (the similarity taking world points
-    to that frame's reconstruction), the relative ``focal_error`` of the sequence."""
+    to that frame's reconstruction), the relative ``focal_error`` of the sequence, and the
+    frame-wide log-depth field on its grid, ``depth_field (F, GH, GW)`` (None when off),
+    node (i, j) at model pixel ((j - 1) * FIELD_CELL_PX, (i - 1) * FIELD_CELL_PX)."""
 
     scale: np.ndarray
     recon_from_world: np.ndarray
     focal_error: float
+    depth_field: np.ndarray | None = None
+
+    def field_at(self, frame: int, uv_model: np.ndarray) -> np.ndarray:
+        """The log-depth field (N,) of ``frame`` at model pixel coordinates (N, 2)."""
+        uv = np.asarray(uv_model, dtype=float).reshape(-1, 2)
+        if self.depth_field is None:
+            return np.zeros(len(uv))
+        return _bilinear(self.depth_field[frame], uv)
+
+
+def view_intrinsics(K_model: np.ndarray, focal_error: float, layout: Cut3rLayout
+                    ) -> np.ndarray:
+    """The intrinsics (3, 3) the emulated reconstruction reports, from the true model
+    intrinsics: the focal length off by ``focal_error``, the principal point at the
+    centre (as CUT3R puts it)."""
+    K = np.array(K_model, dtype=float)
+    K[0, 0] *= 1 + focal_error
+    K[1, 1] *= 1 + focal_error
+    w, h = layout.model
+    K[0, 2], K[1, 2] = w // 2, h // 2
+    return K
+
+
+def view_pose(recon_from_world: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
+    """The camera pose (4, 4) the emulated reconstruction reports: the true pose carried
+    by the frame's similarity, its scale taken off the rotation block (a pose is rigid)."""
+    pose = np.asarray(recon_from_world, dtype=float) @ np.asarray(cam2world, dtype=float)
+    pose[:3, :3] /= np.cbrt(np.linalg.det(pose[:3, :3]))
+    return pose
+
+
+def frame_wide_points(points_world: np.ndarray, frame: int, truth: ReconstructionTruth, *,
+                      cam2world: np.ndarray, K: np.ndarray, layout: Cut3rLayout
+                      ) -> np.ndarray:
+    """Where the emulated reconstruction of ``frame`` puts world points (N, 3), counting
+    only its frame-wide distortion: each point's depth through the frame's scale and
+    depth field at its projection, unprojected with the reported intrinsics and pose.
+    The white and patch-scale noise and the edge ramps, local errors a person sees
+    through, are left out. ``cam2world (4, 4)`` and ``K (3, 3)`` are the frame's true
+    camera at video resolution. Returns the points (N, 3) in the reconstruction."""
+    points = np.asarray(points_world, dtype=float).reshape(-1, 3)
+    world2cam = invert_pose(cam2world)
+    cam = points @ world2cam[:3, :3].T + world2cam[:3, 3]
+    z = cam[:, 2]
+    if np.any(z <= 0):
+        raise InputError(f"frame {frame}: points behind the camera have no depth")
+    uv_original = (cam[:, :2] / z[:, None]) * np.diag(K)[:2] + K[:2, 2]
+    uv_model = layout.original_to_model(uv_original)
+    depth = z * np.exp(truth.field_at(frame, uv_model)) * truth.scale[frame]
+    K_view = view_intrinsics(layout.model_intrinsics(K), truth.focal_error, layout)
+    rays = np.column_stack([uv_model, np.ones(len(uv_model))]) @ np.linalg.inv(K_view).T
+    pose = view_pose(truth.recon_from_world[frame], cam2world)
+    return (rays * depth[:, None]) @ pose[:3, :3].T + pose[:3, 3]
+
+
+def _bilinear(grid: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``grid (GH, GW)`` sampled at model pixels ``uv (N, 2)`` (clamped to the grid)."""
+    gh, gw = grid.shape
+    x = np.clip(uv[:, 0] / FIELD_CELL_PX + 1.0, 0.0, gw - 1.0)
+    y = np.clip(uv[:, 1] / FIELD_CELL_PX + 1.0, 0.0, gh - 1.0)
+    j0 = np.minimum(np.floor(x).astype(int), gw - 2)
+    i0 = np.minimum(np.floor(y).astype(int), gh - 2)
+    tx, ty = x - j0, y - i0
+    top = grid[i0, j0] * (1 - tx) + grid[i0, j0 + 1] * tx
+    bottom = grid[i0 + 1, j0] * (1 - tx) + grid[i0 + 1, j0 + 1] * tx
+    return top * (1 - ty) + bottom * ty
 
 
 def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], sigma: float) -> np.ndarray:
@@ -73,6 +260,34 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], sigma: float
     white = rng.standard_normal(shape).astype(np.float32)
     smooth = cv2.GaussianBlur(white, (0, 0), sigma)
     return smooth / max(float(smooth.std()), 1e-6)
+
+
+def _field_sequence(rng: np.random.Generator, n: int, model: tuple[int, int],
+                    settings: ReconstructionSettings) -> np.ndarray:
+    """The frame-wide log-depth field of every frame on its grid (n, GH, GW).
+
+    White noise on a grid with a margin of three blur sigmas, blurred with the Gaussian
+    whose 1/e correlation length is ``field_correlation_px`` (sigma = length / 2) and
+    divided by that kernel's own gain, so each node has unit variance; frames follow an
+    AR(1) with ``field_rho``, which keeps the variance.
+    """
+    w, h = model
+    sigma_cells = settings.field_correlation_px / 2 / FIELD_CELL_PX
+    margin = int(np.ceil(3 * sigma_cells))
+    gw, gh = int(np.ceil(w / FIELD_CELL_PX)) + 3, int(np.ceil(h / FIELD_CELL_PX)) + 3
+    kernel = cv2.getGaussianKernel(2 * margin + 1, sigma_cells).ravel()
+    gain = float(np.sum(kernel ** 2))  # the variance of blurred unit noise, per axis
+    rho = settings.field_rho
+    out = np.empty((n, gh, gw))
+    state = np.zeros((gh, gw))
+    for i in range(n):
+        white = rng.standard_normal((gh + 2 * margin, gw + 2 * margin))
+        blurred = cv2.sepFilter2D(white, cv2.CV_64F, kernel, kernel,
+                                  borderType=cv2.BORDER_REFLECT)
+        unit = blurred[margin:margin + gh, margin:margin + gw] / gain
+        state = unit if i == 0 else rho * state + np.sqrt(1 - rho * rho) * unit
+        out[i] = settings.field_sigma_log * state
+    return out
 
 
 def depth_edges(depth: np.ndarray, threshold: float) -> np.ndarray:
@@ -86,6 +301,17 @@ def depth_edges(depth: np.ndarray, threshold: float) -> np.ndarray:
     edge[1:, :] |= dy
     edge[:-1, :] |= dy
     return edge
+
+
+def edge_band(edges: np.ndarray, blur_px: float) -> np.ndarray:
+    """Pixels (H, W) bool within two blur sigmas of a depth discontinuity, where the ramp
+    moves a point by more than ~2 % of the jump: ``edges`` are the pixels on either side
+    of one, half a pixel from it."""
+    radius = int(np.floor(2 * blur_px - 0.5))
+    if radius < 1:
+        return edges.copy()
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(edges.astype(np.uint8), disk).astype(bool)
 
 
 class ReconstructionEmulator:
@@ -108,6 +334,12 @@ class ReconstructionEmulator:
         eye = cam2world[:, :3, 3]
         mean_range = float(np.mean(np.linalg.norm(eye - eye[0], axis=1))) + 1.0
         trans_steps = rng.normal(0, settings.translation_drift * mean_range * scale, (n - 1, 3))
+        # Drawn after the first settings' draws, and only when on, so that the harsh
+        # preset reproduces the emulator's earlier output exactly.
+        if settings.scale_jitter > 0 and n > 1:
+            log_scale[1:] += rng.normal(0, settings.scale_jitter, n - 1)
+        self.depth_field = (_field_sequence(rng, n, self.layout.model, settings)
+                            if settings.field_sigma_log > 0 else None)
         drift = np.tile(np.eye(4), (n, 1, 1))
         for i in range(1, n):
             step = np.eye(4)
@@ -123,10 +355,22 @@ class ReconstructionEmulator:
         self.K_model_true = np.array([self.layout.model_intrinsics(k) for k in K])
         self._sources = self.layout.source_pixels()
         self.cam2world = cam2world
+        w, h = self.layout.model
+        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 2)
+        self._field_pixels = grid.astype(float)
 
     def truth(self) -> ReconstructionTruth:
+        field = None if self.depth_field is None else self.depth_field.copy()
         return ReconstructionTruth(self.depth_scale.copy(), self.recon_from_world.copy(),
-                                   self.focal_error)
+                                   self.focal_error, field)
+
+    def view_K(self, index: int) -> np.ndarray:
+        """The model intrinsics (3, 3) the reconstruction reports for frame ``index``."""
+        return view_intrinsics(self.K_model_true[index], self.focal_error, self.layout)
+
+    def view_cam2world(self, index: int) -> np.ndarray:
+        """The camera pose (4, 4) the reconstruction reports for frame ``index``."""
+        return view_pose(self.recon_from_world[index], self.cam2world[index])
 
     def model_depth(self, depth_original: np.ndarray) -> np.ndarray:
         """True depth (H', W') at model pixels: the original pixel nearest each model pixel's
@@ -137,8 +381,10 @@ class ReconstructionEmulator:
     def frame(self, index: int, depth_original: np.ndarray) -> tuple[Cut3rFrame, dict]:
         """The emulated view of frame ``index`` from its true depth (H, W) (inf = sky).
 
-        Returns the view and what was done to it (edge and flying-pixel masks, the noise
-        standard deviation per pixel) for tests and evaluation.
+        Returns the view and what was done to it for tests and evaluation: ``edges`` and
+        ``band`` (the ramp's pixels), ``flying``, ``sigma`` (the harsh noise's std), ``sky``,
+        ``true_depth`` and the parts of the relative error, ``white``, ``patch`` (shares of
+        d) and ``log_field``.
         """
         s = self.settings
         rng = self.rng
@@ -146,39 +392,70 @@ class ReconstructionEmulator:
         sky = ~np.isfinite(true_depth)
         ground_max = float(true_depth[~sky].max()) if np.any(~sky) else 100.0
         filled = np.where(sky, ground_max * s.sky_depth_factor, true_depth)
+        shape = filled.shape
         sigma = s.depth_noise * filled * (filled / s.noise_reference_m)
-        smooth = _smooth_noise(rng, filled.shape, 6.0)
-        white = rng.standard_normal(filled.shape)
-        mix = s.noise_smoothness
-        noise = np.sqrt(mix) * smooth + np.sqrt(1 - mix) * white
-        depth = filled + sigma * noise
-        edges = depth_edges(filled, s.edge_threshold) & ~sky
-        flying = edges & (rng.random(filled.shape) < s.flying_fraction)
+        depth = filled
+        if s.depth_noise > 0:
+            smooth = _smooth_noise(rng, shape, 6.0)
+            white = rng.standard_normal(shape)
+            mix = s.noise_smoothness
+            depth = filled + sigma * (np.sqrt(mix) * smooth + np.sqrt(1 - mix) * white)
+        patch = (s.patch_noise * _smooth_noise(rng, shape, s.patch_correlation_px / 2)
+                 if s.patch_noise > 0 else np.zeros(shape))
+        white = (s.white_noise * rng.standard_normal(shape) if s.white_noise > 0
+                 else np.zeros(shape))
+        log_field = (_bilinear(self.depth_field[index], self._field_pixels).reshape(shape)
+                     if self.depth_field is not None else np.zeros(shape))
+        if s.patch_noise > 0 or s.white_noise > 0 or self.depth_field is not None:
+            depth = depth * (1 + patch + white) * np.exp(log_field)
+        jumps = depth_edges(filled, s.edge_threshold)
+        edges = jumps & ~sky
+        band = np.zeros(shape, dtype=bool)
+        if s.edge_blur_px > 0:
+            band = edge_band(jumps, s.edge_blur_px) & ~sky
+            ramp = cv2.GaussianBlur(depth, (0, 0), s.edge_blur_px)
+            depth = np.where(band, ramp, depth)
+        flying = np.zeros(shape, dtype=bool)
+        if s.flying_fraction > 0:
+            flying = edges & (rng.random(shape) < s.flying_fraction)
         if np.any(flying):
             near = cv2.erode(filled.astype(np.float32), np.ones((3, 3), np.uint8))
             far = cv2.dilate(filled.astype(np.float32), np.ones((3, 3), np.uint8))
-            alpha = rng.uniform(0.2, 0.8, filled.shape)
+            alpha = rng.uniform(0.2, 0.8, shape)
             depth = np.where(flying, near + alpha * (far - near), depth)
         depth = np.maximum(depth, 1e-3 * filled) * self.depth_scale[index]
 
-        falloff = 1.0 / (1.0 + (filled / (2 * s.noise_reference_m)) ** 2)
-        conf = 1.0 + (s.max_confidence - 1.0) * falloff * rng.uniform(0.85, 1.0, filled.shape)
-        conf = np.where(edges, 1.0 + 0.15 * (conf - 1.0), conf)
-        conf = np.where(sky, 1.0 + 0.05 * rng.random(filled.shape), conf)
+        if s.confidence == "distance":
+            falloff = 1.0 / (1.0 + (filled / (2 * s.noise_reference_m)) ** 2)
+            conf = 1.0 + (s.max_confidence - 1.0) * falloff * rng.uniform(0.85, 1.0, shape)
+            conf = np.where(edges, 1.0 + 0.15 * (conf - 1.0), conf)
+        else:
+            conf = self._error_confidence(index, depth, filled, sky)
+            if np.any(band):
+                lo, hi = s.edge_confidence
+                conf = np.where(band, rng.uniform(lo, hi, shape), conf)
+        conf = np.where(sky, 1.0 + 0.05 * rng.random(shape), conf)
 
-        K = self.K_model_true[index].copy()
-        K[0, 0] *= 1 + self.focal_error
-        K[1, 1] *= 1 + self.focal_error
+        view = Cut3rFrame(cam2world=self.view_cam2world(index), K=self.view_K(index),
+                          depth=depth.astype(np.float32), conf=conf.astype(np.float32))
+        return view, {"edges": edges, "band": band, "flying": flying, "sigma": sigma,
+                      "sky": sky, "true_depth": true_depth, "white": white, "patch": patch,
+                      "log_field": log_field}
+
+    def _error_confidence(self, index: int, depth: np.ndarray, filled: np.ndarray,
+                          sky: np.ndarray) -> np.ndarray:
+        """CUT3R's loss makes confidence about alpha / error, the error in units of the
+        scene's mean distance: here of the error actually drawn, along each pixel's ray."""
+        s = self.settings
+        expected = filled * self.depth_scale[index]
         w, h = self.layout.model
-        K[0, 2], K[1, 2] = w // 2, h // 2  # CUT3R puts the principal point at the centre
-        cam2world = self.recon_from_world[index] @ self.cam2world[index]
-        # Undo the similarity's scale on the rotation block: a pose stays rigid.
-        scale = np.cbrt(np.linalg.det(cam2world[:3, :3]))
-        cam2world[:3, :3] /= scale
-        view = Cut3rFrame(cam2world=cam2world, K=K, depth=depth.astype(np.float32),
-                          conf=conf.astype(np.float32))
-        return view, {"edges": edges, "flying": flying, "sigma": sigma, "sky": sky,
-                      "true_depth": true_depth}
+        ray_norm = np.linalg.norm(pixel_rays(self.K_model_true[index], w, h), axis=-1)
+        error = np.abs(depth - expected) * ray_norm
+        mean = float(expected[~sky].mean()) if np.any(~sky) else float(expected.mean())
+        spread = np.exp(s.confidence_spread * self.rng.standard_normal(depth.shape))
+        with np.errstate(divide="ignore"):
+            conf = s.confidence_alpha * mean / error * spread
+        return np.clip(conf, 1.0, s.max_confidence)
 
 
 def pointmap(view: Cut3rFrame) -> np.ndarray:
@@ -345,5 +622,5 @@ class SegmentationEmulator:
 
 
 def settings_dict(settings: ReconstructionSettings | SegmentationSettings) -> dict:
-    """JSON-ready settings."""
+    """JSON-ready settings (`ReconstructionSettings.from_dict` reads them back)."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(settings).items()}

@@ -87,6 +87,16 @@ TABLES: dict[str, tuple[str, list[tuple[str, pa.DataType, str]]]] = {
         ("visible_pixels", _I64, "visible pixels of the animal whose surface normal is "
          "closest to this face's axis"),
     ]),
+    "parts": ("one row per frame, animal and body part (an ellipsoid; the union is the "
+              "body the animals' boxes bound)", [
+        ("frame", _I64, "video frame index"), ("track_id", _I64, "animal"),
+        ("part", _I64, "index of the part in the species' plan"),
+        ("cx", _F64, "ellipsoid centre x, world metres"), ("cy", _F64, "centre y"),
+        ("cz", _F64, "centre z"),
+        ("rotation", pa.list_(_F64, 9), "3x3 part axes to world, row-major"),
+        ("a", _F64, "semi-axis along the part's x, metres"), ("b", _F64, "along y"),
+        ("c", _F64, "along z"),
+    ]),
     "occlusions": ("one row per frame, animal and occluder", [
         ("frame", _I64, "video frame index"), ("track_id", _I64, "the occluded animal"),
         ("occluder_kind", _STR, "animal, vegetation or terrain"),
@@ -134,6 +144,7 @@ class TruthRows:
     animals: dict[str, list] = field(default_factory=dict)
     masks: dict[str, list] = field(default_factory=dict)
     faces: dict[str, list] = field(default_factory=dict)
+    parts: dict[str, list] = field(default_factory=dict)
     occlusions: dict[str, list] = field(default_factory=dict)
 
 
@@ -202,6 +213,12 @@ def frame_truth(scene: Scene, frame: int, rendered: RenderedFrame, posed: list[E
                   & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5))
         in_frame = inside.reshape(6, -1)
 
+        body = posed[k]
+        for part in range(len(body)):
+            c, a = body.centers[part], body.semi_axes[part]
+            add_row(rows.parts, frame=frame, track_id=tid, part=part, cx=c[0], cy=c[1],
+                    cz=c[2], rotation=body.rotations[part].ravel().tolist(), a=a[0], b=a[1],
+                    c=a[2])
         center, dims, quat = boxes.center[k], boxes.dims[k], boxes.quat_wxyz[k]
         speed = float(animal.speed[frame])
         add_row(

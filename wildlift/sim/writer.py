@@ -71,6 +71,7 @@ class SimSummary:
     species: dict[str, int]
     frames_with_animals: int
     detections: int
+    reconstruction: str
     seconds: float
 
     def line(self) -> str:
@@ -78,7 +79,8 @@ class SimSummary:
         return (f"{self.out_dir}: {self.scenario} seed {self.seed}, {self.frames} frames "
                 f"{self.width}x{self.height} at {self.fps:g} fps, {self.animals} animals "
                 f"({species}), visible in {self.frames_with_animals} frames, "
-                f"{self.detections} emulated detections, {self.seconds:.1f} s")
+                f"{self.detections} emulated detections, {self.reconstruction} "
+                f"reconstruction, {self.seconds:.1f} s")
 
 
 def _stream(scene: Scene, name: str) -> np.random.Generator:
@@ -203,7 +205,7 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
     finally:
         video.release()
 
-    for name in ("animals", "masks", "faces", "occlusions"):
+    for name in ("animals", "masks", "faces", "parts", "occlusions"):
         _write_table(truth_dir / f"{name}.parquet", getattr(rows, name), table_schema(name))
     telemetry = _telemetry(scene)
     _write_table(truth_dir / "cameras.parquet", _camera_rows(scene, telemetry),
@@ -222,11 +224,18 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
             ("y", pa.float64()), ("z", pa.float64()), ("height", pa.float64()),
             ("radius", pa.float64())]))
     truth = recon.truth()
+    field = truth.depth_field
     _write_table(truth_dir / "reconstruction.parquet", {
         "frame": list(range(flight.n_frames)), "scale": truth.scale.tolist(),
-        "recon_from_world": [m.ravel().tolist() for m in truth.recon_from_world]},
+        "recon_from_world": [m.ravel().tolist() for m in truth.recon_from_world],
+        "field_rows": [0 if field is None else field.shape[1]] * flight.n_frames,
+        "field_cols": [0 if field is None else field.shape[2]] * flight.n_frames,
+        "depth_field": [[] if field is None else f.ravel().tolist()
+                        for f in (field if field is not None else [None] * flight.n_frames)]},
         pa.schema([("frame", pa.int64()), ("scale", pa.float64()),
-                   ("recon_from_world", pa.list_(pa.float64(), 16))]))
+                   ("recon_from_world", pa.list_(pa.float64(), 16)),
+                   ("field_rows", pa.int64()), ("field_cols", pa.int64()),
+                   ("depth_field", pa.list_(pa.float64()))]))
     (truth_dir / "README.md").write_text(tables_readme() + _extra_readme(), encoding="utf-8")
 
     (work / "video.SRT").write_text(srt_text(telemetry, scene.fps, options.start_time),
@@ -245,8 +254,8 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
         "sun": scene.look.sun.tolist(),
         "reconstruction": {**settings_dict(options.reconstruction),
                            "drawn_scale": float(truth.scale[0]),
-                           "focal_error": truth.focal_error,
-                           "model_size": list(recon.layout.model)},
+                           "drawn_focal_error": truth.focal_error,
+                           "model_image": list(recon.layout.model)},
         "segmentation": settings_dict(options.segmentation),
         "dense": options.dense,
     }
@@ -255,7 +264,7 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
         "scenario": scene.scenario, "seed": scene.seed, "frames": flight.n_frames,
         "width": width, "height": height, "fps": scene.fps, "animals": len(scene.animals),
         "species": species, "frames_with_animals": frames_with_animals,
-        "detections": n_detections,
+        "detections": n_detections, "reconstruction": options.reconstruction.preset,
     }
 
 

@@ -1,6 +1,7 @@
 """Automatic boxes on a small simulated flight, scored against the simulator's truth.
 
-One flight (zebra-herd, seed 0, 40 frames at 320x180) runs through the whole stage into a
+One flight (zebra-herd, seed 0, 40 frames at 320x180, the ``harsh`` reconstruction preset
+these figures were measured under) runs through the whole stage into a
 store (ingest with its SRT, the synthetic reconstruction and segmentation, lifting and
 tracking), then `fit_video`; `wildlift.eval.boxes` matches each box to its true animal
 and carries the true box into the reconstruction.
@@ -26,7 +27,7 @@ from support.sim import fitted_store
 
 from wildlift import service as store_service
 from wildlift.eval.boxes import flip_rate, score_video, synthetic_reconstruction_truth
-from wildlift.sim import simulate
+from wildlift.sim import PRESETS, SimOptions, simulate
 
 SCENARIO, FRAMES, SIZE = "zebra-herd", 40, (320, 180)
 MAX_FLIPS = 0.15  # measured 0.077
@@ -37,7 +38,8 @@ MIN_MEDIAN_IOU = 0.33  # measured 0.40; 0.31 without the depth median
 def fitted(tmp_path_factory):
     work = tmp_path_factory.mktemp("annotate-sim")
     flight, store = work / "flight", work / "store"
-    simulate(flight, SCENARIO, 0, frames=FRAMES, size=SIZE)
+    simulate(flight, SCENARIO, 0, frames=FRAMES, size=SIZE,
+             options=SimOptions(reconstruction=PRESETS["harsh"]))
     return flight, store, fitted_store(flight, store, "v")
 
 

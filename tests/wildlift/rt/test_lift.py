@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from support.sim import render_frames
@@ -13,7 +15,7 @@ from wildlift.io.cut3r import Cut3rLayout
 from wildlift.rt.lift import LiftConfig, lift, mask_crop, masked_median
 from wildlift.rt.types import Reconstruction
 from wildlift.sim import build_scene
-from wildlift.sim.emulate import ReconstructionEmulator, ReconstructionSettings
+from wildlift.sim.emulate import PRESETS, ReconstructionEmulator
 from wildlift.sim.render import ANIMAL_BASE
 from wildlift.sim.truth import scene_boxes
 
@@ -202,9 +204,7 @@ def zebras():
 def test_exact_reconstruction_and_true_masks_put_centroids_on_the_animals(zebras):
     scene, flight = zebras.scene, zebras.scene.flight
     scale = 0.5  # reconstruction units per metre
-    exact = ReconstructionSettings(scale=scale, depth_noise=0.0, scale_drift=0.0,
-                                   rotation_drift_deg=0.0, translation_drift=0.0,
-                                   focal_error=0.0, flying_fraction=0.0)
+    exact = dataclasses.replace(PRESETS["clean"], scale=scale)
     emulator = ReconstructionEmulator(exact, np.random.default_rng(0), cam2world=flight.cam2world,
                                       K=flight.K, width=flight.width, height=flight.height)
     checked = 0
@@ -228,3 +228,30 @@ def test_exact_reconstruction_and_true_masks_put_centroids_on_the_animals(zebras
             assert 0.5 * body_length < cluster.extent.max() < 1.2 * body_length
             checked += 1
     assert checked == 6
+
+
+def test_the_confidence_threshold_drops_the_edge_band_of_the_realistic_preset(zebras):
+    """The realistic preset smears depth across every discontinuity with confidence under
+    1.5 there; a lift at CUT3R's demo threshold keeps none of those pixels, and at 1.0
+    keeps them all."""
+    scene, flight = zebras.scene, zebras.scene.flight
+    emulator = ReconstructionEmulator(PRESETS["realistic"], np.random.default_rng(1),
+                                      cam2world=flight.cam2world, K=flight.K,
+                                      width=flight.width, height=flight.height)
+    f = 60
+    view, info = emulator.frame(f, zebras.frames[f].depth)
+    recon = Reconstruction(f, view.depth, view.conf, view.cam2world, view.K, emulator.layout)
+    masks = [zebras.frames[f].labels == ANIMAL_BASE + a.track_id for a in scene.animals]
+    sources = emulator.layout.source_pixels()
+    for mask, every, strict in zip(masks, lift(recon, masks, LiftConfig(iqr_factor=1e9)),
+                                   lift(recon, masks, LiftConfig(iqr_factor=1e9,
+                                                                 min_confidence=1.5)),
+                                   strict=True):
+        under = mask.ravel()[sources].reshape(view.depth.shape)
+        band = under & info["band"]
+        assert band.any()  # every animal stands in front of the ground
+        assert every.n_raw == under.sum()
+        assert np.all(view.conf[band] < 1.5)
+        assert strict.n_raw == (under & (view.conf >= 1.5)).sum() <= (under & ~band).sum()
+    with pytest.raises(InputError, match="min_confidence must be >= 1"):
+        LiftConfig(min_confidence=0.5)

@@ -26,6 +26,7 @@ from wildlift.sim.emulate import (
     ReconstructionSettings,
     SegmentationEmulator,
     SegmentationSettings,
+    scene_reconstruction,
     settings_dict,
 )
 
@@ -43,7 +44,8 @@ def _scene(folder: Path) -> dict[str, Any]:
 
 
 class SyntheticReconstruction:
-    """The reconstruction emulator on ``ground_truth/depth``."""
+    """The reconstruction emulator on ``ground_truth/depth``, by default with the settings
+    the flight was simulated with (its preset, from ``scene.json``)."""
 
     name = "synthetic"
 
@@ -51,7 +53,7 @@ class SyntheticReconstruction:
                  seed: int = 0) -> None:
         self.folder = Path(folder)
         self.scene = _scene(self.folder)
-        self.settings = settings or ReconstructionSettings()
+        self.settings = settings or scene_reconstruction(self.scene)
         self.seed = seed
 
     def describe(self) -> dict[str, Any]:
