@@ -47,7 +47,7 @@ from wildlift.geometry import axis_angle_to_matrix, matrix_to_quat  # noqa: E402
 from wildlift.registry import schema_registry  # noqa: E402
 from wildlift.rt import service  # noqa: E402
 from wildlift.rt.backends import reconstruction_backend, segmentation_backend  # noqa: E402
-from wildlift.sim import SUITE, simulate  # noqa: E402
+from wildlift.sim import PRESETS, SUITE, SimOptions, simulate  # noqa: E402
 from wildlift.views import projectors  # noqa: E402
 from wildlift.views.annotate import AnnotateProjector  # noqa: E402
 
@@ -66,7 +66,10 @@ def pipeline(scenario: str, seed: int, frames: int, work: Path) -> tuple[Path, P
     fit_video seconds)."""
     flight = work / f"{scenario}-{seed}"
     store = work / f"store-{scenario}-{seed}"
-    simulate(flight, scenario, seed, frames=frames, size=SIZE)
+    # The harsh preset, under which the figures in BENCHMARKS.md were measured; the
+    # evaluation under each preset is EVALUATION.md's.
+    simulate(flight, scenario, seed, frames=frames, size=SIZE,
+             options=SimOptions(reconstruction=PRESETS["harsh"]))
     store_service.init_store(store)
     species = sorted({a["species"] for a in
                       json.loads((flight / "scene.json").read_text())["animals"]})
@@ -349,7 +352,7 @@ Run with `.venv/bin/python benchmarks/annotate_bench.py` (about
 {cpu_model()}, {os.cpu_count()} cores. Date: {when}.
 
 Flights: suite scenarios with seed 0 at {SIZE[0]}x{SIZE[1]}, {frames} frames, through
-ingest (with the SRT), the `synthetic` reconstruction and segmentation backends (seed 0),
+ingest (with the SRT), the `synthetic` reconstruction (the `harsh` preset) and segmentation backends (seed 0),
 lifting and tracking with the defaults, then `fit_video` (vertical from the gimbal,
 masked depth median of 5 pixels).
 

@@ -33,7 +33,7 @@ from wildlift.rt.lift import Cluster, LiftConfig, _cluster, lift  # noqa: E402
 from wildlift.rt.track import Observation, Tracker  # noqa: E402
 from wildlift.rt.types import Reconstruction  # noqa: E402
 from wildlift.sim import SUITE, build_scene  # noqa: E402
-from wildlift.sim.emulate import ReconstructionEmulator, ReconstructionSettings  # noqa: E402
+from wildlift.sim.emulate import PRESETS, ReconstructionEmulator  # noqa: E402
 from wildlift.sim.render import ANIMAL_BASE, render  # noqa: E402
 
 SCENARIO = "mixed"
@@ -82,7 +82,8 @@ def lifting_inputs() -> list[tuple[Reconstruction, list[dict]]]:
     """Per frame: the emulated reconstruction and the seven true masks (RLE, video size)."""
     scene = build_scene(ENTRY.scenario, ENTRY.seed, frames=ENTRY.frames, size=VIDEO)
     flight = scene.flight
-    emulator = ReconstructionEmulator(ReconstructionSettings(), np.random.default_rng(0),
+    # The harsh preset's depth, as when BENCHMARKS.md's lifting times were measured.
+    emulator = ReconstructionEmulator(PRESETS["harsh"], np.random.default_rng(0),
                                       cam2world=flight.cam2world, K=flight.K,
                                       width=flight.width, height=flight.height)
     out = []

@@ -27,7 +27,7 @@ from wildlift.eval.tracking import evaluate, predicted_rows, truth_rows  # noqa:
 from wildlift.rt import service  # noqa: E402
 from wildlift.rt.backends import reconstruction_backend, segmentation_backend  # noqa: E402
 from wildlift.rt.track import TrackerConfig  # noqa: E402
-from wildlift.sim import SUITE, simulate  # noqa: E402
+from wildlift.sim import PRESETS, SUITE, SimOptions, simulate  # noqa: E402
 
 DEFAULT = ("giraffe-trees", "zebra-crossing", "zebra-herd", "elephant-group", "mixed")
 MODES = ("absolute", "normalised")
@@ -37,7 +37,9 @@ def run(scenario: str, seed: int, frames: int, work: Path) -> dict:
     flight = work / f"{scenario}-{seed}"
     timings = {}
     start = time.perf_counter()
-    simulate(flight, scenario, seed, frames=frames)
+    # The harsh preset, under which BENCHMARKS.md's tracking figures were measured.
+    simulate(flight, scenario, seed, frames=frames,
+             options=SimOptions(reconstruction=PRESETS["harsh"]))
     timings["simulate"] = time.perf_counter() - start
     store = work / f"store-{scenario}-{seed}"
     store_service.init_store(store)

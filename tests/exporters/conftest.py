@@ -21,7 +21,7 @@ from wildlift import service as store_service
 from wildlift.annotate import service as annotate
 from wildlift.events import DetectionsRecorded, FrameTracked, video_stream
 from wildlift.io import rle as rle_io
-from wildlift.sim import simulate
+from wildlift.sim import PRESETS, SimOptions, simulate
 from wildlift.viewpoint.service import compute_viewpoints
 
 
@@ -39,7 +39,10 @@ class Survey:
 def survey(tmp_path_factory) -> Survey:
     work = tmp_path_factory.mktemp("export-survey")
     flight, store = work / "flight", work / "store"
-    simulate(flight, "zebra-herd", 0, frames=16, size=(320, 180))
+    # The harsh preset the golden files were written under (the exporters' format, not
+    # the reconstruction, is what they check).
+    simulate(flight, "zebra-herd", 0, frames=16, size=(320, 180),
+             options=SimOptions(reconstruction=PRESETS["harsh"]))
     fitted_store(flight, store, "herd")
     with store_service.open_for_reading(store) as opened:
         rows = opened.query("SELECT track_id, frame, cx, cy, cz FROM boxes ORDER BY track_id, "

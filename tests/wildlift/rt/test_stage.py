@@ -16,7 +16,7 @@ from wildlift.errors import InputError
 from wildlift.io import cut3r
 from wildlift.rt import service
 from wildlift.rt.backends import reconstruction_backend, segmentation_backend
-from wildlift.sim import simulate
+from wildlift.sim import PRESETS, SimOptions, simulate
 
 FRAMES = 24
 
@@ -24,7 +24,9 @@ FRAMES = 24
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     out = tmp_path_factory.mktemp("flight") / "zebra"
-    simulate(out, "zebra-crossing", 0, frames=FRAMES, size=(240, 136))
+    # The harsh preset these tracking bounds were measured under.
+    simulate(out, "zebra-crossing", 0, frames=FRAMES, size=(240, 136),
+             options=SimOptions(reconstruction=PRESETS["harsh"]))
     return out
 
 

@@ -19,7 +19,7 @@ from wildlift import service as store_service
 from wildlift.annotate.service import label_faces
 from wildlift.cli import main
 from wildlift.eval.viewpoints import score_against_truth, true_box_occlusion
-from wildlift.sim import simulate
+from wildlift.sim import PRESETS, SimOptions, simulate
 from wildlift.viewpoint.service import ViewpointSettings, compute_viewpoints
 from wildlift.viewpoint.visibility import VIEW_FACES
 
@@ -33,7 +33,9 @@ MAX_PIPELINE_OCCLUSION_MAE = 6.0  # measured 1.7 over 508 faces
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     path = tmp_path_factory.mktemp("viewpoint-sim") / "flight"
-    simulate(path, SCENARIO, 0, frames=FRAMES, size=SIZE)
+    # The harsh preset the bounds above were measured under.
+    simulate(path, SCENARIO, 0, frames=FRAMES, size=SIZE,
+             options=SimOptions(reconstruction=PRESETS["harsh"]))
     return path
 
 
