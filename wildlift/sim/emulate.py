@@ -128,9 +128,10 @@ class ReconstructionSettings:
 
     @classmethod
     def from_dict(cls, document: Mapping[str, Any]) -> ReconstructionSettings:
-        """Settings recorded by `settings_dict`. A record without ``preset`` was written
+        """Settings recorded by `settings_dict`, on top of their preset's (a name that is
+        not a preset's: the realistic ones). A record without ``preset`` was written
         before the presets existed, with the ``harsh`` settings as defaults."""
-        base = PRESETS["harsh" if "preset" not in document else "realistic"]
+        base = PRESETS.get(document.get("preset", "harsh"), PRESETS["realistic"])
         fields = {f.name for f in dataclasses.fields(cls)}
         known = {k: tuple(v) if isinstance(v, list) else v for k, v in document.items()
                  if k in fields}
