@@ -230,8 +230,8 @@ def _write(scene: Scene, work: Path, options: SimOptions) -> dict:
         "recon_from_world": [m.ravel().tolist() for m in truth.recon_from_world],
         "field_rows": [0 if field is None else field.shape[1]] * flight.n_frames,
         "field_cols": [0 if field is None else field.shape[2]] * flight.n_frames,
-        "depth_field": [[] if field is None else f.ravel().tolist()
-                        for f in (field if field is not None else [None] * flight.n_frames)]},
+        "depth_field": ([f.ravel().tolist() for f in field] if field is not None
+                        else [[]] * flight.n_frames)},
         pa.schema([("frame", pa.int64()), ("scale", pa.float64()),
                    ("recon_from_world", pa.list_(pa.float64(), 16)),
                    ("field_rows", pa.int64()), ("field_cols", pa.int64()),
@@ -280,7 +280,10 @@ def _extra_readme() -> str:
         "## reconstruction.parquet", "",
         "What the emulated CUT3R output (cut3r/) did, per frame: scale (reconstruction "
         "units per metre of depth) and recon_from_world (4x4 row-major similarity from "
-        "world to that frame's reconstruction, drift included).", "",
+        "world to that frame's reconstruction, drift included); depth_field, the "
+        "frame-wide log-depth field on a field_rows x field_cols grid (row-major; node "
+        "(i, j) at model pixel ((j - 1) * 32, (i - 1) * 32); empty when the preset has "
+        "none). scene.json's reconstruction holds the preset and its settings.", "",
     ])
 
 
