@@ -356,9 +356,7 @@ class ReconstructionEmulator:
         self.K_model_true = np.array([self.layout.model_intrinsics(k) for k in K])
         self._sources = self.layout.source_pixels()
         self.cam2world = cam2world
-        w, h = self.layout.model
-        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 2)
-        self._field_pixels = grid.astype(float)
+        self._field_pixels = None  # every model pixel (H' * W', 2), once the field needs it
 
     def truth(self) -> ReconstructionTruth:
         field = None if self.depth_field is None else self.depth_field.copy()
@@ -405,8 +403,13 @@ class ReconstructionEmulator:
                  if s.patch_noise > 0 else np.zeros(shape))
         white = (s.white_noise * rng.standard_normal(shape) if s.white_noise > 0
                  else np.zeros(shape))
-        log_field = (_bilinear(self.depth_field[index], self._field_pixels).reshape(shape)
-                     if self.depth_field is not None else np.zeros(shape))
+        log_field = np.zeros(shape)
+        if self.depth_field is not None:
+            if self._field_pixels is None:
+                w, h = self.layout.model
+                grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 2)
+                self._field_pixels = grid.astype(float)
+            log_field = _bilinear(self.depth_field[index], self._field_pixels).reshape(shape)
         if s.patch_noise > 0 or s.white_noise > 0 or self.depth_field is not None:
             depth = depth * (1 + patch + white) * np.exp(log_field)
         jumps = depth_edges(filled, s.edge_threshold)
