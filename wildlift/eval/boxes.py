@@ -425,7 +425,8 @@ def matched_boxes(store_path: Path, video_id: str, flight_dir: Path, *,
     from wildlift.rt.service import _read
 
     where = "" if source is None else " AND b.source = ?"
-    boxes = _read(store_path, "SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, "
+    boxes = _read(store_path, "SELECT b.frame, b.track_id, b.det_track_id, b.cx, b.cy, b.cz, "
+                  "b.l, b.w, b.h, "
                   "b.qw, b.qx, b.qy, b.qz, d.rle FROM boxes b JOIN detections d ON "
                   "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.det_track_id "
                   f"WHERE b.video_id = ?{where} ORDER BY b.track_id, b.frame",
@@ -462,7 +463,8 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
                                np.concatenate([t.quat_wxyz for t in true]))
     raw_rot = []
     for b, _ in kept:
-        box = raw.get((b["frame"], b["track_id"]))
+        # Raw fits are the tracker's; after a merge or split a box's track id is not.
+        box = raw.get((b["frame"], b["det_track_id"]))
         if box is None:
             raise InputError(f"frame {b['frame']} track {b['track_id']}: no raw fit to compare")
         raw_rot.append(box.rotation)
@@ -478,7 +480,7 @@ def score_video(store_path: Path, video_id: str, flight_dir: Path, *,
         yaw_recon = yaw_error_deg(fitted.rotation, seen.rotation)
     return BoxScores(
         frame=np.array([b["frame"] for b, _ in kept]),
-        track_id=np.array([b["track_id"] for b, _ in kept]),
+        track_id=np.array([b["det_track_id"] for b, _ in kept]),
         true_track_id=np.array([m.track_id for _, m in kept]),
         iou=iou_3d(fitted, true_boxes),
         dot_raw=heading_dots(np.array(raw_rot), true_boxes.rotation),

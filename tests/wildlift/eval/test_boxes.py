@@ -87,3 +87,29 @@ def test_the_flight_records_its_preset_and_field(flight):
     assert (truth.depth_field is not None) == (preset == "realistic")
     if preset == "realistic":
         assert truth.depth_field.shape[0] == 12 and np.std(truth.depth_field) > 0.01
+
+
+@pytest.mark.slow
+def test_boxes_of_merged_tracks_are_scored_against_their_own_fits(tmp_path):
+    """After a merge a box keeps the tracker's track it was fitted to (det_track_id):
+    the raw fit it is compared with is found by that, not by its new track id."""
+    from support.sim import fitted_store
+
+    from wildlift.annotate.service import merge
+    from wildlift.eval.boxes import score_video
+    from wildlift.service import open_for_reading
+
+    flight, store = tmp_path / "flight", tmp_path / "store"
+    simulate(flight, "zebra-crossing", 0, frames=40, size=(512, 288))  # a track ends, one begins
+    fitted_store(flight, store, "v")
+    with open_for_reading(store) as opened:
+        spans = opened.query("SELECT track_id, min(frame) AS a, max(frame) AS b FROM boxes "
+                             "GROUP BY track_id ORDER BY track_id").to_pylist()
+    pair = next((x, y) for x in spans for y in spans
+                if x["track_id"] < y["track_id"] and (x["b"] < y["a"] or y["b"] < x["a"]))
+    truth = synthetic_reconstruction_truth(flight)
+    before = score_video(store, "v", flight, truth=truth)
+    merge(store, "v", pair[0]["track_id"], pair[1]["track_id"])
+    after = score_video(store, "v", flight, truth=truth)
+    assert len(after) == len(before)
+    assert sorted(after.iou.tolist()) == pytest.approx(sorted(before.iou.tolist()))
