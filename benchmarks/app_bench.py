@@ -30,7 +30,8 @@ from store_bench import cpu_model, write_section  # noqa: E402
 
 from wildlift.annotate import service as annotate  # noqa: E402
 from wildlift.annotate.app import AnnotationApp  # noqa: E402
-from wildlift.service import holding, open_for_reading  # noqa: E402
+from wildlift.service import open_for_reading  # noqa: E402
+from wildlift.session import Session  # noqa: E402
 
 POINTS = 100_000
 EDITS = 40
@@ -51,9 +52,9 @@ def main() -> None:
             boxes = opened.query("SELECT track_id, frame, cx, cy, cz FROM boxes ORDER BY "
                                  "track_id, frame").to_pylist()
         cold, warm, held_ms, open_ms = [], [], [], []
-        with holding(store):
+        with Session.hold(store) as held:
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-            app = AnnotationApp(store, "v", server, max_points=POINTS, poll_s=None)
+            app = AnnotationApp(held, "v", server, max_points=POINTS, poll_s=None)
             try:
                 session = app.session_for_tests()
                 n_points = len(session.nodes["points"].points)
@@ -68,7 +69,7 @@ def main() -> None:
                 for box in boxes[:EDITS]:
                     center = [box["cx"], box["cy"], box["cz"] + 0.01]
                     start = time.perf_counter()
-                    annotate.set_box(store, "v", box["track_id"], box["frame"], center=center)
+                    annotate.set_box(held, "v", box["track_id"], box["frame"], center=center)
                     held_ms.append(time.perf_counter() - start)
             finally:
                 app.close()

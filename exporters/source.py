@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from wildlift.annotate.fit import up_world
 from wildlift.errors import ExportError, InputError, shown
 from wildlift.geometry import OrientedBoxes
+from wildlift.geometry.gravity import up_world
 from wildlift.io.cut3r import Cut3rLayout
 from wildlift.service import open_for_reading, stale_notes
 from wildlift.viewpoint.visibility import semantic_boxes

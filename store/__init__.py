@@ -12,6 +12,7 @@ from store.base import Recorder as Recorder
 from store.directory import IngestReport as IngestReport
 from store.directory import Store as Store
 from store.duckdb_backend import DuckDBRecorder as DuckDBRecorder
+from store.errors import AlreadyOpenError as AlreadyOpenError
 from store.errors import ArtifactError as ArtifactError
 from store.errors import ConcurrencyError as ConcurrencyError
 from store.errors import DuplicateEventError as DuplicateEventError

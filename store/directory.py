@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import json
@@ -228,6 +229,14 @@ class Store:
             raise StoreError(f"{self.root} is open read-only")
         assert isinstance(self.recorder, DuckDBRecorder)
         return self.recorder
+
+    def exclusive(self) -> contextlib.AbstractContextManager[object]:
+        """Hold this process's write lock: while inside, no other thread of this process
+        (the background ingest, another caller) commits, so reads see one position. A no-op
+        for a read-only or snapshot store, which nothing in this process writes."""
+        if self._runner is None:
+            return contextlib.nullcontext()
+        return self._writer().write_lock
 
     # -- writing ----------------------------------------------------------------
     def append(

@@ -44,6 +44,7 @@ from store.base import (
     plan_commit,
 )
 from store.errors import (
+    AlreadyOpenError,
     StoreError,
     StoreFormatError,
     StoreLockedError,
@@ -276,7 +277,7 @@ class DuckDBRecorder(SqlRecorder):
         if not read_only:
             with _open_writers_lock:
                 if self._key in _open_writers:
-                    raise StoreError(
+                    raise AlreadyOpenError(
                         f"{self.path} is already open for writing in this process; reuse that store"
                     )
                 _open_writers.add(self._key)

@@ -47,6 +47,10 @@ class StoreLockedError(StoreError):
         super().__init__(f"{path} is held by {holder}")
 
 
+class AlreadyOpenError(StoreError):
+    """This process already has the database open for writing: reuse that store."""
+
+
 class NotAStoreError(StoreError):
     """A directory is not an event store."""
 

@@ -7,7 +7,7 @@ the writer ingests them. Every stage reads the views the stage before it wrote
 tracks, viewpoints the boxes), so a worker running a video's pipeline against a store held
 by the parent would stall or read stale views. Hence:
 
-1. The parent process holds the main store (`wildlift.service.holding`) for the whole
+1. The parent process holds the main store (`wildlift.session.Session.hold`) for the whole
    batch; nothing else writes its database meanwhile (other processes' appends arrive
    through the inbox, which the held store ingests as usual).
 2. A video the main store does not know yet (no ``VideoRegistered`` for its video id) goes
@@ -70,7 +70,9 @@ from typing import Any
 import rich.markup
 import rich.table
 
+from store import Store
 from wildlift.errors import InputError, shown
+from wildlift.session import Session, SessionLike, as_session, init_store
 
 ENGINES = ("local", "ray")
 RECONSTRUCT_BACKENDS = ("precomputed", "synthetic", "cut3r")
@@ -347,14 +349,15 @@ def _one_line(error: BaseException) -> str:
     return f"{type(error).__name__}: {text}" if text else type(error).__name__
 
 
-def process_video(row: ManifestRow, store_path: Path) -> VideoOutcome:
-    """Run one row through every stage into the store at ``store_path`` (`run_video`,
-    with its skipping); never raises: a failure is an outcome with a one-line error."""
+def process_video(row: ManifestRow, store: SessionLike) -> VideoOutcome:
+    """Run one row through every stage into ``store`` (`run_video`, with its skipping);
+    never raises: a failure is an outcome with a one-line error."""
     from wildlift.pipeline import run_video
 
     started = time.perf_counter()
+    store_path = as_session(store).path
     try:
-        report = run_video(Path(store_path), row.path, **row.run_kwargs())
+        report = run_video(store, row.path, **row.run_kwargs())
     except Exception as error:  # noqa: BLE001 - reported per video, the batch goes on
         return VideoOutcome(row.row, row.video_id, "failed", _one_line(error),
                             seconds=time.perf_counter() - started, store=str(store_path))
@@ -409,7 +412,7 @@ def _imported_events(events: Sequence[Any], base: int) -> list[Any]:
     return runs
 
 
-def import_store(main: Any, source: Path) -> int:
+def import_store(main: Store, source: Path) -> int:
     """Append every event of the store at ``source`` (one video, fresh) to the held store
     ``main`` in one atomic append, after its artifacts; returns the number of events."""
     from store import AppendBatch, Store
@@ -446,7 +449,7 @@ def import_store(main: Any, source: Path) -> int:
 # --- the batch ------------------------------------------------------------------------------
 
 
-def _known(main: Any, video_id: str) -> bool:
+def _known(main: Store, video_id: str) -> bool:
     from wildlift.events import video_stream
 
     return bool(main.read(stream_id=video_stream(video_id), event_types=("VideoRegistered",),
@@ -537,8 +540,6 @@ def run_batch(manifest: Path, store_path: Path, *, engine: str = "local", worker
     ``scratch`` is where the workers' stores go (default: a temporary folder beside the
     store, removed at the end).
     """
-    from wildlift import service
-
     if engine not in ENGINES:
         raise InputError(f"engine {engine!r} is not one of {', '.join(ENGINES)}")
     if workers < 1:
@@ -547,10 +548,11 @@ def run_batch(manifest: Path, store_path: Path, *, engine: str = "local", worker
     rows = read_manifest(manifest)
     store_path = Path(store_path)
     if not store_path.exists() or (store_path.is_dir() and not any(store_path.iterdir())):
-        service.init_store(store_path)
+        init_store(store_path)
     outcomes: dict[int, VideoOutcome] = {}
-    with service.holding(store_path) as main:
-        fresh = [row for row in rows if not _known(main, row.video_id)]
+    with Session.hold(store_path) as main:
+        with main.reading() as store:
+            fresh = [row for row in rows if not _known(store, row.video_id)]
         in_place = [row for row in rows if row not in fresh]
         runner: _Engine | None = None
         if fresh:
@@ -564,7 +566,7 @@ def run_batch(manifest: Path, store_path: Path, *, engine: str = "local", worker
                 assert runner is not None
                 runner.submit(row, folder / f"row-{row.row}")
             for row in in_place:
-                outcomes[row.row] = process_video(row, store_path)
+                outcomes[row.row] = process_video(row, main)
             if runner is not None:
                 for row, outcome in runner.finished():
                     outcomes[row.row] = _imported(main, outcome)
@@ -577,13 +579,14 @@ def run_batch(manifest: Path, store_path: Path, *, engine: str = "local", worker
                        time.perf_counter() - started)
 
 
-def _imported(main: Any, outcome: VideoOutcome) -> VideoOutcome:
+def _imported(main: Session, outcome: VideoOutcome) -> VideoOutcome:
     """The worker's outcome after importing its store into ``main`` (failed if that did)."""
     if outcome.status != "ok":
         return outcome
     started = time.perf_counter()
     try:
-        n = import_store(main, Path(outcome.store))
+        with main.writing() as store:
+            n = import_store(store, Path(outcome.store))
     except Exception as error:  # noqa: BLE001 - reported per video, the batch goes on
         return dataclasses.replace(outcome, status="failed",
                                    error=f"import into the store failed: {_one_line(error)}",

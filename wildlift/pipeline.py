@@ -42,10 +42,12 @@ import rich.markup
 import rich.progress
 import rich.table
 
+from store import Store
 from wildlift.annotate.service import DEPTH_MEDIAN
 from wildlift.errors import InputError
 from wildlift.rt.lift import LiftConfig
 from wildlift.rt.track import TrackerConfig
+from wildlift.session import Session, SessionLike, as_session, init_store
 from wildlift.viewpoint.service import ViewpointSettings
 
 STAGES = ("ingest", "reconstruct", "segment", "track", "fit", "viewpoints")
@@ -147,7 +149,7 @@ class _Decision:
 class _Log:
     """The run-level events of one video, read once."""
 
-    def __init__(self, store: Any, video_id: str) -> None:
+    def __init__(self, store: Store, video_id: str) -> None:
         from wildlift.events import video_stream
 
         self.store = store
@@ -240,13 +242,11 @@ def choose_backend(stage: str, options: Mapping[str, Any], video: Path,
                      f"from: {ways}")
 
 
-def _previous_runs(store_path: Path, video_id: str | None) -> dict[str, dict[str, Any]]:
+def _previous_runs(session: Session, video_id: str | None) -> dict[str, dict[str, Any]]:
     """``{stage: rt_runs row}`` of the video's latest reconstruct and segment runs."""
-    if video_id is None or not (Path(store_path) / "store.json").exists():
+    if video_id is None or not session.exists():
         return {}
-    from wildlift import service
-
-    with service.open_for_reading(store_path) as opened:
+    with session.reading() as opened:
         rows = opened.query("SELECT stage, backend, settings FROM rt_runs WHERE video_id = ? "
                             "AND stage IN ('reconstruct', 'segment') QUALIFY row_number() "
                             "OVER (PARTITION BY stage ORDER BY global_position DESC) = 1",
@@ -266,15 +266,13 @@ def _options(options: Mapping[str, Any], backend: str, video: Path) -> dict[str,
 
 
 @contextlib.contextmanager
-def _held(store_path: Path) -> Iterator[None]:
-    """Hold the store for the run, unless this process holds it already (a server)."""
-    from wildlift import service
-
-    if service.is_held(store_path):
-        yield
+def _held(store: SessionLike) -> Iterator[Session]:
+    """``store`` if it is a held session (a server's), else the store held for the run."""
+    if isinstance(store, Session) and store.held:
+        yield store
         return
-    with service.holding(store_path):
-        yield
+    with Session.hold(Path(store.path if isinstance(store, Session) else store)) as held:
+        yield held
 
 
 def _progress(console: rich.console.Console) -> rich.progress.Progress:
@@ -286,7 +284,7 @@ def _progress(console: rich.console.Console) -> rich.progress.Progress:
         console=console)
 
 
-def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
+def run_video(store: SessionLike, video: Path, *, prompt: Sequence[str],
               telemetry: Path | None = None, video_id: str | None = None,
               fps: float | None = None, reconstruct: str | None = None,
               reconstruct_options: Mapping[str, Any] = {},  # noqa: B006 - read only
@@ -296,7 +294,7 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
               console: rich.console.Console | None = None,
               settings: PipelineSettings | None = None,
               partial_telemetry: bool = False) -> RunReport:
-    """Run every stage of ``video`` into the store at ``store_path`` (made when missing),
+    """Run every stage of ``video`` into ``store`` (made when missing; held for the run),
     skipping each stage whose latest run had the same inputs and configuration.
 
     ``reconstruct`` / ``segment`` name the backends (None: `choose_backend` picks one from
@@ -308,7 +306,6 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
     the commands' defaults). ``partial_telemetry`` accepts a log that covers only part of
     the video (`wildlift.rt.service.ingest`).
     """
-    from wildlift import service
     from wildlift.rt.backends import reconstruction_backend, segmentation_backend
     from wildlift.rt.service import choose_video_id
 
@@ -327,10 +324,11 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
         if not telemetry.is_file():
             raise InputError(f"{telemetry}: no such telemetry file")
     settings = settings or PipelineSettings()
-    store_path = Path(store_path)
-    known = (store_path / "store.json").exists()
-    vid = video_id or (choose_video_id(store_path, video) if known else None)
-    previous = _previous_runs(store_path, vid)
+    given = as_session(store)
+    store_path = given.path
+    known = given.exists()
+    vid = video_id or (choose_video_id(given, video) if known else None)
+    previous = _previous_runs(given, vid)
     if reconstruct is None:
         reconstruct, reconstruct_options = choose_backend(
             "reconstruct", reconstruct_options, video, previous.get("reconstruct"))
@@ -341,15 +339,15 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
         reconstruct, **_options(reconstruct_options, reconstruct, video))
     seg_backend = segmentation_backend(segment, **_options(segment_options, segment, video))
     if not store_path.exists() or (store_path.is_dir() and not any(store_path.iterdir())):
-        service.init_store(store_path)
-    vid = vid or choose_video_id(store_path, video)
+        init_store(store_path)
+    vid = vid or choose_video_id(given, video)
 
-    plan = _Plan(store_path, vid, video, telemetry, fps, classes, recon_backend, seg_backend,
-                 settings, frozenset(force), partial_telemetry)
     console = console or rich.console.Console(stderr=True)
     reports: list[StageReport] = []
-    with _held(store_path), (_progress(console) if progress
-                             else contextlib.nullcontext()) as bar:
+    with _held(given) as session, (_progress(console) if progress
+                                   else contextlib.nullcontext()) as bar:
+        plan = _Plan(session, vid, video, telemetry, fps, classes, recon_backend, seg_backend,
+                     settings, frozenset(force), partial_telemetry)
         tasks = {s: bar.add_task(s, total=1, start=False, detail="[dim]waiting[/]") for s in STAGES
                  } if bar else {}
         for stage in STAGES:
@@ -369,11 +367,11 @@ def run_video(store_path: Path, video: Path, *, prompt: Sequence[str],
 class _Plan:
     """The stages of one run, deciding and running in order."""
 
-    def __init__(self, store_path: Path, video_id: str, video: Path, telemetry: Path | None,
+    def __init__(self, session: Session, video_id: str, video: Path, telemetry: Path | None,
                  fps: float | None, prompt: list[str], recon_backend: Any, seg_backend: Any,
                  settings: PipelineSettings, force: frozenset[str],
                  partial_telemetry: bool) -> None:
-        self.store_path = store_path
+        self.session = session
         self.video_id = video_id
         self.video = video
         self.telemetry = telemetry
@@ -389,10 +387,8 @@ class _Plan:
         self.ran: list[str] = []
 
     def stage(self, stage: str) -> StageReport:
-        from wildlift.service import open_store
-
         started = time.perf_counter()
-        with open_store(self.store_path) as store:
+        with self.session.reading() as store:
             log = _Log(store, self.video_id)
             decision = self._decide(stage, log)
         if not decision.run:
@@ -521,7 +517,7 @@ class _Plan:
         from wildlift.rt import service as rt
         from wildlift.viewpoint.service import compute_viewpoints
 
-        path, vid = self.store_path, self.video_id
+        path, vid = self.session, self.video_id
         if stage == "ingest":
             r = rt.ingest(path, self.video, telemetry=self.telemetry, prompt=self.prompt,
                           # _decide_ingest refused another file unless forced, and what

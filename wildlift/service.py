@@ -1,20 +1,17 @@
-"""The I/O shell behind the CLI: one function per command, store configured for WildLIFT.
+"""The I/O shell behind the store commands: one function per command.
 
-Commands that write open the database for writing; when another process holds it they
-write an inbox segment instead and say so. Commands that read open it for writing if
-they can (bringing the views up to date), else read-only, else read the snapshot that
-the holding process keeps in ``views/``.
+How the store is opened, read and appended to is `wildlift.session`'s: writes go to the
+database, or to the inbox while another process holds it; reads open it for writing if
+they can (bringing the views up to date), else read-only, else the snapshot that the
+holding process keeps in ``views/``.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime as dt
-import getpass
-import threading
 import uuid
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,28 +19,25 @@ import orjson
 
 from store import (
     AppendBatch,
-    AppendResult,
     IngestReport,
     NewEvent,
-    SegmentRejectedError,
     Store,
     StoreError,
     StoreLockedError,
     VerifyReport,
-    await_segment,
     tables_read,
-    write_segment,
 )
 from store.base import UTC
-from store.directory import MARKER
 from store.export import ExportReport
 from wildlift.errors import InputError
-from wildlift.registry import schema_registry
-from wildlift.views import projectors
-from wildlift.views.viewpoint import VIEWPOINT_VIEWS, stale_videos
 
-WRITE_WAIT_S = 2.0
-"""How long a writing command waits for a database held by a short-lived reader."""
+# The session's openers, also the store commands' own (tests and scripts use them here).
+from wildlift.session import INBOX_WAIT_S as INBOX_WAIT_S
+from wildlift.session import WRITE_WAIT_S as WRITE_WAIT_S
+from wildlift.session import AppendOutcome, Session, open_for_reading, open_store
+from wildlift.session import default_actor as default_actor
+from wildlift.session import init_store as init_store
+from wildlift.views.viewpoint import VIEWPOINT_VIEWS, stale_videos
 
 _JSONL_KEYS = {
     "event_type",
@@ -54,114 +48,6 @@ _JSONL_KEYS = {
     "correlation_id",
     "causation_id",
 }
-
-
-def default_actor() -> str:
-    try:
-        return f"user:{getpass.getuser()}"
-    except (KeyError, OSError):
-        return "user:unknown"
-
-
-def init_store(path: Path) -> bool:
-    """Create a store at ``path``; False if it already is one."""
-    if (path / MARKER).exists():
-        return False
-    Store.init(
-        path, schema_registry(), projectors=projectors(), default_actor=default_actor()
-    ).close()
-    return True
-
-
-_HELD: dict[Path, Store] = {}
-_HELD_LOCK = threading.RLock()
-
-
-class _Lent:
-    """A held store lent to one service call: every use runs under the holder's lock, and
-    closing it (the call's ``with``) leaves the store open for the next call."""
-
-    def __init__(self, store: Store) -> None:
-        self._store = store
-
-    def __getattr__(self, name: str) -> Any:
-        attribute = getattr(self._store, name)
-        if not callable(attribute):
-            return attribute
-
-        def locked(*args: Any, **kwargs: Any) -> Any:
-            with _HELD_LOCK:
-                return attribute(*args, **kwargs)
-
-        return locked
-
-    def __enter__(self) -> _Lent:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-    def close(self) -> None:
-        """Nothing: the holder closes the store."""
-
-
-@contextlib.contextmanager
-def holding(path: Path) -> Iterator[Store]:
-    """Keep the store open for writing for as long as this process serves it (the
-    annotation server): every `open_store` / `open_for_reading` of the same path in this
-    process is then lent this store, so a service call costs its statements, not an open,
-    a catch-up and a snapshot each. Calls from several threads are serialised; the store's
-    background thread ingests the inbox and refreshes the snapshot meanwhile."""
-    key = Path(path).resolve()
-    with _HELD_LOCK:
-        if key in _HELD:
-            raise InputError(f"{path}: this process already holds the store")
-        store = open_store(path)
-        _HELD[key] = store
-    # Other processes' edits arrive through the inbox, and their reads through the
-    # snapshot: the store's own background thread keeps both moving while it is held.
-    store.start_background()
-    try:
-        yield store
-    finally:
-        with _HELD_LOCK:
-            del _HELD[key]
-            store.close()
-
-
-def is_held(path: Path) -> bool:
-    """Whether this process holds the store at ``path`` (see `holding`)."""
-    return Path(path).resolve() in _HELD
-
-
-def open_store(path: Path, *, wait_s: float = WRITE_WAIT_S) -> Store:
-    """Open for writing (the caller closes it); lent if this process holds it."""
-    held = _HELD.get(Path(path).resolve())
-    if held is not None:
-        return _Lent(held)  # type: ignore[return-value]  # a Store in all but closing
-    return Store.open(
-        path,
-        schema_registry(),
-        projectors=projectors(),
-        wait_s=wait_s,
-        default_actor=default_actor(),
-    )
-
-
-def open_for_reading(path: Path) -> Store:
-    """Writable if free (views caught up), else read-only, else the snapshot."""
-    if Path(path).resolve() in _HELD:
-        return open_store(path)
-    try:
-        return open_store(path, wait_s=0.0)
-    except StoreLockedError:
-        return Store.open(
-            path,
-            schema_registry(),
-            projectors=projectors(),
-            read_only=True,
-            snapshot_fallback=True,
-        )
 
 
 def read_jsonl(file: Path) -> list[NewEvent]:
@@ -209,43 +95,11 @@ def read_jsonl(file: Path) -> list[NewEvent]:
     return events
 
 
-INBOX_WAIT_S = 5.0
-"""How long an edit waits for the process holding the store to take its inbox segment
-(the box tool takes the inbox every second)."""
-
-
-@dataclasses.dataclass(frozen=True, slots=True)
-class AppendOutcome:
-    """Where an append went."""
-
-    results: list[AppendResult] | None
-    """What each batch did, when this process could write the database."""
-    segment: Path | None = None
-    """The inbox segment written instead, when another process held the database."""
-    held_by: int | None = None
-    ingested: bool = False
-    """Whether the holder committed the segment within the wait."""
-
-
 def append(path: Path, batches: Sequence[AppendBatch], *, wait_s: float = 0.0
            ) -> AppendOutcome:
-    """Append ``batches`` in one transaction, or, while another process holds the database,
-    as one inbox segment that the holder commits in one transaction; waits up to
-    ``wait_s`` for that (a `SegmentRejectedError` when the holder sets it aside, e.g. a
-    stream moved past the expected version)."""
-    try:
-        store = open_store(path)
-    except StoreLockedError as locked:
-        segment = write_segment(Path(path) / "inbox", batches, schema_registry(),
-                                default_actor=default_actor())
-        try:
-            ingested = await_segment(segment, wait_s) if wait_s > 0 else False
-        except SegmentRejectedError as rejected:
-            raise SegmentRejectedError(rejected.name, rejected.reason,
-                                       f"process {locked.pid}, which holds the store,") from None
-        return AppendOutcome(None, segment, locked.pid, ingested)
-    with store:
-        return AppendOutcome(store.append_batches(batches))
+    """`Session.append` of one call: the database, or the inbox while another process
+    holds it."""
+    return Session.open(path).append(batches, wait_s=wait_s)
 
 
 def append_file(
@@ -341,7 +195,7 @@ def viewpoint_notes(path: Path, video_ids: Collection[str] = ()) -> list[str]:
         return stale_notes(store, path, VIEWPOINT_VIEWS, video_ids)
 
 
-def stale_notes(opened: Any, path: Path, tables: Collection[str],
+def stale_notes(opened: Store, path: Path, tables: Collection[str],
                 video_ids: Collection[str] = ()) -> list[str]:
     """A line for each video (of ``video_ids``, default all) whose viewpoint views are older
     than its boxes, when ``tables`` include a viewpoint view."""

@@ -22,6 +22,7 @@ from support.sim import fitted_store
 
 from wildlift import service
 from wildlift.annotate import service as annotate
+from wildlift.session import Session
 from wildlift.sim import simulate
 
 pytestmark = pytest.mark.slow
@@ -57,14 +58,14 @@ def test_eight_clients_editing_for_a_minute_lose_nothing(tmp_path):
             seq = c * 1_000_000 + n
             began = time.perf_counter()
             try:
-                annotate.set_box(store, "v", track, frame, center=[float(seq), 0.0, 0.0])
+                annotate.set_box(held, "v", track, frame, center=[float(seq), 0.0, 0.0])
             except BaseException as error:  # noqa: BLE001 - reported after the run
                 failures.append(error)
                 return
             acked[c].append((seq, time.perf_counter() - began))
             n += 1
 
-    with service.holding(store):
+    with Session.hold(store) as held:
         threads = [threading.Thread(target=client, args=(c,)) for c in range(CLIENTS)]
         for t in threads:
             t.start()

@@ -12,17 +12,17 @@ import sys
 from pathlib import Path
 
 from wildlift.annotate import service as annotate
-from wildlift.service import holding
+from wildlift.session import Session
 
 
 def main() -> None:
     store_path, video_id, seq = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
     targets = [tuple(map(int, t.split(":"))) for t in sys.argv[4:]]
-    with holding(store_path):
+    with Session.hold(store_path) as held:
         print("ready", flush=True)
         while True:
             track, frame = targets[seq % len(targets)]
-            annotate.set_box(store_path, video_id, track, frame, center=[float(seq), 0.0, 0.0])
+            annotate.set_box(held, video_id, track, frame, center=[float(seq), 0.0, 0.0])
             print(f"ack {seq}", flush=True)
             seq += 1
 

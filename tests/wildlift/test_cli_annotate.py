@@ -108,8 +108,8 @@ def test_split_names_the_new_track_and_merge_refuses_shared_frames(store):
 def test_edits_go_through_the_process_that_holds_the_store(store):
     setup = f"""
         from pathlib import Path
-        from wildlift import service
-        held = service.holding(Path({store!r}))
+        from wildlift.session import Session
+        held = Session.hold(Path({store!r}))
         held.__enter__()
     """
     with holding(setup, "held.__exit__(None, None, None)") as holder:

@@ -13,6 +13,7 @@ from wildlift.cli.run_commands import STAGE_NAMES, run
 from wildlift.errors import InputError
 from wildlift.pipeline import STAGES, PipelineSettings, RunReport, StageReport, run_video
 from wildlift.rt.track import TrackerConfig
+from wildlift.session import Session
 from wildlift.sim import simulate
 from wildlift.viewpoint.service import ViewpointSettings
 
@@ -140,9 +141,9 @@ def test_a_changed_setting_reruns_its_stage_and_those_after(first, flight, tmp_p
 @pytest.mark.slow
 def test_a_process_that_holds_the_store_lends_it_to_the_run(first, flight, tmp_path):
     store = _copy(first, tmp_path)
-    with service.holding(store):
-        assert _run(store, flight).ran == []
-        assert _run(store, flight, force=["viewpoints"]).ran == ["viewpoints"]
+    with Session.hold(store) as held:
+        assert _run(held, flight).ran == []
+        assert _run(held, flight, force=["viewpoints"]).ran == ["viewpoints"]
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""The box tool (DESIGN §10): a viser app whose state lives in events, not in widgets.
+"""The box tool (docs/architecture.md §7): a viser app whose state lives in events, not in widgets.
 
 `AnnotationApp` serves one video. Every client (browser tab) gets a `ClientSession` with
 its own scene and GUI; every GUI action is a method of the session (``set_frame``,
@@ -10,8 +10,8 @@ which the session turns into an "Edit refused" notification and a refresh, writi
 nothing. A background thread ingests the inbox and polls the log's head every 0.5 s, so
 appends by other processes reach every client too.
 
-Run it inside `wildlift.service.holding` (``wildlift annotate`` does): every service call
-is then lent the held store instead of opening it.
+Give it a held `wildlift.session.Session` (``wildlift annotate`` does: `Session.hold`):
+every service call then runs on the held store instead of opening it.
 
 Scene (per client, names under the session's ``root``): ``/points`` (the frame's
 pointmap from its depth artifact at model resolution, finite and conf >= 1, evenly
@@ -66,19 +66,17 @@ import numpy as np
 import orjson
 import viser
 
-from store import AppendBatch, ArtifactStore, StoreLockedError
+from store import StoreLockedError
+from wildlift import reads
 from wildlift.annotate import service as edits
 from wildlift.annotate.faces import AXES
-from wildlift.annotate.fit import up_world
 from wildlift.annotate.service import EditResult
 from wildlift.errors import ConcurrencyError, InputError, StoreError, WildliftError
-from wildlift.events import NoteAdded, video_stream
 from wildlift.geometry import matrix_to_quat, quat_normalize
+from wildlift.geometry.gravity import up_world
 from wildlift.io import rle as rle_io
-from wildlift.rt.service import _load, _reconstructions, load_video
 from wildlift.rt.types import Reconstruction
-from wildlift.service import append, default_actor, open_for_reading, open_store
-from wildlift.views.annotate import track_classes
+from wildlift.session import Session, SessionLike, as_session, default_actor
 
 _log = logging.getLogger(__name__)
 
@@ -345,13 +343,14 @@ def _short(value: Any) -> str:
 # --- the app ----------------------------------------------------------------------------------
 
 
-def check_video(store_path: Path, video_id: str) -> None:
+def check_video(store: SessionLike, video_id: str) -> None:
     """Refuse, before any server starts, a video the tool cannot show: not in the store,
     its file moved, no reconstruction, or no boxes."""
-    _reconstructions(store_path, video_id, load_video(store_path, video_id))
-    with open_for_reading(store_path) as opened:
-        if not opened.query("SELECT count(*) AS n FROM boxes WHERE video_id = ?",
-                            [video_id]).to_pylist()[0]["n"]:
+    session = as_session(store)
+    with session.reading():
+        reads.reconstruction(session, reads.video(session, video_id))
+        if not session.rows("SELECT count(*) AS n FROM boxes WHERE video_id = ?",
+                            [video_id])[0]["n"]:
             raise InputError(f"video {video_id!r} has no boxes; run `wildlift fit` first")
 
 
@@ -362,22 +361,24 @@ class AnnotationApp:
     points stay in memory, ``poll_s`` the interval of the thread that ingests the inbox and
     watches the log's head (None: no thread; call `poll_once`)."""
 
-    def __init__(self, store_path: Path, video_id: str, server: viser.ViserServer, *,
+    def __init__(self, session: Session, video_id: str, server: viser.ViserServer, *,
                  max_points: int = 100_000, cache_frames: int = 32,
                  poll_s: float | None = 0.5) -> None:
         if max_points < 1:
             raise InputError(f"max_points must be positive, got {max_points}")
-        self.store_path = Path(store_path)
+        self.session = session
+        """The store session every read and edit of the app goes through (a held one)."""
+        self.store_path = session.path
         self.video_id = video_id
         self.server = server
         self.max_points = int(max_points)
         self.cache_frames = max(1, int(cache_frames))
         self.lock = threading.RLock()
         """Serialises edits, reloads and redraws of every session."""
-        self.record = load_video(self.store_path, video_id)
-        _, self._recon_rows, self.layout = _reconstructions(self.store_path, video_id,
-                                                            self.record)
-        self._artifacts = ArtifactStore(self.store_path / "artifacts")
+        with session.reading():
+            self.record = reads.video(session, video_id)
+            self._recon = reads.reconstruction(session, self.record)
+        self.layout = self._recon.layout
         self._video = _VideoReader(self.record.path)
         self._source_pixels = self.layout.source_pixels()
         self.frames: tuple[int, ...] = tuple(f.frame for f in self.record.frames)
@@ -396,7 +397,7 @@ class AnnotationApp:
         self._initial_camera(first)
         self.view = self._read_view()
         if not self.view.rows:
-            check_video(self.store_path, video_id)  # says why
+            check_video(session, video_id)  # says why
         self._sessions: dict[int, ClientSession] = {}
         self._test_sessions: list[ClientSession] = []
         self._test_counter = 0
@@ -413,9 +414,9 @@ class AnnotationApp:
 
     def load_reconstruction(self, frame: int) -> Reconstruction:
         """The frame's reconstruction (depth, conf, camera) from its depth artifact."""
-        if frame not in self._recon_rows:
+        if frame not in self._recon.cameras:
             raise InputError(f"video {self.video_id!r} has no frame {frame}")
-        return _load(self._artifacts, self._recon_rows[frame], self.layout)
+        return self._recon.load(frame)
 
     def _initial_camera(self, first: Reconstruction) -> None:
         """New clients look at the first frame from a little behind and above its camera,
@@ -439,12 +440,11 @@ class AnnotationApp:
         return -first.cam2world[:3, 1]  # OpenCV: the first camera's -y
 
     def _query(self, sql: str, params: Sequence[Any]) -> list[dict[str, Any]]:
-        with open_for_reading(self.store_path) as opened:
-            return opened.query(sql, list(params)).to_pylist()
+        return self.session.rows(sql, params)
 
     def _read_view(self) -> ViewState:
         prefix = f"track:{self.video_id}:"
-        with open_for_reading(self.store_path) as opened:
+        with self.session.reading() as opened:
             head = opened.head_position()  # first: a later append triggers another read
             table = opened.query("""
                 SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy,
@@ -453,7 +453,7 @@ class AnnotationApp:
                 WHERE b.video_id = ? ORDER BY b.track_id, b.frame""", [self.video_id])
             streams = opened.query("SELECT stream_id, version FROM streams WHERE "
                                    "starts_with(stream_id, ?)", [prefix]).to_pylist()
-            classes = track_classes(opened, self.video_id)
+            classes = reads.track_classes(self.session, self.video_id)
         n = table.num_rows
         col = {name: table.column(name).to_numpy(zero_copy_only=False)
                for name in table.column_names}
@@ -616,14 +616,12 @@ class AnnotationApp:
     def head_now(self) -> int:
         """Ingest the inbox (other processes' appends), then the log's head position."""
         try:
-            store = open_store(self.store_path, wait_s=0.0)
-        except StoreLockedError:
-            with open_for_reading(self.store_path) as opened:
-                return opened.head_position()
-        with store:
-            if store.writable:
+            with self.session.writing(wait_s=0.0) as store:
                 store.ingest_inbox()
-            return store.head_position()
+                return store.head_position()
+        except StoreLockedError:
+            with self.session.reading() as opened:
+                return opened.head_position()
 
     def poll_once(self) -> bool:
         """Refresh every client if the log moved since the last read; whether it did."""
@@ -652,27 +650,10 @@ class AnnotationApp:
 
     # -- edit helpers that are not single service commands ---------------------------------------
 
-    def edit_history(self, edit: OwnEdit) -> list[dict[str, Any]]:
-        """The history rows of the events an edit appended."""
-        return self._query("""
-            SELECT h.event_type, h.track_id, h.frame, h.before, h.after, h.global_position
-            FROM history h JOIN events e ON e.global_position = h.global_position
-            WHERE e.stream_id = ? AND e.stream_version > ? AND e.stream_version <= ?
-            ORDER BY h.global_position""",
-                           [edit.stream_id, edit.version_before, edit.version_after])
-
-    def append_box_sets(self, track: int, boxes: list[dict[str, Any]],
-                        expected_version: int) -> EditResult:
-        """Several `BoxSet` on one track as one atomic batch (the undo of a propagate)."""
-        return edits.set_boxes(self.store_path, self.video_id, track, boxes,
-                               expected_version=expected_version)
-
     def add_note(self, text: str, track: int | None, frame: int | None, actor: str) -> None:
-        """Append a `NoteAdded` to the video's stream (the inbox when another process
-        holds the store, as ``wildlift store append`` does)."""
-        event = NoteAdded(video_id=self.video_id, text=text, track_id=track, frame=frame)
-        append(self.store_path, [AppendBatch(stream_id=video_stream(self.video_id),
-                                             events=[event.to_new_event(actor=actor)])])
+        """A note about the video (`wildlift.annotate.service.add_note`)."""
+        edits.add_note(self.session, self.video_id, text, track_id=track, frame=frame,
+                       actor=actor)
 
 
 # --- one client -------------------------------------------------------------------------------
@@ -1122,8 +1103,8 @@ class ClientSession:
             self.app.changed()
             return result
 
-    def _service(self) -> tuple[Path, str]:
-        return self.app.store_path, self.app.video_id
+    def _service(self) -> tuple[Session, str]:
+        return self.app.session, self.app.video_id
 
     async def on_gizmo(self, phase: str, position: np.ndarray, wxyz: np.ndarray
                        ) -> EditResult | None:
@@ -1274,22 +1255,24 @@ class ClientSession:
         return result
 
     def undo(self) -> EditResult | None:
-        """Append the compensating event(s) of this session's last edit, built from the
-        history rows' ``before``; refused (with a notice) where none exists, or when the
-        track has changed since (the edit is not the track's last any more)."""
+        """Append the compensating event(s) of this session's last edit
+        (`wildlift.annotate.service.plan_undo`); refused (with a notice) where none exists,
+        or when the track has changed since (the edit is not the track's last any more)."""
         with self.app.lock:
             if not self.own_edits:
                 self.notify("Undo refused", "nothing of yours to undo in this session")
                 return None
             own = self.own_edits[-1]
-            rows = self.app.edit_history(own)
-            plan, reason = self._compensation(own, rows)
-            if plan is None:
+            session, video = self._service()
+            try:
+                events = edits.plan_undo(session, video, own.track_id, own.version_before,
+                                         own.version_after)
+            except InputError as reason:
                 self.notify("Undo refused", f"{own.what} (track {own.track_id}): {reason}")
                 return None
-            store, video = self._service()
             try:
-                result = plan(store, video, own.version_after)
+                result = edits.apply_undo(session, video, own.track_id, events,
+                                          expected_version=own.version_after)
             except ConcurrencyError:
                 self.notify("Undo refused", f"{own.what}: track {own.track_id} changed since "
                             "your edit; undo only the track's last edit (the view is "
@@ -1305,48 +1288,6 @@ class ClientSession:
             self.app.changed()
             return result
 
-    def _compensation(self, own: OwnEdit, rows: list[dict[str, Any]]
-                      ) -> tuple[Callable[[Path, str, int], EditResult] | None, str]:
-        if not rows:
-            return None, "its events are not in the history"
-        kinds = {r["event_type"] for r in rows}
-        if kinds & {"TracksMerged", "TrackSplit"}:
-            return None, "merges and splits cannot be compensated; split or merge again"
-        t = own.track_id
-        if kinds == {"BoxSet"}:
-            olds = [orjson.loads(r["before"]) if r["before"] else None for r in rows]
-            if any(o is None for o in olds):
-                return None, ("it made a box where there was none; no event removes a box "
-                              "(reject it instead)")
-            if len(rows) == 1:
-                old, frame = olds[0], rows[0]["frame"]
-                return (lambda s, v, ver: edits.set_box(
-                    s, v, t, frame, center=old["center"], dims=old["dims"], quat=old["quat"],
-                    expected_version=ver)), ""
-            boxes = [{"frame": r["frame"], **o} for r, o in zip(rows, olds, strict=True)]
-            return (lambda s, v, ver: self.app.append_box_sets(t, boxes, ver)), ""
-        if len(rows) != 1:
-            return None, "it wrote several kinds of events"
-        row = rows[0]
-        old = orjson.loads(row["before"]) if row["before"] else None
-        frame = row["frame"]
-        if row["event_type"] == "KeyframeSet":
-            mode = (old or {}).get("mode", "none")
-            return (lambda s, v, ver: edits.keyframe(s, v, t, frame, mode,
-                                                     expected_version=ver)), ""
-        if row["event_type"] == "FacesLabelled":
-            if old is None:
-                return None, "the box had no face labels before"
-            return (lambda s, v, ver: edits.label_faces(
-                s, v, t, frame, front=old["front"], top=old["top"], left=old["left"],
-                expected_version=ver)), ""
-        if row["event_type"] == "BoxReviewed":
-            if old is None:
-                return None, "the box was not reviewed before, and no event un-reviews one"
-            return (lambda s, v, ver: edits.review(s, v, t, frame, old["verdict"],
-                                                   expected_version=ver)), ""
-        return None, f"{row['event_type']} cannot be compensated"
-
     # -- reading and notes -------------------------------------------------------------------
 
     def show_history(self) -> list[dict[str, Any]]:
@@ -1354,7 +1295,7 @@ class ClientSession:
         with self.app.lock:
             if self.track is None:
                 return []
-            rows = edits.history(self.app.store_path, video_id=self.app.video_id,
+            rows = edits.history(self.app.session, video_id=self.app.video_id,
                                  track_id=self.track, frame=self.frame)
             self.history_rows = rows
             lines = [f"**History** (track {self.track}, frame {self.frame}, "

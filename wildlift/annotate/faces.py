@@ -15,7 +15,8 @@ import numpy as np
 
 from wildlift.errors import InputError
 from wildlift.geometry import FACES
-from wildlift.geometry.rotations import _as_array, is_rotation
+from wildlift.geometry.checks import as_array
+from wildlift.geometry.rotations import is_rotation
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 """The signed box-local axes a face label can name."""
@@ -93,7 +94,7 @@ def transfer_labels(labels: Mapping[str, str], rotation_from: np.ndarray,
     boxes differ by about 45 degrees. Labels survive PCA permuting or flipping axes
     between frames. ``labels`` needs front, top and left; returns all six.
     """
-    r_to = _as_array(rotation_to, "rotation_to", (3, 3))
+    r_to = as_array(rotation_to, "rotation_to", (3, 3))
     return transfer_labels_many(labels, rotation_from, r_to[None])[0]
 
 
@@ -103,8 +104,8 @@ def transfer_labels_many(labels: Mapping[str, str], rotation_from: np.ndarray,
     picks each box's axis rotation, and each distinct one is turned into labels once (a
     relabelled 10,000-frame track has a handful)."""
     full = _checked(labels)
-    r_from = _as_array(rotation_from, "rotation_from", (3, 3))
-    r_to = _as_array(rotations_to, "rotations_to", (None, 3, 3))
+    r_from = as_array(rotation_from, "rotation_from", (3, 3))
+    r_to = as_array(rotations_to, "rotations_to", (None, 3, 3))
     if not (is_rotation(r_from) and is_rotation(r_to)):
         raise InputError("rotation_from and rotation_to must be rotation matrices")
     relative = np.einsum("nji,jk->nik", r_to, r_from)  # from-box local -> each to-box local
@@ -119,8 +120,8 @@ def nearest_keyframe(frames: np.ndarray, keyframe_frames: np.ndarray) -> np.ndar
     keyframe nearest each of ``frames (F,)`` in time: semantic-only interpolation takes
     its face labels from there. A frame midway between two keyframes takes the earlier
     one, so the result is deterministic and new labels take over just after the midpoint."""
-    t = _as_array(frames, "frames", (None,))
-    keys = _as_array(keyframe_frames, "keyframe_frames", (None,))
+    t = as_array(frames, "frames", (None,))
+    keys = as_array(keyframe_frames, "keyframe_frames", (None,))
     if len(keys) == 0:
         raise InputError("nearest_keyframe needs at least one keyframe")
     if (np.diff(keys) <= 0).any():

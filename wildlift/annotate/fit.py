@@ -1,4 +1,4 @@
-"""Automatic boxes: the telemetry ground normal, PCA oriented boxes and their heading.
+"""Automatic boxes: PCA oriented boxes and their heading (gravity: `wildlift.geometry.gravity`).
 
 Frames: "world" is the reconstruction's; cameras are OpenCV (x right, y down, z forward).
 Box-local axes follow DESIGN §6: x is the length (heading, front), y the width (left),
@@ -7,13 +7,17 @@ z the height (up); a box's rotation maps box-local to world.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from wildlift.errors import InputError
-from wildlift.geometry.rotations import _as_array, is_rotation, matrix_to_quat, quat_to_matrix
+from wildlift.geometry.checks import as_array, unit
+from wildlift.geometry.rotations import is_rotation, matrix_to_quat, quat_to_matrix
+from wildlift.rt.lift import LiftConfig, lift
+from wildlift.rt.types import Reconstruction
 
 # Rayleigh median / scale: the median norm of a 2D isotropic Gaussian of unit variance.
 _RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
@@ -23,13 +27,6 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     a = a.copy()
     a.flags.writeable = False
     return a
-
-
-def _unit(v: np.ndarray, name: str) -> np.ndarray:
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    if (norm <= 0).any():
-        raise InputError(f"{name} has a zero-length vector")
-    return v / norm
 
 
 @dataclass(frozen=True, eq=False)  # field-wise == on arrays has no single truth value
@@ -45,9 +42,9 @@ class Box:
     z (height) in world coordinates."""
 
     def __post_init__(self) -> None:
-        center = _as_array(self.center, "center", (3,))
-        dims = _as_array(self.dims, "dims", (3,))
-        rotation = _as_array(self.rotation, "rotation", (3, 3))
+        center = as_array(self.center, "center", (3,))
+        dims = as_array(self.dims, "dims", (3,))
+        rotation = as_array(self.rotation, "rotation", (3, 3))
         if (dims <= 0).any():
             raise InputError(f"dims must be > 0, got {dims.tolist()}")
         if not is_rotation(rotation):
@@ -59,7 +56,7 @@ class Box:
     @classmethod
     def from_quat(cls, center: np.ndarray, dims: np.ndarray, quat_wxyz: np.ndarray) -> Box:
         """The box of centre (3,), dims (3,) and a local-to-world quaternion (4,) wxyz."""
-        return cls(center, dims, quat_to_matrix(_as_array(quat_wxyz, "quat_wxyz", (4,))))
+        return cls(center, dims, quat_to_matrix(as_array(quat_wxyz, "quat_wxyz", (4,))))
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -75,37 +72,6 @@ class Box:
     def base_center(self) -> np.ndarray:
         """(3,) world centre of the bottom face: where the box stands on the ground."""
         return self.center - 0.5 * self.dims[2] * self.up
-
-
-def ground_normal_cam(pitch_deg: float | np.ndarray, roll_deg: float | np.ndarray) -> np.ndarray:
-    """Gravity ("down") as unit vectors (..., 3) in OpenCV camera axes, from DJI gimbal
-    pitch and roll (...) in degrees (pitch positive up, -90 nadir; roll positive right
-    side down). Yaw does not enter: it turns about gravity.
-
-    DJI composes yaw, pitch, roll as Z-Y-X (research/telemetry.md §6), which puts gravity
-    at [sin r cos p, cos r cos p, -sin p]. The paper's Equation 2,
-    [sin r, cos p cos r, -sin p cos r], applies roll first: it is the same vector at
-    r = 0 and otherwise off by |r| (1 - cos p) to first order (1.4 degrees at r = 3,
-    p = -57). We use the exact composition: it costs nothing and keeps the error budget
-    for the reconstruction's own rotations.
-    """
-    p = np.radians(_as_array(pitch_deg, "pitch_deg", (...,)))
-    r = np.radians(_as_array(roll_deg, "roll_deg", (...,)))
-    p, r = np.broadcast_arrays(p, r)
-    return np.stack([np.sin(r) * np.cos(p), np.cos(r) * np.cos(p), -np.sin(p)], axis=-1)
-
-
-def up_world(cam2world: np.ndarray, pitch_deg: float | np.ndarray,
-             roll_deg: float | np.ndarray) -> np.ndarray:
-    """Unit "up" (..., 3) in the reconstruction world: -(R_cam2world @ n_cam).
-
-    ``cam2world (..., 4, 4)`` is the frame's pose; pitch and roll (...) broadcast with it.
-    The rotation block is normalised away, so a similarity pose (scaled) also works.
-    """
-    pose = _as_array(cam2world, "cam2world", (..., 4, 4))
-    down_cam = ground_normal_cam(pitch_deg, roll_deg)
-    down_world = np.einsum("...ij,...j->...i", pose[..., :3, :3], down_cam)
-    return -_unit(down_world, "R_cam2world @ n_cam")
 
 
 def fit_obb(points_world: np.ndarray, up_world: np.ndarray | None = None, *,
@@ -133,7 +99,7 @@ def fit_obb(points_world: np.ndarray, up_world: np.ndarray | None = None, *,
     extents. InputError for fewer than 4 points, coincident or collinear points (no
     orientation) or points with no thickness along a box axis.
     """
-    points = _as_array(points_world, "points_world", (None, 3))
+    points = as_array(points_world, "points_world", (None, 3))
     if len(points) < 4:
         raise InputError(f"a box needs at least 4 points, got {len(points)}")
     if not 0 <= trim < 0.5:
@@ -148,14 +114,14 @@ def fit_obb(points_world: np.ndarray, up_world: np.ndarray | None = None, *,
     if up_world is None:
         length, height = eigvecs[:, 2], eigvecs[:, 0]
     else:
-        up = _unit(_as_array(up_world, "up_world", (3,)), "up_world")
+        up = unit(as_array(up_world, "up_world", (3,)), "up_world")
         along_up = eigvecs.T @ up
         k = int(np.argmax(np.abs(along_up)))
         height = up if vertical == "gravity" else eigvecs[:, k] * np.sign(along_up[k])
         # Larger variance of the other two; eigh sorts ascending.
         major = eigvecs[:, max(j for j in range(3) if j != k)]
         # Never near-parallel to the vertical: the set-aside axis took the largest |dot|.
-        length = _unit(major - (major @ height) * height, "length axis")
+        length = unit(major - (major @ height) * height, "length axis")
     rotation = np.column_stack([length, np.cross(height, length), height])
     local = centered @ rotation
     low, high = np.quantile(local, [trim, 1 - trim], axis=0)
@@ -171,8 +137,8 @@ def apply_heading(rotation: np.ndarray, sign: int | np.ndarray) -> np.ndarray:
     A flip turns the box 180 degrees about its own up axis (x -> -x, y -> -y, z kept),
     so it stays right-handed and keeps its centre, dims and up.
     """
-    R = _as_array(rotation, "rotation", (..., 3, 3))
-    s = _as_array(sign, "sign", (...,))
+    R = as_array(rotation, "rotation", (..., 3, 3))
+    s = as_array(sign, "sign", (...,))
     if not np.isin(s, (-1, 1)).all():
         raise InputError("sign must be +1 or -1")
     ones = np.ones_like(s)
@@ -216,14 +182,14 @@ def propose_heading(centers_world: np.ndarray, length_axes_world: np.ndarray,
     its neighbours' confidence only through strong links. Without any evidence the signs
     only make the track's headings consistent with each other.
     """
-    centers = _as_array(centers_world, "centers_world", (None, 3))
+    centers = as_array(centers_world, "centers_world", (None, 3))
     n = len(centers)
     if n == 0:
         raise InputError("propose_heading needs at least one frame")
-    axes = _unit(_as_array(length_axes_world, "length_axes_world", (n, 3)),
+    axes = unit(as_array(length_axes_world, "length_axes_world", (n, 3)),
                  "length_axes_world")
-    up = _unit(np.broadcast_to(_as_array(up_world, "up_world", (..., 3)), (n, 3)), "up_world")
-    t = np.arange(n, dtype=float) if frames is None else _as_array(frames, "frames", (n,))
+    up = unit(np.broadcast_to(as_array(up_world, "up_world", (..., 3)), (n, 3)), "up_world")
+    t = np.arange(n, dtype=float) if frames is None else as_array(frames, "frames", (n,))
     if (np.diff(t) <= 0).any():
         raise InputError("frames must be strictly increasing")
     if half_window < 1 or snr <= 0 or min_speed < 0 or link_weight < 0:
@@ -281,3 +247,45 @@ def propose_heading(centers_world: np.ndarray, length_axes_world: np.ndarray,
     marginal = np.array(forward) + np.array(backward)  # (F, 2)
     confidence = 1 - np.exp(-np.abs(marginal[:, 0] - marginal[:, 1]))
     return signs, confidence
+
+
+@dataclass(frozen=True, eq=False)
+class ClusterFit:
+    """One tracked detection lifted to its cluster and boxed (`fit_clusters`)."""
+
+    frame: int
+    det_id: int
+    track_id: int
+    points_world: np.ndarray
+    """(N, 3) the cluster's points after the lift's filter."""
+    n_points: int
+    up: np.ndarray | None
+    """(3,) the frame's world up from the gimbal, None without it."""
+    box: Box | None
+    """PCA's box with its own heading signs; None where `fit_obb` refused the cluster."""
+
+
+def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
+                                        Sequence[Mapping[str, Any]]]],
+                 lift_config: LiftConfig, *, size: Sequence[int], trim: float = 0.02
+                 ) -> list[ClusterFit]:
+    """The fit's core, shared by `wildlift.annotate.service.fit_video` and the evaluation:
+    for each frame's ``(reconstruction, up_world (3,) or None, detections)`` (each
+    detection ``{frame, det_id, track_id, rle}`` with its mask at the video's ``size``
+    (height, width)), lift every detection with ``lift_config`` and box its cluster with
+    `fit_obb`. Clusters the lift drops, or with fewer than 4 points, are left out; a
+    cluster `fit_obb` refuses comes back with ``box`` None."""
+    out = []
+    for recon, up, dets in frames:
+        clusters = lift(recon, [{"size": list(size), "counts": d["rle"]} for d in dets],
+                        lift_config)
+        for d, cluster in zip(dets, clusters, strict=True):
+            if cluster.dropped is not None or cluster.n_points < 4:
+                continue
+            try:
+                box: Box | None = fit_obb(cluster.points_world, up, trim=trim)
+            except InputError:
+                box = None
+            out.append(ClusterFit(int(d["frame"]), int(d["det_id"]), int(d["track_id"]),
+                                  cluster.points_world, int(cluster.n_points), up, box))
+    return out

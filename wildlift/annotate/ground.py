@@ -11,7 +11,7 @@ import numpy as np
 
 from wildlift.annotate.fit import Box
 from wildlift.errors import InputError
-from wildlift.geometry.rotations import _as_array
+from wildlift.geometry.checks import as_array
 
 MIN_POINTS = 3
 """The fewest points any method accepts: a plane needs three."""
@@ -21,7 +21,7 @@ _SCORE_BLOCK = 4_000_000
 
 
 def _points(points_world: np.ndarray, name: str) -> np.ndarray:
-    points = _as_array(points_world, name, (None, 3))
+    points = as_array(points_world, name, (None, 3))
     if len(points) < MIN_POINTS:
         raise InputError(f"ground snapping needs at least {MIN_POINTS} {name}, got {len(points)}")
     return points
@@ -36,7 +36,7 @@ def nearby(points_world: np.ndarray, box: Box, radius_factor: float = 2.0) -> np
     """Mask (M,) of ``points_world (M, 3)`` whose horizontal distance (perpendicular to the
     box's up) from the box centre is at most ``radius_factor`` x the box's horizontal
     half-diagonal, sqrt(l^2 + w^2) / 2: the neighbourhood the ground is estimated from."""
-    points = _as_array(points_world, "points_world", (None, 3))
+    points = as_array(points_world, "points_world", (None, 3))
     if not radius_factor > 0:
         raise InputError(f"radius_factor must be > 0, got {radius_factor}")
     offset = points - box.center
@@ -79,7 +79,7 @@ def fit_ground_plane(points_world: np.ndarray, up_world: np.ndarray, *,
     sampled plane is flat enough.
     """
     points = _points(points_world, "points_world")
-    up = _as_array(up_world, "up_world", (3,))
+    up = as_array(up_world, "up_world", (3,))
     up = up / np.linalg.norm(up)
     if not threshold > 0 or iterations < 1 or not 0 <= max_tilt_deg < 90:
         raise InputError("need threshold > 0, iterations >= 1 and max_tilt_deg in [0, 90), got "

@@ -9,15 +9,16 @@ from typing import NamedTuple
 import numpy as np
 
 from wildlift.errors import InputError
-from wildlift.geometry.rotations import _as_array, slerp
+from wildlift.geometry.checks import as_array
+from wildlift.geometry.rotations import slerp
 
 
 def lerp(a: np.ndarray, b: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """(1 - alpha) a + alpha b: ``a``, ``b`` (..., D) and ``alpha`` (...) broadcast to
     (..., D); alpha = 0 gives a, 1 gives b."""
-    a = _as_array(a, "a", (..., None))
-    b = _as_array(b, "b", (..., None))
-    t = _as_array(alpha, "alpha", (...,))[..., None]
+    a = as_array(a, "a", (..., None))
+    b = as_array(b, "b", (..., None))
+    t = as_array(alpha, "alpha", (...,))[..., None]
     return (1 - t) * a + t * b
 
 
@@ -63,17 +64,17 @@ def keyframe_fill(frames: np.ndarray,
     a keyframe or outside the keyframes' span are left out (the caller passes only the
     frames without an explicit edit of their own, DESIGN §5).
     """
-    t = _as_array(frames, "frames", (None,))
+    t = as_array(frames, "frames", (None,))
     given = np.asarray(frames)  # returned with its own dtype (frame numbers are ints)
     if len(keyframes) < 2:
         empty = np.empty((0, 3))
         return KeyframeFill(given[:0], empty, empty.copy(), np.empty((0, 4)))
-    key_t = _as_array([k[0] for k in keyframes], "keyframe frames", (None,))
+    key_t = as_array([k[0] for k in keyframes], "keyframe frames", (None,))
     if (np.diff(key_t) <= 0).any():
         raise InputError(f"keyframes must have strictly increasing frames, got {key_t.tolist()}")
-    key_center = _as_array([k[1] for k in keyframes], "keyframe centers", (None, 3))
-    key_dims = _as_array([k[2] for k in keyframes], "keyframe dims", (None, 3))
-    key_quat = _as_array([k[3] for k in keyframes], "keyframe quaternions", (None, 4))
+    key_center = as_array([k[1] for k in keyframes], "keyframe centers", (None, 3))
+    key_dims = as_array([k[2] for k in keyframes], "keyframe dims", (None, 3))
+    key_quat = as_array([k[3] for k in keyframes], "keyframe quaternions", (None, 4))
     # Segment i spans keyframes i and i + 1; a frame on keyframe i is not strictly inside.
     segment = np.searchsorted(key_t, t, side="right") - 1
     inside = (segment >= 0) & (segment < len(key_t) - 1)

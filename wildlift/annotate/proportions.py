@@ -12,7 +12,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from wildlift.errors import InputError
-from wildlift.geometry.rotations import _as_array
+from wildlift.geometry.checks import as_array
 from wildlift.sim.species import SPECIES_PLANS, ellipsoid_extent, posed_parts
 
 
@@ -45,7 +45,7 @@ def species_ratios(species: str,
     if species not in ratios:
         raise InputError(f"no proportions for species {species!r}; known: "
                          f"{', '.join(sorted(ratios))}")
-    return _as_array(ratios[species], f"proportions of {species}", (3,))
+    return as_array(ratios[species], f"proportions of {species}", (3,))
 
 
 def apply_proportions(dims: np.ndarray, ratios: np.ndarray) -> np.ndarray:
@@ -55,8 +55,8 @@ def apply_proportions(dims: np.ndarray, ratios: np.ndarray) -> np.ndarray:
     measured side is trusted over the others, since the side that partial visibility
     shortens (length from the front, height from above) varies with the view.
     """
-    d = _as_array(dims, "dims", (3,))
-    r = _as_array(ratios, "ratios", (3,))
+    d = as_array(dims, "dims", (3,))
+    r = as_array(ratios, "ratios", (3,))
     if (d <= 0).any() or (r <= 0).any():
         raise InputError(f"dims and ratios must be > 0, got {d.tolist()} and {r.tolist()}")
     return r * np.cbrt(np.prod(d) / np.prod(r))

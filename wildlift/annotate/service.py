@@ -9,16 +9,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from store import AppendBatch, ArtifactStore, uuid7
+from store import AppendBatch, Store, uuid7
+from wildlift import reads
 from wildlift.annotate.effective import merge_changes, plan_merge
 from wildlift.annotate.faces import complete_labels
-from wildlift.annotate.fit import Box, apply_heading, fit_obb, propose_heading, up_world
+from wildlift.annotate.fit import Box, ClusterFit, apply_heading, fit_clusters, propose_heading
 from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
 from wildlift.annotate.proportions import apply_proportions, species_ratios
 from wildlift.errors import InputError, number_ranges
@@ -30,21 +31,19 @@ from wildlift.events import (
     FacesLabelled,
     FittingRan,
     KeyframeSet,
+    NoteAdded,
     TracksMerged,
     TrackSplit,
     track_stream,
+    video_stream,
 )
 from wildlift.geometry import matrix_to_quat, quat_normalize
 from wildlift.rt.lift import LiftConfig, lift
-from wildlift.rt.service import _append, _load, _read, _reconstructions, load_video
-from wildlift.service import (
-    INBOX_WAIT_S,
-    append,
-    default_actor,
-    open_for_reading,
-    parse_as_of,
-)
-from wildlift.views.annotate import box_frames, store_reads, track_classes, track_state
+from wildlift.rt.service import append_run
+from wildlift.rt.types import Reconstruction
+from wildlift.service import parse_as_of
+from wildlift.session import INBOX_WAIT_S, Session, SessionLike, as_session, default_actor
+from wildlift.views.annotate import box_frames, store_reads, track_state
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5
@@ -63,89 +62,91 @@ class FitResult:
     """What the user should know (one line each)."""
 
 
-def fit_video(store_path: Path, video_id: str, *, trim: float = 0.02,
+def fit_video(store: SessionLike, video_id: str, *, trim: float = 0.02,
               depth_median: int = DEPTH_MEDIAN) -> FitResult:
     """Fit an oriented box to every tracked cluster of the video (re-lifted from the
     stored reconstruction and masks with the tracking run's settings), vertical from the
     gimbal when the frames have telemetry, heading proposed from the track's motion. The
     lift adds a masked depth median of ``depth_median`` pixels (`LiftConfig`; 0 = off)."""
-    record = load_video(store_path, video_id)
-    _, recon_rows, layout = _reconstructions(store_path, video_id, record)
-    runs = _read(store_path, "SELECT run_id, settings FROM rt_runs WHERE video_id = ? AND "
-                 "stage = 'track' ORDER BY global_position DESC LIMIT 1", [video_id]).to_pylist()
-    if not runs:
-        raise InputError(f"video {video_id!r} has no tracks; run `wildlift track` first")
-    track_run = runs[0]["run_id"]
-    lift_config = dataclasses.replace(LiftConfig(**json.loads(runs[0]["settings"])["lift"]),
+    session = as_session(store)
+    with session.reading():
+        record, track_settings, frames_in = frames_to_fit(session, video_id)
+        track_run = reads.latest_run(session, video_id, "track")
+        assert track_run is not None
+        n_detections = len(reads.tracked_detections(session, video_id))
+        use_gimbal = reads.gravity_from_gimbal(session, video_id)
+        warnings = _edited_on_another_run(session, video_id, track_run.run_id)
+    lift_config = dataclasses.replace(LiftConfig(**track_settings["lift"]),
                                       depth_median=depth_median)
-    detections = _read(store_path, "SELECT frame, det_id, track_id, rle FROM detections WHERE "
-                       "video_id = ? AND track_id IS NOT NULL ORDER BY frame, det_id",
-                       [video_id]).to_pylist()
-    gimbal = {r["frame"]: (r["gimbal_pitch"], r["gimbal_roll"]) for r in _read(
-        store_path, "SELECT frame, gimbal_pitch, gimbal_roll FROM frames WHERE video_id = ?",
-        [video_id]).to_pylist()}
-    use_gimbal = all(p is not None for p, _ in gimbal.values())
-    artifacts = ArtifactStore(store_path / "artifacts")
-    size = [record.height, record.width]
-    by_frame: dict[int, list[dict[str, Any]]] = {}
-    for d in detections:
-        by_frame.setdefault(d["frame"], []).append(d)
-    fitted: dict[int, list[tuple[int, Any, int, np.ndarray]]] = {}
-    skipped = 0
-    for frame, dets in sorted(by_frame.items()):
-        recon = _load(artifacts, recon_rows[frame], layout)
-        up = None
-        if use_gimbal:
-            pitch, roll = gimbal[frame]
-            up = up_world(recon.cam2world, pitch, roll or 0.0)
-        clusters = lift(recon, [{"size": size, "counts": d["rle"]} for d in dets], lift_config)
-        for d, cluster in zip(dets, clusters, strict=True):
-            if cluster.dropped is not None or cluster.n_points < 4:
-                skipped += 1
-                continue
-            try:
-                box = fit_obb(cluster.points_world, up, trim=trim)
-            except InputError:
-                skipped += 1
-                continue
-            fitted.setdefault(d["track_id"], []).append(
-                (frame, box, cluster.n_points, up if up is not None else box.up))
+    fitted: dict[int, list[ClusterFit]] = {}
+    for fit in fit_clusters(frames_in, lift_config, size=[record.height, record.width],
+                            trim=trim):
+        if fit.box is not None:
+            fitted.setdefault(fit.track_id, []).append(fit)
+    skipped = n_detections - sum(len(rows) for rows in fitted.values())
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     n_boxes = 0
     for track_id, rows in sorted(fitted.items()):
-        frames = np.array([r[0] for r in rows])
-        rotations = np.array([r[1].rotation for r in rows])
+        frames = np.array([r.frame for r in rows])
+        fitted_boxes = [r.box for r in rows if r.box is not None]
+        rotations = np.array([b.rotation for b in fitted_boxes])
         signs, confidence = propose_heading(
-            np.array([r[1].center for r in rows]), rotations[:, :, 0],
-            np.array([r[3] for r in rows]), frames=frames)
+            np.array([b.center for b in fitted_boxes]), rotations[:, :, 0],
+            np.array([r.up if r.up is not None else b.up
+                      for r, b in zip(rows, fitted_boxes, strict=True)]), frames=frames)
         rotations = apply_heading(rotations, signs)
-        boxes = [{"frame": int(f), "center": [float(v) for v in r[1].center],
-                  "dims": [float(v) for v in r[1].dims],
+        boxes = [{"frame": int(f), "center": [float(v) for v in b.center],
+                  "dims": [float(v) for v in b.dims],
                   "quat": [float(v) for v in matrix_to_quat(R)],
-                  "heading_confidence": float(c), "n_points": int(r[2])}
-                 for f, r, R, c in zip(frames, rows, rotations, confidence, strict=True)]
+                  "heading_confidence": float(c), "n_points": int(r.n_points)}
+                 for f, r, b, R, c in zip(frames, rows, fitted_boxes, rotations, confidence,
+                                          strict=True)]
         n_boxes += len(boxes)
-        events.append(BoxesFitted(video_id=video_id, run_id=run_id, track_run_id=track_run,
-                                  track_id=int(track_id), up="gimbal" if use_gimbal else "none",
-                                  boxes=boxes))
-    events.append(FittingRan(video_id=video_id, run_id=run_id, track_run_id=track_run,
+        events.append(BoxesFitted(video_id=video_id, run_id=run_id,
+                                  track_run_id=track_run.run_id, track_id=int(track_id),
+                                  up="gimbal" if use_gimbal else "none", boxes=boxes))
+    events.append(FittingRan(video_id=video_id, run_id=run_id,
+                             track_run_id=track_run.run_id,
                              settings={"trim": trim, "lift": dataclasses.asdict(lift_config)},
                              n_tracks=len(fitted), n_boxes=n_boxes))
-    warnings = _edited_on_another_run(store_path, video_id, track_run)
-    _append(store_path, video_id, events, "fit", run_id)
+    append_run(session, video_id, events, "fit", run_id)
     return FitResult(video_id, run_id, len(fitted), n_boxes, skipped,
                      "gimbal" if use_gimbal else "none", warnings)
 
 
-def _edited_on_another_run(store_path: Path, video_id: str, track_run: str
+def frames_to_fit(session: Session, video_id: str) -> tuple[
+        reads.VideoRecord, dict[str, Any],
+        Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]]:
+    """What `fit_video` fits, read in one go: the video, the tracking run's settings and
+    `fit_clusters`' frames (each frame's depth read only when the fit reaches it). The
+    evaluation's raw fits take the same."""
+    with session.reading():
+        record = reads.video(session, video_id)
+        recon = reads.reconstruction(session, record)
+        track_run = reads.latest_run(session, video_id, "track")
+        if track_run is None:
+            raise InputError(f"video {video_id!r} has no tracks; run `wildlift track` first")
+        detections = reads.tracked_detections(session, video_id)
+    by_frame: dict[int, list[dict[str, Any]]] = {}
+    for d in detections:
+        by_frame.setdefault(d["frame"], []).append(d)
+
+    def frames() -> Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]:
+        for frame, dets in sorted(by_frame.items()):
+            yield recon.load(frame), recon.cameras[frame].up_world, dets
+
+    return record, track_run.settings, frames()
+
+
+def _edited_on_another_run(session: Session, video_id: str, track_run: str
                            ) -> tuple[str, ...]:
     """A warning when people edited tracks that were fitted on another tracking run: a new
     tracking run's ids need not be the same animals, and its merges and splits are gone
     (the edits stay in the log and apply by track id)."""
-    edited = _read(store_path, "SELECT DISTINCT h.track_id FROM history h JOIN box_fits f "
-                   "USING (video_id, track_id) WHERE h.video_id = ? AND f.track_run_id <> ? "
-                   "ORDER BY 1", [video_id, track_run]).to_pylist()
+    edited = session.rows("SELECT DISTINCT h.track_id FROM history h JOIN box_fits f "
+                          "USING (video_id, track_id) WHERE h.video_id = ? AND f.track_run_id "
+                          "<> ? ORDER BY 1", [video_id, track_run])
     if not edited:
         return ()
     tracks = number_ranges([r["track_id"] for r in edited])
@@ -176,7 +177,7 @@ class EditResult:
     """A split's new track."""
 
 
-def _missing_track(opened: Any, video_id: str, track_id: int) -> InputError:
+def _missing_track(opened: Store, video_id: str, track_id: int) -> InputError:
     """Why a track has no boxes: the video is unknown, or it has no boxes (not fitted), or
     the track is not one of them."""
     has_boxes = opened.query("SELECT count(*) AS n FROM boxes WHERE video_id = ?",
@@ -192,7 +193,7 @@ def _missing_track(opened: Any, video_id: str, track_id: int) -> InputError:
     return InputError(f"video {video_id!r} is not in the store ({known})")
 
 
-def _box(opened: Any, video_id: str, track_id: int, frame: int, *,
+def _box(opened: Store, video_id: str, track_id: int, frame: int, *,
          nearest: bool = False) -> dict[str, Any]:
     """The effective box of the track at ``frame``; with ``nearest``, the box of the
     nearest frame that has one (to start a box in a gap of the track)."""
@@ -209,7 +210,7 @@ def _box(opened: Any, video_id: str, track_id: int, frame: int, *,
     raise InputError(f"track {track_id} of {video_id!r} has no box at frame {frame}")
 
 
-def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent],
+def _commit(session: Session, stream: str, events: Sequence[DomainEvent],
             expected_version: int | None, read_version: int, *,
             checks: Sequence[tuple[str, int]] = (), new_track_id: int | None = None
             ) -> EditResult:
@@ -221,7 +222,7 @@ def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent],
     batches = [AppendBatch(stream_id=stream, expected_version=expected,
                            events=[e.to_new_event(actor=default_actor()) for e in events])]
     batches += [AppendBatch(stream_id=s, events=[], expected_version=v) for s, v in checks]
-    outcome = append(store_path, batches, wait_s=INBOX_WAIT_S)
+    outcome = session.append(batches, wait_s=INBOX_WAIT_S)
     if outcome.results is not None:
         return EditResult(stream, outcome.results[0].stream_version,
                           new_track_id=new_track_id)
@@ -230,20 +231,21 @@ def _commit(store_path: Path, stream: str, events: Sequence[DomainEvent],
                       new_track_id=new_track_id)
 
 
-def _edit(store_path: Path, video_id: str, track_id: int, event: DomainEvent,
+def _edit(session: Session, video_id: str, track_id: int, event: DomainEvent,
           expected_version: int | None, read_version: int) -> EditResult:
     """One event on the track's stream (see `_commit`)."""
-    return _commit(store_path, track_stream(video_id, track_id), [event], expected_version,
+    return _commit(session, track_stream(video_id, track_id), [event], expected_version,
                    read_version)
 
 
-def set_box(store_path: Path, video_id: str, track_id: int, frame: int, *,
+def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
             center: Sequence[float] | None = None, dims: Sequence[float] | None = None,
             quat: Sequence[float] | None = None, expected_version: int | None = None,
             source: str = "edited") -> EditResult:
     """Set any of the box's centre, dims and rotation (wxyz) at a frame (6-DOF); in a gap
     of the track, what is not given comes from the nearest box."""
-    with open_for_reading(store_path) as opened:
+    session = as_session(store)
+    with session.reading() as opened:
         box = _box(opened, video_id, track_id, frame, nearest=True)
         if box["frame"] != frame and not opened.query(
                 "SELECT count(*) AS n FROM frames WHERE video_id = ? AND frame = ?",
@@ -260,66 +262,71 @@ def set_box(store_path: Path, video_id: str, track_id: int, frame: int, *,
         raise InputError("--center and --dims take 3 numbers, --quat 4 (w,x,y,z)")
     if min(d) <= 0:
         raise InputError(f"box dims must be positive, got {d}")
-    return _edit(store_path, video_id, track_id,
+    return _edit(session, video_id, track_id,
                  BoxSet(video_id=video_id, track_id=track_id, frame=frame, center=c, dims=d,
                         quat=q, source=source), expected_version, version)
 
 
-def set_boxes(store_path: Path, video_id: str, track_id: int, boxes: Sequence[dict[str, Any]],
+def set_boxes(store: SessionLike, video_id: str, track_id: int, boxes: Sequence[dict[str, Any]],
               *, expected_version: int) -> EditResult:
     """Several boxes (``{frame, center, dims, quat}``) of one track set as one atomic
     batch of edits, at the version the caller saw (the undo of a propagate)."""
+    session = as_session(store)
     events = [BoxSet(video_id=video_id, track_id=track_id, frame=int(b["frame"]),
                      center=list(b["center"]), dims=list(b["dims"]), quat=list(b["quat"]),
                      source="edited") for b in boxes]
-    return _commit(store_path, track_stream(video_id, track_id), events, expected_version,
+    return _commit(session, track_stream(video_id, track_id), events, expected_version,
                    expected_version)
 
 
-def _checked(store_path: Path, video_id: str, track_id: int, frame: int) -> int:
+def _checked(session: Session, video_id: str, track_id: int, frame: int) -> int:
     """The track's stream version, once its box at ``frame`` is known to exist."""
-    with open_for_reading(store_path) as opened:
+    with session.reading() as opened:
         _box(opened, video_id, track_id, frame)
         return opened.stream_version(track_stream(video_id, track_id))
 
 
-def keyframe(store_path: Path, video_id: str, track_id: int, frame: int, mode: str, *,
+def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode: str, *,
              expected_version: int | None = None) -> EditResult:
     """Mark (``full``, ``semantic``) or unmark (``none``) a keyframe."""
+    session = as_session(store)
     if mode not in ("full", "semantic", "none"):
         raise InputError(f"keyframe mode must be full, semantic or none, got {mode!r}")
-    version = _checked(store_path, video_id, track_id, frame)
-    return _edit(store_path, video_id, track_id,
+    version = _checked(session, video_id, track_id, frame)
+    return _edit(session, video_id, track_id,
                  KeyframeSet(video_id=video_id, track_id=track_id, frame=frame, mode=mode),
                  expected_version, version)
 
 
-def label_faces(store_path: Path, video_id: str, track_id: int, frame: int, *, front: str,
+def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *, front: str,
                 top: str, left: str, expected_version: int | None = None) -> EditResult:
     """Say which of the frame's box axes are the front, top and left faces; back, bottom
     and right follow as the opposite ones."""
+    session = as_session(store)
     complete_labels(front, top, left)  # refuses an impossible labelling before writing
-    version = _checked(store_path, video_id, track_id, frame)
-    return _edit(store_path, video_id, track_id,
+    version = _checked(session, video_id, track_id, frame)
+    return _edit(session, video_id, track_id,
                  FacesLabelled(video_id=video_id, track_id=track_id, frame=frame, front=front,
                                top=top, left=left), expected_version, version)
 
 
-def review(store_path: Path, video_id: str, track_id: int, frame: int, verdict: str, *,
+def review(store: SessionLike, video_id: str, track_id: int, frame: int, verdict: str, *,
            expected_version: int | None = None) -> EditResult:
     """Accept a box as it is, or reject it (not an animal)."""
+    session = as_session(store)
     if verdict not in ("accepted", "rejected"):
         raise InputError(f"verdict must be accepted or rejected, got {verdict!r}")
-    version = _checked(store_path, video_id, track_id, frame)
-    return _edit(store_path, video_id, track_id,
+    version = _checked(session, video_id, track_id, frame)
+    return _edit(session, video_id, track_id,
                  BoxReviewed(video_id=video_id, track_id=track_id, frame=frame,
                              verdict=verdict), expected_version, version)
 
 
-def history(store_path: Path, *, video_id: str | None = None, track_id: int | None = None,
+def history(store: SessionLike, *, video_id: str | None = None, track_id: int | None = None,
             frame: int | None = None, as_of: str | None = None) -> list[dict[str, Any]]:
     """Every event that touched a box, oldest first, optionally as of an earlier point; a
     video or track the store does not have is an `InputError`, not an empty history."""
+    session = as_session(store)
     where, params = [], []
     for column, value in (("video_id", video_id), ("track_id", track_id), ("frame", frame)):
         if value is not None:
@@ -328,14 +335,14 @@ def history(store_path: Path, *, video_id: str | None = None, track_id: int | No
     sql = ("SELECT video_id, track_id, frame, global_position, actor, event_type, before, "
            "after, recorded_at FROM history" + (" WHERE " + " AND ".join(where) if where
                                                 else "") + " ORDER BY global_position")
-    with open_for_reading(store_path) as store:
-        rows = store.query(sql, params, **parse_as_of(as_of)).to_pylist()
+    with session.reading() as opened:
+        rows = opened.query(sql, params, **parse_as_of(as_of)).to_pylist()
         if not rows and video_id is not None:
-            _check_known(store, video_id, track_id)
+            _check_known(opened, video_id, track_id)
         return rows
 
 
-def _check_known(opened: Any, video_id: str, track_id: int | None) -> None:
+def _check_known(opened: Store, video_id: str, track_id: int | None) -> None:
     """Refuse a video (or track of it) the store has never had."""
     known = opened.query("SELECT count(*) AS n FROM (SELECT video_id FROM videos WHERE "
                          "video_id = ? UNION ALL SELECT video_id FROM track_lineage WHERE "
@@ -351,7 +358,7 @@ def _check_known(opened: Any, video_id: str, track_id: int | None) -> None:
 # --- tools that compute a box, then set it -------------------------------------------------
 
 
-def _seen(opened: Any, video_id: str, track_id: int, expected_version: int | None) -> int:
+def _seen(opened: Store, video_id: str, track_id: int, expected_version: int | None) -> int:
     """The version a tool's box edit expects: the caller's, else the one the tool read the
     box it computes from at (so the box is never written over a newer track)."""
     if expected_version is not None:
@@ -364,39 +371,39 @@ def _box_value(row: dict[str, Any]) -> Box:
                          [row["qw"], row["qx"], row["qy"], row["qz"]])
 
 
-def _frame_points(store_path: Path, video_id: str, box: dict[str, Any], frame: int
+def _frame_points(session: Session, video_id: str, box: dict[str, Any], frame: int
                   ) -> tuple[np.ndarray, np.ndarray | None]:
     """The frame's whole pointmap (M, 3) and the points of the detection that ``box`` (a
     ``boxes`` row) was fitted to (N, 3; None when it has none)."""
-    record = load_video(store_path, video_id)
-    _, recon_rows, layout = _reconstructions(store_path, video_id, record)
-    if frame not in recon_rows:
-        raise InputError(f"video {video_id!r} has no frame {frame}")
-    recon = _load(ArtifactStore(store_path / "artifacts"), recon_rows[frame], layout)
+    with session.reading():
+        record = reads.video(session, video_id)
+        recon_run = reads.reconstruction(session, record)
+        if frame not in recon_run.cameras:
+            raise InputError(f"video {video_id!r} has no frame {frame}")
+        rle = reads.detection_mask(session, video_id, frame, box["det_track_id"])
+    recon = recon_run.load(frame)
     scene = recon.points_world().reshape(-1, 3)
     scene = scene[np.isfinite(scene).all(axis=1)]
-    det = _read(store_path, "SELECT rle FROM detections WHERE video_id = ? AND frame = ? AND "
-                "track_id = ? AND dropped IS NULL ORDER BY det_id LIMIT 1",
-                [video_id, frame, box["det_track_id"]]).to_pylist()
-    if not det:
+    if rle is None:
         return scene, None
-    cluster = lift(recon, [{"size": [record.height, record.width], "counts": det[0]["rle"]}],
+    cluster = lift(recon, [{"size": [record.height, record.width], "counts": rle}],
                    LiftConfig())[0]
     return scene, cluster.points_world if cluster.dropped is None else None
 
 
-def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, method: str, *,
+def snap_ground(store: SessionLike, video_id: str, track_id: int, frame: int, method: str, *,
                 expected_version: int | None = None) -> EditResult:
     """Stand the box on the ground: ``ransac`` (a plane through nearby scene points),
     ``percentile`` (the low percentile of nearby points) or ``track`` (the animal's own
     lowest points, its feet)."""
+    session = as_session(store)
     if method not in ("ransac", "percentile", "track"):
         raise InputError(f"snapping method must be ransac, percentile or track, got {method!r}")
-    with open_for_reading(store_path) as opened:
+    with session.reading() as opened:
         row = _box(opened, video_id, track_id, frame)
         expected = _seen(opened, video_id, track_id, expected_version)
     box = _box_value(row)
-    scene, animal = _frame_points(store_path, video_id, row, frame)
+    scene, animal = _frame_points(session, video_id, row, frame)
     if method == "track":
         if animal is None:
             raise InputError(f"track {track_id} has no lifted points at frame {frame}")
@@ -407,7 +414,7 @@ def snap_ground(store_path: Path, video_id: str, track_id: int, frame: int, meth
             # The animal's own points are not ground.
             around = around[~box_contains(box, around)]
         center = snap_ransac(box, around) if method == "ransac" else snap_percentile(box, around)
-    return set_box(store_path, video_id, track_id, frame, center=[float(v) for v in center],
+    return set_box(session, video_id, track_id, frame, center=[float(v) for v in center],
                    expected_version=expected, source="snapped")
 
 
@@ -417,28 +424,30 @@ def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
     return (np.abs(local) <= box.dims / 2).all(axis=1)
 
 
-def proportions(store_path: Path, video_id: str, track_id: int, frame: int, *,
+def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                 species: str | None = None, expected_version: int | None = None
                 ) -> EditResult:
     """Give the box the species' l : w : h ratios, keeping its scale (see
     `apply_proportions`); the species defaults to the track's class."""
-    with open_for_reading(store_path) as opened:
+    session = as_session(store)
+    with session.reading() as opened:
         box = _box(opened, video_id, track_id, frame)
         if species is None:
-            species = track_classes(opened, video_id).get(track_id, "generic")
+            species = reads.track_classes(session, video_id).get(track_id, "generic")
         expected = _seen(opened, video_id, track_id, expected_version)
     dims = apply_proportions(np.array([box["l"], box["w"], box["h"]]), species_ratios(species))
-    return set_box(store_path, video_id, track_id, frame, dims=[float(v) for v in dims],
+    return set_box(session, video_id, track_id, frame, dims=[float(v) for v in dims],
                    expected_version=expected, source="proportions")
 
 
-def copy_box(store_path: Path, video_id: str, track_id: int, frame: int, direction: str, *,
+def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direction: str, *,
              expected_version: int | None = None) -> EditResult:
     """Copy the box of the previous or next frame that has one onto ``frame``."""
+    session = as_session(store)
     if direction not in ("prev", "next"):
         raise InputError(f"--from must be prev or next, got {direction!r}")
     op, order = ("<", "DESC") if direction == "prev" else (">", "ASC")
-    with open_for_reading(store_path) as opened:
+    with session.reading() as opened:
         rows = opened.query(f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
                             f"frame {op} ? ORDER BY frame {order} LIMIT 1",
                             [video_id, track_id, frame]).to_pylist()
@@ -448,16 +457,17 @@ def copy_box(store_path: Path, video_id: str, track_id: int, frame: int, directi
                              f"({direction})")
         expected = _seen(opened, video_id, track_id, expected_version)
     r = rows[0]
-    return set_box(store_path, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
+    return set_box(session, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
                    dims=[r["l"], r["w"], r["h"]], quat=[r["qw"], r["qx"], r["qy"], r["qz"]],
                    expected_version=expected, source="copied")
 
 
-def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int, *,
+def propagate(store: SessionLike, video_id: str, track_id: int, from_frame: int, *,
               expected_version: int | None = None) -> EditResult:
     """Give every frame of the track the dims and orientation of ``from_frame``'s box,
     keeping each frame's centre: one atomic batch of edits."""
-    with open_for_reading(store_path) as opened:
+    session = as_session(store)
+    with session.reading() as opened:
         source = _box(opened, video_id, track_id, from_frame)
         rows = opened.query("SELECT frame, cx, cy, cz FROM boxes WHERE video_id = ? AND "
                             "track_id = ? ORDER BY frame", [video_id, track_id]).to_pylist()
@@ -467,17 +477,17 @@ def propagate(store_path: Path, video_id: str, track_id: int, from_frame: int, *
     events = [BoxSet(video_id=video_id, track_id=track_id, frame=r["frame"],
                      center=[r["cx"], r["cy"], r["cz"]], dims=dims, quat=quat,
                      source="propagated") for r in rows]
-    return _commit(store_path, track_stream(video_id, track_id), events, expected_version,
+    return _commit(session, track_stream(video_id, track_id), events, expected_version,
                    version)
 
 
-def _tracks(opened: Any, video_id: str) -> list[int]:
+def _tracks(opened: Store, video_id: str) -> list[int]:
     return [r["track_id"] for r in opened.query(
         "SELECT DISTINCT track_id FROM boxes WHERE video_id = ? ORDER BY 1",
         [video_id]).to_pylist()]
 
 
-def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *,
+def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int, *,
           prefer: int | None = None, expected_version: int | None = None) -> EditResult:
     """Join ``other_track_id`` into ``track_id``: they are one animal.
 
@@ -487,13 +497,14 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
     track at the other such frames. The box that does not join stays on
     ``other_track_id``: a merge drops no box. A merge that would change a box (a full
     keyframe that joins interpolates over the other track's frames) is refused too."""
+    session = as_session(store)
     if track_id == other_track_id:
         raise InputError("a track cannot be merged with itself")
     if prefer is not None and prefer not in (track_id, other_track_id):
         raise InputError(f"--prefer {prefer}: give one of the two tracks, {track_id} or "
                          f"{other_track_id}")
     stream, other = track_stream(video_id, track_id), track_stream(video_id, other_track_id)
-    with open_for_reading(store_path) as opened:
+    with session.reading() as opened:
         tracks = _tracks(opened, video_id)
         for t in (track_id, other_track_id):
             if t not in tracks:
@@ -517,16 +528,17 @@ def merge(store_path: Path, video_id: str, track_id: int, other_track_id: int, *
             f"merging tracks {track_id} and {other_track_id} would change or add boxes at "
             f"frames {number_ranges(changed)}: full keyframes of the two would interpolate across "
             "them; unset the keyframes at the ends first (wildlift edit keyframe --unset)")
-    return _commit(store_path, stream, [TracksMerged(
+    return _commit(session, stream, [TracksMerged(
         video_id=video_id, track_id=track_id, merged_track_id=other_track_id,
         prefer=choice or "kept")], expected_version, versions[0],
         checks=[(other, versions[1])])
 
 
-def split(store_path: Path, video_id: str, track_id: int, frame: int, *,
+def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
           expected_version: int | None = None) -> EditResult:
     """From ``frame`` on, the track is a new animal with a new track id (in the result)."""
-    with open_for_reading(store_path) as opened:
+    session = as_session(store)
+    with session.reading() as opened:
         span = opened.query("SELECT min(frame) AS first, max(frame) AS last FROM boxes "
                             "WHERE video_id = ? AND track_id = ?",
                             [video_id, track_id]).to_pylist()[0]
@@ -545,7 +557,108 @@ def split(store_path: Path, video_id: str, track_id: int, frame: int, *,
                             ).to_pylist()[0]["t"]
         version = opened.stream_version(track_stream(video_id, track_id))
     new = int(used) + 1
-    return _commit(store_path, track_stream(video_id, track_id),
+    return _commit(session, track_stream(video_id, track_id),
                    [TrackSplit(video_id=video_id, track_id=track_id, frame=frame,
                                new_track_id=new)], expected_version, version,
                    new_track_id=new)
+
+
+# --- undo ----------------------------------------------------------------------------------
+# An edit is undone by compensating events built from the history's ``before``: the log
+# keeps both. Merges, splits and a box made where there was none have no compensation.
+
+
+def last_commit(store: SessionLike, video_id: str, track_id: int) -> tuple[int, int]:
+    """The stream versions (before, after) of the track's last commit: its last events
+    that were appended together (one edit command's batch)."""
+    rows = as_session(store).rows(
+        "SELECT stream_version, global_position, recorded_at FROM events WHERE stream_id = ? "
+        "ORDER BY stream_version DESC LIMIT 10000", [track_stream(video_id, track_id)])
+    if not rows:
+        raise InputError(f"track {track_id} of {video_id!r} has no edits to undo")
+    first = rows[0]
+    before = first["stream_version"] - 1
+    for previous, row in zip(rows, rows[1:], strict=False):
+        if (row["recorded_at"] != first["recorded_at"]
+                or row["global_position"] != previous["global_position"] - 1):
+            break
+        before = row["stream_version"] - 1
+    return before, first["stream_version"]
+
+
+def plan_undo(store: SessionLike, video_id: str, track_id: int, version_before: int,
+              version_after: int) -> list[DomainEvent]:
+    """The compensating events of the edit that took the track's stream from
+    ``version_before`` to ``version_after``; an `InputError` saying why where there are
+    none."""
+    rows = as_session(store).rows("""
+        SELECT h.event_type, h.track_id, h.frame, h.before, h.after, h.global_position
+        FROM history h JOIN events e ON e.global_position = h.global_position
+        WHERE e.stream_id = ? AND e.stream_version > ? AND e.stream_version <= ?
+        ORDER BY h.global_position""", [track_stream(video_id, track_id), version_before,
+                                         version_after])
+    if not rows:
+        raise InputError("its events are not in the history")
+    kinds = {r["event_type"] for r in rows}
+    if kinds & {"TracksMerged", "TrackSplit"}:
+        raise InputError("merges and splits cannot be compensated; split or merge again")
+    olds = [json.loads(r["before"]) if r["before"] else None for r in rows]
+    t = track_id
+    if kinds == {"BoxSet"}:
+        if any(o is None for o in olds):
+            raise InputError("it made a box where there was none; no event removes a box "
+                             "(reject it instead)")
+        return [BoxSet(video_id=video_id, track_id=t, frame=r["frame"], center=o["center"],
+                       dims=o["dims"], quat=o["quat"], source="edited")
+                for r, o in zip(rows, olds, strict=True) if o is not None]
+    if len(rows) != 1:
+        raise InputError("it wrote several kinds of events")
+    row, old = rows[0], olds[0]
+    frame = row["frame"]
+    if row["event_type"] == "KeyframeSet":
+        return [KeyframeSet(video_id=video_id, track_id=t, frame=frame,
+                            mode=(old or {}).get("mode", "none"))]
+    if row["event_type"] == "FacesLabelled":
+        if old is None:
+            raise InputError("the box had no face labels before")
+        return [FacesLabelled(video_id=video_id, track_id=t, frame=frame, front=old["front"],
+                              top=old["top"], left=old["left"])]
+    if row["event_type"] == "BoxReviewed":
+        if old is None:
+            raise InputError("the box was not reviewed before, and no event un-reviews one")
+        return [BoxReviewed(video_id=video_id, track_id=t, frame=frame,
+                            verdict=old["verdict"])]
+    raise InputError(f"{row['event_type']} cannot be compensated")
+
+
+def apply_undo(store: SessionLike, video_id: str, track_id: int,
+               events: Sequence[DomainEvent], *, expected_version: int) -> EditResult:
+    """Append `plan_undo`'s events, refused (`ConcurrencyError`) when the track moved past
+    ``expected_version``: only a track's last edit is undone."""
+    return _commit(as_session(store), track_stream(video_id, track_id), events,
+                   expected_version, expected_version)
+
+
+def undo(store: SessionLike, video_id: str, track_id: int, *,
+         expected_version: int | None = None) -> EditResult:
+    """Undo the track's last edit (`last_commit`) with compensating events."""
+    session = as_session(store)
+    with session.reading():
+        if not session.rows("SELECT 1 FROM track_lineage WHERE video_id = ? AND track_id = ?",
+                            [video_id, track_id]):
+            with session.reading() as opened:
+                raise _missing_track(opened, video_id, track_id)
+        before, after = last_commit(session, video_id, track_id)
+        events = plan_undo(session, video_id, track_id, before, after)
+    return apply_undo(session, video_id, track_id, events,
+                      expected_version=after if expected_version is None else expected_version)
+
+
+def add_note(store: SessionLike, video_id: str, text: str, *, track_id: int | None = None,
+             frame: int | None = None, actor: str | None = None) -> None:
+    """Append a `NoteAdded` about the video (a track and frame of it) to the video's stream:
+    the inbox when another process holds the store, as ``wildlift store append`` does."""
+    event = NoteAdded(video_id=video_id, text=text, track_id=track_id, frame=frame)
+    as_session(store).append([AppendBatch(stream_id=video_stream(video_id),
+                                          events=[event.to_new_event(
+                                              actor=actor or default_actor())])])

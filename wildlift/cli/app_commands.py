@@ -79,13 +79,13 @@ def annotate(store_path: Path, video_id: str, host: str, port: int, token: str |
 
     from wildlift.annotate.app import AnnotationApp, check_video
     from wildlift.annotate.gate import check_token, is_loopback
-    from wildlift.service import holding
+    from wildlift.session import Session
 
     gated = not is_loopback(host)
     if gated:
         token = check_token(token or secrets.token_urlsafe(24))
-    with holding(store_path):
-        check_video(store_path, video_id)
+    with Session.hold(store_path) as session:
+        check_video(session, video_id)
         # Behind the gate viser listens on loopback only, on any free port.
         server = viser.ViserServer(host="127.0.0.1" if gated else host,
                                    port=0 if gated else port, verbose=False)
@@ -97,7 +97,7 @@ def annotate(store_path: Path, video_id: str, host: str, port: int, token: str |
                 url = f"http://{_shown(host)}:{gate.port}/?token={token}"
             else:
                 url = f"http://{_shown(host)}:{server.get_port()}"
-            app = AnnotationApp(store_path, video_id, server)
+            app = AnnotationApp(session, video_id, server)
             click.echo(f"{video_id}: annotating at {url} (Ctrl-C stops)")
             _wait()
         except KeyboardInterrupt:

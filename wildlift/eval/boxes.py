@@ -34,11 +34,14 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from wildlift.annotate.fit import Box, fit_obb, up_world
-from wildlift.annotate.service import DEPTH_MEDIAN
+from wildlift import reads
+from wildlift.annotate.fit import ClusterFit, fit_clusters
+from wildlift.annotate.service import DEPTH_MEDIAN, frames_to_fit
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes
 from wildlift.io import rle as rle_io
+from wildlift.rt.lift import LiftConfig
+from wildlift.session import SessionLike, as_session
 from wildlift.sim.emulate import (
     ReconstructionEmulator,
     ReconstructionSettings,
@@ -291,67 +294,20 @@ def match_detections_to_truth(flight_dir: Path, detections: Iterable[Mapping[str
     return out
 
 
-@dataclass(frozen=True)
-class RawFit:
-    """One tracked detection's cluster and its PCA box before the heading proposal."""
-
-    frame: int
-    det_id: int
-    track_id: int
-    points_world: np.ndarray
-    up: np.ndarray | None
-    box: Box | None
-    """None where `fit_obb` refused the cluster (fit_video skips it too)."""
+RawFit = ClusterFit
+"""One tracked detection's cluster and its PCA box before the heading proposal."""
 
 
-def raw_fits(store_path: Path, video_id: str, *, trim: float = 0.02,
+def raw_fits(store: SessionLike, video_id: str, *, trim: float = 0.02,
              depth_median: int = DEPTH_MEDIAN) -> list[RawFit]:
     """Every tracked, not dropped detection of the video with at least 4 points, lifted
-    and boxed exactly as `wildlift.annotate.service.fit_video` does (the tracking run's
-    lift settings, the gimbal's up when every frame has it), but with PCA's own heading
-    signs. Keep the two in step if fit_video's lift changes; pass the ``trim`` and
-    ``depth_median`` the fit used."""
-    from store import ArtifactStore
-    from wildlift.rt.lift import LiftConfig, lift
-    from wildlift.rt.service import _load, _read, _reconstructions, load_video
-
-    record = load_video(store_path, video_id)
-    _, recon_rows, layout = _reconstructions(store_path, video_id, record)
-    runs = _read(store_path, "SELECT settings FROM rt_runs WHERE video_id = ? AND stage = "
-                 "'track' ORDER BY global_position DESC LIMIT 1", [video_id]).to_pylist()
-    if not runs:
-        raise InputError(f"video {video_id!r} has no tracks")
-    config = LiftConfig(**json.loads(runs[0]["settings"])["lift"])
-    config = dataclasses.replace(config, depth_median=depth_median)
-    detections = _read(store_path, "SELECT frame, det_id, track_id, rle FROM detections WHERE "
-                       "video_id = ? AND track_id IS NOT NULL ORDER BY frame, det_id",
-                       [video_id]).to_pylist()
-    gimbal = {r["frame"]: (r["gimbal_pitch"], r["gimbal_roll"]) for r in _read(
-        store_path, "SELECT frame, gimbal_pitch, gimbal_roll FROM frames WHERE video_id = ?",
-        [video_id]).to_pylist()}
-    use_gimbal = all(p is not None for p, _ in gimbal.values())
-    artifacts = ArtifactStore(Path(store_path) / "artifacts")
-    size = [record.height, record.width]
-    by_frame: dict[int, list[dict[str, Any]]] = {}
-    for d in detections:
-        by_frame.setdefault(d["frame"], []).append(d)
-    out = []
-    for frame, dets in sorted(by_frame.items()):
-        recon = _load(artifacts, recon_rows[frame], layout)
-        up = None
-        if use_gimbal:
-            pitch, roll = gimbal[frame]
-            up = up_world(recon.cam2world, pitch, roll or 0.0)
-        clusters = lift(recon, [{"size": size, "counts": d["rle"]} for d in dets], config)
-        for d, cluster in zip(dets, clusters, strict=True):
-            if cluster.dropped is not None or cluster.n_points < 4:
-                continue
-            try:
-                box = fit_obb(cluster.points_world, up, trim=trim)
-            except InputError:
-                box = None
-            out.append(RawFit(frame, d["det_id"], d["track_id"], cluster.points_world, up, box))
-    return out
+    and boxed by the fit's own core (`fit_clusters`, with `fit_video`'s inputs: the
+    tracking run's lift settings, the gimbal's up when every frame has it), but with PCA's
+    own heading signs; ``box`` is None where the fit refused the cluster. Pass the
+    ``trim`` and ``depth_median`` the fit used."""
+    record, track_settings, frames = frames_to_fit(as_session(store), video_id)
+    config = dataclasses.replace(LiftConfig(**track_settings["lift"]), depth_median=depth_median)
+    return fit_clusters(frames, config, size=[record.height, record.width], trim=trim)
 
 
 def heading_dots(box_rotations: np.ndarray, true_rotations: np.ndarray) -> np.ndarray:
@@ -418,23 +374,21 @@ class BoxScores:
         return len(self.iou)
 
 
-def matched_boxes(store_path: Path, video_id: str, flight_dir: Path, *,
+def matched_boxes(store: SessionLike, video_id: str, flight_dir: Path, *,
                   source: str | None = None) -> list[tuple[dict[str, Any], TruthMatch]]:
     """The video's rows of the ``boxes`` view that have a detection (only ``source``'s when
     given), by track and frame, each with the true animal its mask shows."""
-    from wildlift.rt.service import _read
-
+    session = as_session(store)
     where = "" if source is None else " AND b.source = ?"
-    boxes = _read(store_path, "SELECT b.frame, b.track_id, b.det_track_id, b.cx, b.cy, b.cz, "
+    boxes = session.rows("SELECT b.frame, b.track_id, b.det_track_id, b.cx, b.cy, b.cz, "
                   "b.l, b.w, b.h, "
                   "b.qw, b.qx, b.qy, b.qz, d.rle FROM boxes b JOIN detections d ON "
                   "d.video_id = b.video_id AND d.frame = b.frame AND d.track_id = b.det_track_id "
                   f"WHERE b.video_id = ?{where} ORDER BY b.track_id, b.frame",
-                  [video_id] if source is None else [video_id, source]).to_pylist()
-    size = _read(store_path, "SELECT height, width FROM videos WHERE video_id = ?",
-                 [video_id]).to_pylist()[0]
+                  [video_id] if source is None else [video_id, source])
+    size = reads.video(session, video_id, need_file=False)
     matches = match_detections_to_truth(flight_dir, [
-        {"frame": b["frame"], "rle": b["rle"], "size": [size["height"], size["width"]]}
+        {"frame": b["frame"], "rle": b["rle"], "size": [size.height, size.width]}
         for b in boxes])
     return list(zip(boxes, matches, strict=True))
 

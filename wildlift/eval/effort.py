@@ -25,6 +25,7 @@ import numpy as np
 from wildlift.errors import InputError
 from wildlift.eval.boxes import matched_boxes, true_boxes_in_recon, yaw_error_deg
 from wildlift.geometry import OrientedBoxes
+from wildlift.session import Session, SessionLike, as_session
 from wildlift.sim.emulate import ReconstructionTruth
 
 ACCEPT_IOU = 0.5
@@ -57,21 +58,19 @@ class TrackEffort:
         return self.keyframes / self.frames if self.frames else 0.0
 
 
-def _track_frames(store_path: Path, video_id: str, flight_dir: Path
+def _track_frames(session: Session, video_id: str, flight_dir: Path
                   ) -> dict[int, list[tuple[int, int]]]:
     """track -> [(frame, true animal)] for the boxes whose detection shows an animal."""
     out: dict[int, list[tuple[int, int]]] = {}
-    for row, match in matched_boxes(store_path, video_id, flight_dir):
+    for row, match in matched_boxes(session, video_id, flight_dir):
         if match.track_id is not None:
             out.setdefault(row["track_id"], []).append((row["frame"], match.track_id))
     return out
 
 
-def _current(store_path: Path, video_id: str, track_id: int, frames: Sequence[int]
+def _current(session: Session, video_id: str, track_id: int, frames: Sequence[int]
              ) -> OrientedBoxes:
-    from wildlift.service import open_for_reading
-
-    with open_for_reading(store_path) as opened:
+    with session.reading() as opened:
         rows = opened.query(
             "SELECT frame, cx, cy, cz, l, w, h, qw, qx, qy, qz FROM boxes WHERE video_id = ? "
             "AND track_id = ? AND frame IN (SELECT unnest(?::BIGINT[])) ORDER BY frame",
@@ -83,7 +82,7 @@ def _current(store_path: Path, video_id: str, track_id: int, frames: Sequence[in
                          np.array([[r["qw"], r["qx"], r["qy"], r["qz"]] for r in rows]))
 
 
-def simulate_annotator(store_path: Path, video_id: str, flight_dir: Path, *,
+def simulate_annotator(store: SessionLike, video_id: str, flight_dir: Path, *,
                        truth: ReconstructionTruth, species: dict[int, str],
                        max_keyframes: int | None = None) -> list[TrackEffort]:
     """Annotate every fitted track of the video from the flight's truth (see the module);
@@ -91,14 +90,16 @@ def simulate_annotator(store_path: Path, video_id: str, flight_dir: Path, *,
     The store keeps the edits, as a person's would be kept."""
     from wildlift.annotate import service as annotate
     from wildlift.geometry.iou import iou_3d
-    from wildlift.service import holding, is_held
+    from wildlift.session import Session
 
-    tracks = _track_frames(store_path, video_id, flight_dir)
+    given = as_session(store)
+    tracks = _track_frames(given, video_id, flight_dir)
     if not tracks:
         raise InputError(f"video {video_id!r}: no box shows a true animal")
     results = []
-    held = is_held(store_path)  # a caller holding it already lends it to our calls
-    with (contextlib.nullcontext() if held else holding(store_path)):
+    # Held for the whole simulation (each edit then costs its statements), unless the
+    # caller holds it already.
+    with (contextlib.nullcontext(given) if given.held else Session.hold(given.path)) as session:
         for track_id, pairs in sorted(tracks.items()):
             frames = [f for f, _ in pairs]
             true = [true_boxes_in_recon(flight_dir, f, [k], truth=truth) for f, k in pairs]
@@ -109,7 +110,7 @@ def simulate_annotator(store_path: Path, video_id: str, flight_dir: Path, *,
             keyframes: set[int] = set()
             before = None
             while True:
-                now = _current(store_path, video_id, track_id, frames)
+                now = _current(session, video_id, track_id, frames)
                 iou = iou_3d(now, true_boxes)
                 ok = acceptable(iou, yaw_error_deg(now.rotation, true_boxes.rotation))
                 if before is None:
@@ -121,11 +122,11 @@ def simulate_annotator(store_path: Path, video_id: str, flight_dir: Path, *,
                 if frames[worst] in keyframes:
                     raise InputError(f"track {track_id} frame {frames[worst]}: a keyframe "
                                      "set to the true box is still not acceptable")
-                annotate.set_box(store_path, video_id, track_id, frames[worst],
+                annotate.set_box(session, video_id, track_id, frames[worst],
                                  center=true_boxes.center[worst].tolist(),
                                  dims=true_boxes.dims[worst].tolist(),
                                  quat=true_boxes.quat_wxyz[worst].tolist())
-                annotate.keyframe(store_path, video_id, track_id, frames[worst], "full")
+                annotate.keyframe(session, video_id, track_id, frames[worst], "full")
                 keyframes.add(frames[worst])
             results.append(TrackEffort(int(track_id), species.get(pairs[0][1], "?"),
                                        len(frames), before, len(keyframes),

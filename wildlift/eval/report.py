@@ -100,7 +100,7 @@ class _Frames:
     one frame in memory at a time, never the whole video."""
 
     def __init__(self, store_path: Path, video_id: str) -> None:
-        from wildlift.rt.service import load_video
+        from wildlift.reads import video as load_video
         from wildlift.rt.video import read_frames
 
         record = load_video(store_path, video_id)

@@ -12,6 +12,9 @@ from wildlift.geometry.cameras import pixel_rays as pixel_rays
 from wildlift.geometry.cameras import project as project
 from wildlift.geometry.cameras import transform_points as transform_points
 from wildlift.geometry.cameras import unproject as unproject
+from wildlift.geometry.checks import as_array as as_array
+from wildlift.geometry.gravity import ground_normal_cam as ground_normal_cam
+from wildlift.geometry.gravity import up_world as up_world
 from wildlift.geometry.rotations import axis_angle_to_matrix as axis_angle_to_matrix
 from wildlift.geometry.rotations import is_rotation as is_rotation
 from wildlift.geometry.rotations import matrix_to_quat as matrix_to_quat

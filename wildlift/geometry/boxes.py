@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from wildlift.errors import InputError
-from wildlift.geometry.rotations import _as_array, is_rotation, matrix_to_quat, quat_to_matrix
+from wildlift.geometry.checks import as_array
+from wildlift.geometry.rotations import is_rotation, matrix_to_quat, quat_to_matrix
 
 FACES = ("front", "back", "left", "right", "top", "bottom")
 FACE_AXES = {
@@ -36,7 +37,7 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _unit_face_grid(n: int) -> np.ndarray:
+def unit_face_grid(n: int) -> np.ndarray:
     """Cell centres (6, n*n, 3) on the faces of the unit cube [-1/2, 1/2]^3, FACES order."""
     cells = (np.arange(n) + 0.5) / n - 0.5
     first, second = (g.ravel() for g in np.meshgrid(cells, cells, indexing="ij"))
@@ -79,10 +80,10 @@ class OrientedBoxes:
     """(N, 4) unit quaternions wxyz rotating box-local to world (normalised on creation)."""
 
     def __post_init__(self) -> None:
-        center = _as_array(self.center, "center", (None, 3))
+        center = as_array(self.center, "center", (None, 3))
         n = center.shape[0]
-        dims = _as_array(self.dims, "dims", (n, 3))
-        quat = _as_array(self.quat_wxyz, "quat_wxyz", (n, 4))
+        dims = as_array(self.dims, "dims", (n, 3))
+        quat = as_array(self.quat_wxyz, "quat_wxyz", (n, 4))
         if (dims <= 0).any():
             raise InputError(f"dims must be > 0, got minimum {dims.min()}")
         norm = np.linalg.norm(quat, axis=1, keepdims=True)
@@ -95,7 +96,7 @@ class OrientedBoxes:
     @classmethod
     def from_matrices(cls, center: np.ndarray, dims: np.ndarray, R: np.ndarray) -> OrientedBoxes:
         """Boxes from centres (N, 3), dims (N, 3) and local-to-world rotations R (N, 3, 3)."""
-        rotation = _as_array(R, "R", (None, 3, 3))
+        rotation = as_array(R, "R", (None, 3, 3))
         if not is_rotation(rotation):
             raise InputError("R must hold rotation matrices (orthonormal, determinant +1)")
         return cls(center, dims, matrix_to_quat(rotation))
@@ -150,11 +151,11 @@ class OrientedBoxes:
         """
         if not isinstance(n, int | np.integer) or n < 1:
             raise InputError(f"face grid size must be a positive integer, got {n!r}")
-        return self._to_world(_unit_face_grid(int(n)))
+        return self._to_world(unit_face_grid(int(n)))
 
     def to_local(self, points_world: np.ndarray) -> np.ndarray:
         """points_world (M, 3) in each box's local frame, centre at the origin: (N, M, 3)."""
-        p = _as_array(points_world, "points_world", (None, 3))
+        p = as_array(points_world, "points_world", (None, 3))
         return np.einsum("nji,nmj->nmi", self.rotation, p[None] - self.center[:, None])
 
     def contains(self, points_world: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from wildlift.errors import InputError
-from wildlift.geometry.rotations import _as_array
+from wildlift.geometry.checks import as_array
 
 
 def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -20,7 +20,7 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
 
 def _intrinsics(K: np.ndarray) -> np.ndarray:
     """K as float64 once it is a pinhole matrix: upper triangular, fx, fy > 0, K[2, 2] = 1."""
-    k = _as_array(K, "K", (3, 3))
+    k = as_array(K, "K", (3, 3))
     if k[1, 0] != 0 or k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1:
         raise InputError(f"K must be upper triangular with K[2, 2] = 1, got {k.tolist()}")
     if k[0, 0] <= 0 or k[1, 1] <= 0:
@@ -30,7 +30,7 @@ def _intrinsics(K: np.ndarray) -> np.ndarray:
 
 def _pose(T: np.ndarray, name: str, shape: tuple = (4, 4)) -> np.ndarray:
     """T as float64 once it is homogeneous: the right shape, last row (0, 0, 0, 1)."""
-    t = _as_array(T, name, shape)
+    t = as_array(T, name, shape)
     if not np.array_equal(t[..., 3, :], np.broadcast_to([0.0, 0.0, 0.0, 1.0], t[..., 3, :].shape)):
         raise InputError(f"{name} must have last row (0, 0, 0, 1)")
     return t
@@ -50,7 +50,7 @@ def invert_pose(T: np.ndarray) -> np.ndarray:
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (N, 3) mapped by the transform T (4, 4) from its source frame to its target."""
     t = _pose(T, "T")
-    p = _as_array(points, "points", (None, 3))
+    p = as_array(points, "points", (None, 3))
     return p @ t[:3, :3].T + t[:3, 3]
 
 
@@ -83,8 +83,8 @@ def unproject(
 ) -> np.ndarray:
     """points_world (N, 3) at pixels uv (N, 2) and camera-frame depths (N,)."""
     k = _intrinsics(K)
-    pix = _as_array(uv, "uv", (None, 2))
-    z = _as_array(depth, "depth", (pix.shape[0],))
+    pix = as_array(uv, "uv", (None, 2))
+    z = as_array(depth, "depth", (pix.shape[0],))
     points_cam = _rays(k, pix[:, 0], pix[:, 1]) * z[:, None]
     return transform_points(cam2world, points_cam)
 

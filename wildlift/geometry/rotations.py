@@ -6,54 +6,29 @@ Our quaternions are wxyz (scalar first). scipy and Rerun use xyzw; `wxyz_to_xyzw
 
 from __future__ import annotations
 
-from types import EllipsisType
-
 import numpy as np
 
 from wildlift.errors import InputError
+from wildlift.geometry.checks import as_array
 
 # Below this angle between two quaternions slerp's sine ratio loses precision; linear
 # interpolation (then normalising) agrees with it there to far below float64 resolution.
 _SLERP_LINEAR_BELOW = 1e-6
 
 
-def _as_array(value: object, name: str, shape: tuple[int | None | EllipsisType, ...]) -> np.ndarray:
-    """``value`` as a finite float64 array of ``shape`` (None: any size; leading ...: any dims).
-
-    Shared by the geometry modules so every bad input fails the same way.
-    """
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} is not numeric: {exc}") from None
-    leading = shape[:1] == (...,)
-    want = shape[1:] if leading else shape
-    got = arr.shape[arr.ndim - len(want) :]
-    if (
-        arr.ndim < len(want)
-        or (not leading and arr.ndim != len(want))
-        or any(w is not None and g != w for g, w in zip(got, want, strict=True))
-    ):
-        spec = ", ".join("..." if s is ... else "N" if s is None else str(s) for s in shape)
-        raise InputError(f"{name} must have shape ({spec}), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise InputError(f"{name} has NaN or infinite values")
-    return arr
-
-
 def wxyz_to_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
     """Reorder quaternions (..., 4) from wxyz (ours) to xyzw (scipy, Rerun)."""
-    return _as_array(q_wxyz, "q_wxyz", (..., 4))[..., [1, 2, 3, 0]]
+    return as_array(q_wxyz, "q_wxyz", (..., 4))[..., [1, 2, 3, 0]]
 
 
 def xyzw_to_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
     """Reorder quaternions (..., 4) from xyzw (scipy, Rerun) to wxyz (ours)."""
-    return _as_array(q_xyzw, "q_xyzw", (..., 4))[..., [3, 0, 1, 2]]
+    return as_array(q_xyzw, "q_xyzw", (..., 4))[..., [3, 0, 1, 2]]
 
 
 def quat_normalize(q_wxyz: np.ndarray) -> np.ndarray:
     """Unit quaternions (..., 4) wxyz; InputError on a zero-norm quaternion."""
-    q = _as_array(q_wxyz, "q_wxyz", (..., 4))
+    q = as_array(q_wxyz, "q_wxyz", (..., 4))
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if (norm <= 0).any():
         raise InputError("q_wxyz has a zero-norm quaternion")
@@ -62,13 +37,13 @@ def quat_normalize(q_wxyz: np.ndarray) -> np.ndarray:
 
 def quat_conjugate(q_wxyz: np.ndarray) -> np.ndarray:
     """Conjugates (..., 4) wxyz: the inverse rotation for unit quaternions."""
-    return _as_array(q_wxyz, "q_wxyz", (..., 4)) * np.array([1.0, -1.0, -1.0, -1.0])
+    return as_array(q_wxyz, "q_wxyz", (..., 4)) * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def quat_multiply(a_wxyz: np.ndarray, b_wxyz: np.ndarray) -> np.ndarray:
     """Hamilton product a * b (..., 4) wxyz, broadcasting: rotating by b, then by a."""
-    a = _as_array(a_wxyz, "a_wxyz", (..., 4))
-    b = _as_array(b_wxyz, "b_wxyz", (..., 4))
+    a = as_array(a_wxyz, "a_wxyz", (..., 4))
+    b = as_array(b_wxyz, "b_wxyz", (..., 4))
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
     return np.stack(
@@ -102,7 +77,7 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     Shepperd's method: of the four ways to read the quaternion off R, each matrix takes
     the one dividing by its largest component, so none loses precision near 180 degrees.
     """
-    m = _as_array(R, "R", (..., 3, 3))
+    m = as_array(R, "R", (..., 3, 3))
     m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
     m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
@@ -130,7 +105,7 @@ def slerp(q0_wxyz: np.ndarray, q1_wxyz: np.ndarray, t: float | np.ndarray) -> np
     """
     q0 = quat_normalize(q0_wxyz)
     q1 = quat_normalize(q1_wxyz)
-    t = _as_array(t, "t", (...,))[..., None]
+    t = as_array(t, "t", (...,))[..., None]
     q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
     # atan2 of chord lengths stays accurate for tiny angles, where arccos(dot) does not.
     omega = 2 * np.arctan2(
@@ -150,8 +125,8 @@ def axis_angle_to_matrix(axis: np.ndarray, angle: float | np.ndarray) -> np.ndar
 
     The axis is normalised; right-handed: a positive angle turns x towards y about +z.
     """
-    a = _as_array(axis, "axis", (..., 3))
-    theta = _as_array(angle, "angle", (...,))
+    a = as_array(axis, "axis", (..., 3))
+    theta = as_array(angle, "angle", (...,))
     norm = np.linalg.norm(a, axis=-1, keepdims=True)
     if (norm <= 0).any():
         raise InputError("axis has a zero-length vector")

@@ -1,12 +1,15 @@
 """The I/O shell of WildLIFT-RT: each stage reads the views, runs its pure core or a
 backend, writes artifacts, and appends its events as one atomic batch.
 
-A stage holds the database only to read what it needs and to append at the end; while
-another process holds it, the stage reads the snapshot and writes an inbox segment.
+Each stage takes the operation's `Session` (or a store path: a session of its own). A
+stage holds the database only to read what it needs (one ``reading()``) and to append at
+the end; while another process holds it, the stage reads the snapshot and writes an
+inbox segment.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
 from collections.abc import Sequence
@@ -15,10 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
 
-from store import AppendBatch, ArtifactRef, ArtifactStore, uuid7
-from wildlift import __version__
+from store import AppendBatch, uuid7
+from wildlift import __version__, reads
 from wildlift.errors import InputError, TelemetryError, number_ranges
 from wildlift.events import (
     DetectionsRecorded,
@@ -34,13 +36,12 @@ from wildlift.events import (
     video_stream,
 )
 from wildlift.io import rle as rle_io
-from wildlift.io.cut3r import Cut3rLayout
 from wildlift.io.telemetry import cue_times, match_frames, read_telemetry
 from wildlift.rt.lift import LiftConfig, lift
 from wildlift.rt.track import Observation, TrackerConfig, track
-from wildlift.rt.types import Reconstruction, ReconstructionBackend, SegmentationBackend
-from wildlift.rt.video import SampledFrame, default_video_id, probe, read_frames, sample, sha256_of
-from wildlift.service import append, open_for_reading
+from wildlift.rt.types import ReconstructionBackend, SegmentationBackend
+from wildlift.rt.video import default_video_id, probe, read_frames, sample, sha256_of
+from wildlift.session import Session, SessionLike, as_session
 
 _TELEMETRY_FIELDS = ("lat", "lon", "rel_alt", "abs_alt", "focal_len", "dzoom_ratio",
                      "gimbal_pitch", "gimbal_roll", "gimbal_yaw", "drone_pitch", "drone_roll",
@@ -60,57 +61,21 @@ class StageResult:
     """What the stage accepted but the user should know (one line each)."""
 
 
-def _actor(stage: str) -> str:
+def stage_actor(stage: str) -> str:
+    """The actor of a pipeline stage's events."""
     return f"pipeline:{stage}@{__version__}"
 
 
-def _append(store_path: Path, video_id: str, events: list[DomainEvent], stage: str,
-            run_id: str) -> tuple[Path | None, int | None]:
-    """Append the stage's events in one batch, or to the inbox while the store is held."""
+def append_run(session: Session, video_id: str, events: list[DomainEvent], stage: str,
+               run_id: str) -> tuple[Path | None, int | None]:
+    """Append a stage's events to the video's stream in one batch (or the inbox while the
+    store is held); the inbox segment and the holder's pid, if it went there."""
     batch = AppendBatch(
         stream_id=video_stream(video_id),
-        events=[e.to_new_event(actor=_actor(stage), correlation_id=run_id) for e in events])
-    outcome = append(store_path, [batch])
+        events=[e.to_new_event(actor=stage_actor(stage), correlation_id=run_id)
+                for e in events])
+    outcome = session.append([batch])
     return outcome.segment, outcome.held_by
-
-
-def _read(store_path: Path, sql: str, params: Sequence[Any]) -> pa.Table:
-    store = open_for_reading(store_path)
-    try:
-        return store.query(sql, list(params))
-    finally:
-        store.close()
-
-
-@dataclass(frozen=True)
-class VideoRecord:
-    video_id: str
-    path: Path
-    width: int
-    height: int
-    species_prompt: tuple[str, ...]
-    frames: list[SampledFrame]
-
-
-def load_video(store_path: Path, video_id: str) -> VideoRecord:
-    """The registered video and its sampled frames; a video not in the store, or whose
-    file has moved, is an `InputError`."""
-    videos = _read(store_path, "SELECT path, width, height, species_prompt FROM videos "
-                   "WHERE video_id = ?", [video_id]).to_pylist()
-    if not videos:
-        known = sorted(_known_videos(store_path))
-        has = f"it has {', '.join(known[:8])}" if known else "it has none yet"
-        raise InputError(f"video {video_id!r} is not in the store ({has}); run `wildlift "
-                         "ingest` first")
-    v = videos[0]
-    path = Path(v["path"])
-    if not path.is_file():
-        raise InputError(f"{path}: the video of {video_id!r} has moved; ingest it again")
-    frames = _read(store_path, "SELECT frame, source_frame, t FROM frames WHERE video_id = ? "
-                   "ORDER BY frame", [video_id]).to_pylist()
-    prompt = tuple(s.strip() for s in (v["species_prompt"] or "").split(",") if s.strip())
-    return VideoRecord(video_id, path, v["width"], v["height"], prompt,
-                       [SampledFrame(f["frame"], f["source_frame"], f["t"]) for f in frames])
 
 
 # --- ingest ------------------------------------------------------------------------------
@@ -134,12 +99,12 @@ unless asked (``partial_telemetry``): one cue per frame is what a DJI SRT of the
 gives, so fewer is most likely another flight's log or a cut one."""
 
 
-def choose_video_id(store_path: Path, video: Path, sha256: str | None = None) -> str:
+def choose_video_id(store: SessionLike, video: Path, sha256: str | None = None) -> str:
     """The default id of ``video`` in the store: its file name (`default_video_id`), unless
     the store has another file under that name (every `wildlift sim` flight is
     ``video.mp4``; DJI cards restart at DJI_0001): then the name and the first 8 hex digits
     of the file's sha256. The file is hashed only when its name is taken."""
-    return _free_video_id(video, _known_videos(store_path), sha256)
+    return _free_video_id(video, reads.known_videos(as_session(store)), sha256)
 
 
 def _free_video_id(video: Path, known: dict[str, dict[str, Any]], sha256: str | None) -> str:
@@ -149,15 +114,7 @@ def _free_video_id(video: Path, known: dict[str, dict[str, Any]], sha256: str | 
     return f"{stem}-{sha[:8]}"
 
 
-def _known_videos(store_path: Path) -> dict[str, dict[str, Any]]:
-    """``{video_id: {path, sha256}}`` of the store's videos ({} for a store not made yet)."""
-    if not (Path(store_path) / "store.json").exists():
-        return {}
-    return {r.pop("video_id"): r for r in _read(
-        store_path, "SELECT video_id, path, sha256 FROM videos", []).to_pylist()}
-
-
-def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
+def ingest(store: SessionLike, video: Path, *, telemetry: Path | None = None,
            prompt: Sequence[str] = (), fps: float | None = None,
            video_id: str | None = None, replace: bool = False,
            partial_telemetry: bool = False) -> StageResult:
@@ -170,18 +127,25 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
     `TELEMETRY_MIN_SHARE` of the frames is refused unless ``partial_telemetry``; any frame
     without a cue is named in a warning.
     """
+    return _ingest(as_session(store), video, telemetry=telemetry, prompt=prompt, fps=fps,
+                       video_id=video_id, replace=replace, partial_telemetry=partial_telemetry)
+
+
+def _ingest(session: Session, video: Path, *, telemetry: Path | None, prompt: Sequence[str],
+            fps: float | None, video_id: str | None, replace: bool,
+            partial_telemetry: bool) -> StageResult:
     check_prompt(prompt)
     info = probe(video)
     frames = sample(info, fps)
-    known = _known_videos(store_path)
-    vid = video_id or _free_video_id(video, known, info.sha256)
-    events: list[DomainEvent] = []
-    previous = known.get(vid)
-    if previous is not None and previous["sha256"] == info.sha256 and not replace:
+    with session.reading() if session.exists() else contextlib.nullcontext():
+        known = reads.known_videos(session)
+        vid = video_id or _free_video_id(video, known, info.sha256)
+        previous = known.get(vid)
         # Ingesting again starts the video over: its views lose what later stages made.
-        later = [r["stage"] for r in _read(
-            store_path, "SELECT DISTINCT stage FROM rt_runs WHERE video_id = ? AND stage <> "
-            "'ingest' ORDER BY stage", [vid]).to_pylist()]
+        later = ([s for s in reads.stages_run(session, vid) if s != "ingest"]
+                 if previous else [])
+    events: list[DomainEvent] = []
+    if previous is not None and previous["sha256"] == info.sha256 and not replace:
         if later:
             raise InputError(
                 f"video {vid!r} is already ingested and has its {', '.join(later)} runs; "
@@ -238,19 +202,24 @@ def ingest(store_path: Path, video: Path, *, telemetry: Path | None = None,
             frames=rows))
         counts.update(cues=len(parsed.cues), matched=matched, skipped=len(parsed.skipped))
     run_id = str(uuid7())
-    segment, held = _append(store_path, vid, events, "ingest", run_id)
+    segment, held = append_run(session, vid, events, "ingest", run_id)
     return StageResult(vid, run_id, counts, segment, held, tuple(warnings))
 
 
 # --- reconstruction ----------------------------------------------------------------------
 
 
-def reconstruct(store_path: Path, video_id: str, backend: ReconstructionBackend
+def reconstruct(store: SessionLike, video_id: str, backend: ReconstructionBackend
                 ) -> StageResult:
     """Run ``backend`` over the video's sampled frames; depth and confidence of each frame
     become one artifact, its camera an event."""
-    record = load_video(store_path, video_id)
-    artifacts = ArtifactStore(store_path / "artifacts")
+    return _reconstruct(as_session(store), video_id, backend)
+
+
+def _reconstruct(session: Session, video_id: str, backend: ReconstructionBackend
+                 ) -> StageResult:
+    record = reads.video(session, video_id)
+    artifacts = session.artifacts
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     for recon in backend.reconstruct(read_frames(record.path, record.frames)):
@@ -267,18 +236,23 @@ def reconstruct(store_path: Path, video_id: str, backend: ReconstructionBackend
                          f"{len(record.frames)} frames; nothing was recorded")
     events.append(ReconstructionRan(video_id=video_id, run_id=run_id, backend=backend.name,
                                     settings=backend.describe(), n_frames=len(record.frames)))
-    segment, held = _append(store_path, video_id, events, "reconstruct", run_id)
+    segment, held = append_run(session, video_id, events, "reconstruct", run_id)
     return StageResult(video_id, run_id, {"frames": len(record.frames)}, segment, held)
 
 
 # --- segmentation ------------------------------------------------------------------------
 
 
-def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
+def segment(store: SessionLike, video_id: str, backend: SegmentationBackend,
             prompt: Sequence[str] | None = None) -> StageResult:
     """Run ``backend`` over the video's sampled frames with the text prompt (default: the
     species given at ingest)."""
-    record = load_video(store_path, video_id)
+    return _segment(as_session(store), video_id, backend, prompt)
+
+
+def _segment(session: Session, video_id: str, backend: SegmentationBackend,
+             prompt: Sequence[str] | None) -> StageResult:
+    record = reads.video(session, video_id)
     classes = tuple(prompt) if prompt else record.species_prompt
     if not classes:
         raise InputError(f"video {video_id!r} has no species prompt; pass --prompt")
@@ -314,7 +288,7 @@ def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
     events.append(SegmentationRan(video_id=video_id, run_id=run_id, backend=backend.name,
                                   prompt=list(classes), settings=backend.describe(),
                                   n_frames=len(record.frames), n_detections=n_detections))
-    segment_path, held = _append(store_path, video_id, events, "segment", run_id)
+    segment_path, held = append_run(session, video_id, events, "segment", run_id)
     return StageResult(video_id, run_id, {"frames": len(record.frames),
                                           "detections": n_detections}, segment_path, held)
 
@@ -322,46 +296,24 @@ def segment(store_path: Path, video_id: str, backend: SegmentationBackend,
 # --- lifting and tracking ----------------------------------------------------------------
 
 
-def _reconstructions(store_path: Path, video_id: str, record: VideoRecord
-                     ) -> tuple[str, dict[int, dict[str, Any]], Cut3rLayout]:
-    """The latest reconstruction run, its frames' rows, and the model layout."""
-    rows = _read(store_path, "SELECT frame, cam2world, K, model_width, model_height, "
-                 "depth_artifact, recon_run_id FROM frames WHERE video_id = ? ORDER BY frame",
-                 [video_id]).to_pylist()
-    if not rows or any(r["recon_run_id"] is None for r in rows):
-        raise InputError(f"video {video_id!r} has no reconstruction; run "
-                         "`wildlift reconstruct` first")
-    layout = Cut3rLayout.for_frame(record.width, record.height,
-                                   max(rows[0]["model_width"], rows[0]["model_height"]))
-    return rows[0]["recon_run_id"], {r["frame"]: r for r in rows}, layout
-
-
-def _load(artifacts: ArtifactStore, row: dict[str, Any], layout: Cut3rLayout) -> Reconstruction:
-    """One frame's reconstruction, read when it is needed: a video's depth maps together
-    would not fit in memory."""
-    arrays = artifacts.get_arrays(ArtifactRef(sha256=row["depth_artifact"], kind="npz",
-                                              nbytes=0))
-    return Reconstruction(row["frame"], arrays["depth"], arrays["conf"],
-                          np.asarray(row["cam2world"], dtype=float).reshape(4, 4),
-                          np.asarray(row["K"], dtype=float).reshape(3, 3), layout)
-
-
-def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | None = None,
+def track_video(store: SessionLike, video_id: str, *, lift_config: LiftConfig | None = None,
                 tracker_config: TrackerConfig | None = None) -> StageResult:
     """Lift every detection to a 3D cluster and track the clusters with the Kalman tracker."""
-    lift_config = lift_config or LiftConfig()
-    tracker_config = tracker_config or TrackerConfig()
-    record = load_video(store_path, video_id)
-    recon_run, recon_rows, layout = _reconstructions(store_path, video_id, record)
-    artifacts = ArtifactStore(store_path / "artifacts")
-    detections = _read(store_path, "SELECT frame, det_id, class, rle, seg_run_id FROM "
-                       "detections WHERE video_id = ? ORDER BY frame, det_id",
-                       [video_id]).to_pylist()
-    seg_runs = _read(store_path, "SELECT run_id FROM rt_runs WHERE video_id = ? AND stage = "
-                     "'segment' ORDER BY global_position DESC LIMIT 1", [video_id]).to_pylist()
-    if not seg_runs:
+    return _track(as_session(store), video_id, lift_config or LiftConfig(),
+                      tracker_config or TrackerConfig())
+
+
+def _track(session: Session, video_id: str, lift_config: LiftConfig,
+           tracker_config: TrackerConfig) -> StageResult:
+    with session.reading():
+        record = reads.video(session, video_id)
+        recon = reads.reconstruction(session, record)
+        detections = reads.detections(session, video_id)
+        seg = reads.latest_run(session, video_id, "segment")
+    if seg is None:
         raise InputError(f"video {video_id!r} has no segmentation; run `wildlift segment` first")
-    seg_run = seg_runs[0]["run_id"]
+    seg_run = seg.run_id
+    recon_run = recon.run_id
     by_frame: dict[int, list[dict[str, Any]]] = {f.frame: [] for f in record.frames}
     for d in detections:
         by_frame[d["frame"]].append(d)
@@ -371,8 +323,7 @@ def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | No
     for f in record.frames:
         dets = by_frame[f.frame]
         masks = [{"size": size, "counts": d["rle"]} for d in dets]
-        lifted = lift(_load(artifacts, recon_rows[f.frame], layout), masks,
-                      lift_config) if dets else []
+        lifted = lift(recon.load(f.frame), masks, lift_config) if dets else []
         clusters[f.frame] = lifted
         observations.append([
             Observation(frame=f.frame, det_index=d["det_id"], class_name=d["class"],
@@ -400,7 +351,7 @@ def track_video(store_path: Path, video_id: str, *, lift_config: LiftConfig | No
                               recon_run_id=recon_run, lift=dataclasses.asdict(lift_config),
                               tracker=tracker_config.to_dict(), n_tracks=n_tracks,
                               n_assigned=len(assignments), n_dropped=n_dropped))
-    segment_path, held = _append(store_path, video_id, events, "track", run_id)
+    segment_path, held = append_run(session, video_id, events, "track", run_id)
     return StageResult(video_id, run_id, {"tracks": n_tracks, "assigned": len(assignments),
                                           "dropped": n_dropped}, segment_path, held)
 

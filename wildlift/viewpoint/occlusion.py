@@ -25,8 +25,8 @@ from functools import lru_cache
 import numpy as np
 
 from wildlift.errors import InputError
-from wildlift.geometry.boxes import FACE_AXES, FACES, OrientedBoxes, _unit_face_grid
-from wildlift.geometry.rotations import _as_array
+from wildlift.geometry.boxes import FACE_AXES, FACES, OrientedBoxes, unit_face_grid
+from wildlift.geometry.checks import as_array
 
 EPS = 1e-9
 """Tolerance on the segment parameter t (a fraction of the eye-to-sample distance).
@@ -66,7 +66,7 @@ _SIGN = np.array([FACE_AXES[f][1] for f in FACES], dtype=float)
 @lru_cache(maxsize=16)
 def _unit_grid(n: int) -> np.ndarray:
     """`face_grid`'s samples (6, n*n, 3) on the unit cube [-1/2, 1/2]^3, cached, read-only."""
-    grid = _unit_face_grid(n)
+    grid = unit_face_grid(n)
     grid.flags.writeable = False
     return grid
 
@@ -148,8 +148,8 @@ def ray_box_entry(
     to its target is a point, in the box (-inf, +inf) or not (+inf, -inf). No floating-point
     warnings escape.
     """
-    o = _as_array(origins, "origins", (None, 3))
-    b = _as_array(targets, "targets", (o.shape[0], 3))
+    o = as_array(origins, "origins", (None, 3))
+    b = as_array(targets, "targets", (o.shape[0], 3))
     boxes = _check_boxes(boxes)
     r, m = o.shape[0], len(boxes)
     if r == 0 or m == 0:
@@ -219,7 +219,7 @@ def _candidates(
 
 def facing(eye_world: np.ndarray, boxes: OrientedBoxes) -> np.ndarray:
     """(N, 6) bool: faces whose outward normal points to the eye, n . (eye - centre) > 0."""
-    eye = _as_array(eye_world, "eye_world", (3,))
+    eye = as_array(eye_world, "eye_world", (3,))
     boxes = _check_boxes(boxes)
     return _facing(eye, boxes, boxes.rotation)
 
@@ -244,7 +244,7 @@ def face_occlusion(
     pairs whose bounding spheres come near the face's sight line (conservatively), then one
     slab pass covers those pairs x n*n samples.
     """
-    eye = _as_array(eye_world, "eye_world", (3,))
+    eye = as_array(eye_world, "eye_world", (3,))
     boxes = _check_boxes(boxes)
     size = _check_grid_size(n)
     count, nface, per_face = len(boxes), len(FACES), size * size

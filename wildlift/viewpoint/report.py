@@ -25,7 +25,7 @@ import numpy as np
 
 from wildlift.errors import InputError
 from wildlift.geometry import project
-from wildlift.rt.service import load_video
+from wildlift.reads import video as load_video
 from wildlift.rt.video import read_frames
 from wildlift.service import open_for_reading
 from wildlift.viewpoint import plots

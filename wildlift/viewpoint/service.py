@@ -16,14 +16,13 @@ from typing import Any
 import numpy as np
 
 from store import uuid7
-from wildlift.annotate.fit import up_world
+from wildlift import reads
 from wildlift.errors import InputError
 from wildlift.events import DomainEvent, ViewpointsRan, ViewpointsScored
 from wildlift.geometry import OrientedBoxes
 from wildlift.io import rle as rle_io
-from wildlift.io.cut3r import Cut3rLayout
-from wildlift.rt.service import _append
-from wildlift.service import open_for_reading
+from wildlift.rt.service import append_run
+from wildlift.session import SessionLike, as_session
 from wildlift.viewpoint.coverage import GradeSettings, frame_grades, summarise_track
 from wildlift.viewpoint.directions import body_directions, suggest, wildbook_viewpoint
 from wildlift.viewpoint.occlusion import face_occlusion
@@ -31,7 +30,6 @@ from wildlift.viewpoint.visibility import (
     VIEW_FACES,
     QualitySettings,
     face_quality,
-    semantic_boxes,
 )
 
 _FACE_SQL = ", ".join(f'l."{c}"' for c in ("front", "left", "top"))
@@ -75,52 +73,22 @@ class Scene:
     as_of_position: int
 
 
-def load_scene(store_path: Path, video_id: str) -> Scene:
+def load_scene(store: SessionLike, video_id: str) -> Scene:
     """The effective boxes of every track (rejected ones left out) in their semantic axes,
-    each with its frame's camera, read from one consistent state of the views."""
-    with open_for_reading(store_path) as opened:
-        videos = opened.query("SELECT width, height FROM videos WHERE video_id = ?",
-                              [video_id]).to_pylist()
-        if not videos:
-            raise InputError(f"video {video_id!r} is not in the store; run `wildlift ingest` "
-                             "first")
-        rows = opened.query(f"""
-            SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy,
-                   b.qz, {_FACE_SQL}, f.cam2world, f.K, f.gimbal_pitch, f.gimbal_roll,
-                   f.gimbal_yaw, f.model_width, f.model_height, d.rle
-            FROM boxes b
-            JOIN face_labels l USING (video_id, track_id, frame)
-            JOIN frames f USING (video_id, frame)
-            LEFT JOIN detections d ON d.video_id = b.video_id AND d.frame = b.frame
-                 AND d.track_id = b.det_track_id AND d.dropped IS NULL
-            WHERE b.video_id = ? AND b.reviewed IS DISTINCT FROM 'rejected'
-            ORDER BY b.frame, b.track_id""", [video_id]).to_pylist()
-        position = opened.head_position()
-    if not rows:
+    each with its frame's camera (`wildlift.reads.box_table`), read from one consistent
+    state of the views."""
+    session = as_session(store)
+    with session.reading():
+        record = reads.video(session, video_id, need_file=False)
+        table = reads.box_table(session, video_id)
+    if not len(table):
         raise InputError(f"video {video_id!r} has no boxes; run `wildlift fit` first")
-    if any(r["cam2world"] is None or r["K"] is None for r in rows):
+    if not table.has_camera.all():
         raise InputError(f"video {video_id!r}: some boxed frames have no camera; run "
                          "`wildlift reconstruct` first")
-    n = len(rows)
-    col = {k: [r[k] for r in rows] for k in rows[0]}
-    fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),
-                           np.column_stack([col["l"], col["w"], col["h"]]),
-                           np.column_stack([col["qw"], col["qx"], col["qy"], col["qz"]]))
-    labels = [{"front": r["front"], "left": r["left"], "top": r["top"]} for r in rows]
-    c2w = np.array(col["cam2world"], dtype=float).reshape(n, 4, 4)
-    has_gimbal = all(p is not None for p in col["gimbal_pitch"])
-    up = (up_world(c2w, np.array(col["gimbal_pitch"], float),
-                   np.array([r or 0.0 for r in col["gimbal_roll"]], float))
-          if has_gimbal else None)
-    yaw = (np.array(col["gimbal_yaw"], float)
-           if has_gimbal and all(y is not None for y in col["gimbal_yaw"]) else None)
-    width, height = videos[0]["width"], videos[0]["height"]
-    # The frames view keeps K at the model's resolution; boxes are projected into the video.
-    layout = Cut3rLayout.for_frame(width, height, max(rows[0]["model_width"],
-                                                      rows[0]["model_height"]))
-    K = np.array([layout.original_intrinsics(np.reshape(k, (3, 3))) for k in col["K"]])
-    return Scene(video_id, width, height, np.array(col["frame"]), np.array(col["track_id"]),
-                 semantic_boxes(fitted, labels), c2w, K, up, yaw, col["rle"], position)
+    return Scene(video_id, record.width, record.height, table.frames, table.track_ids,
+                 table.semantic(), table.cam2world, table.K, table.up, table.gimbal_yaw,
+                 table.rles, table.position)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -285,12 +253,13 @@ class ViewpointRun:
     inbox_segment: Path | None
 
 
-def compute_viewpoints(store_path: Path, video_id: str,
+def compute_viewpoints(store: SessionLike, video_id: str,
                        settings: ViewpointSettings | None = None) -> ViewpointRun:
     """Score every box of the video and append the run (one `ViewpointsScored` per track
     and a `ViewpointsRan`, in one batch)."""
     settings = settings or ViewpointSettings()
-    scene = load_scene(store_path, video_id)
+    session = as_session(store)
+    scene = load_scene(session, video_id)
     scores = score_scene(scene, settings)
     run_id = str(uuid7())
     events: list[DomainEvent] = [_track_event(scene, scores, int(t), run_id, settings)
@@ -298,7 +267,7 @@ def compute_viewpoints(store_path: Path, video_id: str,
     events.append(ViewpointsRan(video_id=video_id, run_id=run_id, settings=settings.to_json(),
                                 as_of_position=scene.as_of_position, n_tracks=len(events),
                                 n_frames=int(len(np.unique(scene.frames)))))
-    segment, _ = _append(store_path, video_id, events, "viewpoints", run_id)
+    segment, _ = append_run(session, video_id, events, "viewpoints", run_id)
     grades = {e.track_id: e.summary["grade"] for e in events if isinstance(e, ViewpointsScored)}
     return ViewpointRun(video_id, run_id, len(grades), int(len(np.unique(scene.frames))),
                         grades, segment)

@@ -23,12 +23,12 @@ from click.testing import CliRunner
 from support.sim import fitted_store
 
 from store import AppendBatch, write_segment
-from wildlift import service as store_service
 from wildlift.annotate import service as annotate
 from wildlift.annotate.app import DASHES, MERGE_CHOICES, AnnotationApp, _box_edges
 from wildlift.cli import app_commands, main
 from wildlift.events import NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_registry
+from wildlift.session import Session
 from wildlift.sim import simulate
 
 VIDEO = "herd"
@@ -49,9 +49,9 @@ def built(tmp_path_factory):
 @pytest.fixture(scope="module")
 def app(built):
     store, _ = built
-    with store_service.holding(store):
+    with Session.hold(store) as held:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        tool = AnnotationApp(store, VIDEO, server, poll_s=None)
+        tool = AnnotationApp(held, VIDEO, server, poll_s=None)
         try:
             yield tool
         finally:

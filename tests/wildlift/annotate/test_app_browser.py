@@ -2,7 +2,7 @@
 viser GUI and drags the gizmo; the store says what happened.
 
 One small simulated flight (zebra-herd, seed 0, 12 frames at 320x180: under 20,000
-points) is fitted into a store; the test process holds it (`holding`) and serves it with
+points) is fitted into a store; the test process holds it (`Session.hold`) and serves it with
 `AnnotationApp` on a viser server bound to 127.0.0.1, so the tests read the store while the
 app writes it. One browser for the module; the first page is shared by the tests.
 
@@ -26,6 +26,7 @@ from support.sim import fitted_store
 from store import AppendBatch
 from wildlift import service as store_service
 from wildlift.events import BoxReviewed, track_stream
+from wildlift.session import Session
 
 pytestmark = pytest.mark.slow
 
@@ -66,9 +67,9 @@ def served(browser, store):
 
     from wildlift.annotate.app import AnnotationApp
 
-    with store_service.holding(store) as held:
+    with Session.hold(store) as held:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        app = AnnotationApp(store, VIDEO, server, max_points=MAX_POINTS)
+        app = AnnotationApp(held, VIDEO, server, max_points=MAX_POINTS)
         try:
             yield server, held
         finally:

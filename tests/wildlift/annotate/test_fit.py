@@ -1,4 +1,4 @@
-"""Fitted boxes: the telemetry ground normal, PCA axes and dims, and the heading proposal."""
+"""Fitted boxes: PCA axes and dims, and the heading proposal."""
 
 from __future__ import annotations
 
@@ -12,12 +12,11 @@ from wildlift.annotate.fit import (
     Box,
     apply_heading,
     fit_obb,
-    ground_normal_cam,
     propose_heading,
-    up_world,
 )
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes, axis_angle_to_matrix, is_rotation, quat_to_matrix
+from wildlift.geometry.gravity import up_world
 from wildlift.sim.drone import gimbal_to_rotation
 
 PROPERTY = settings(max_examples=40, deadline=None)
@@ -44,39 +43,6 @@ def volume_points(dims: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     cos = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
-
-
-# --- ground normal -------------------------------------------------------------------------
-
-
-@given(yaw=st.floats(-180, 180), pitch=st.floats(-90, 30), roll=st.floats(-10, 10))
-@PROPERTY
-def test_ground_normal_is_gravity_in_dji_camera_axes(yaw, pitch, roll):
-    gravity_cam = gimbal_to_rotation(yaw, pitch, roll).T @ np.array([0.0, 0.0, -1.0])
-    assert np.allclose(ground_normal_cam(pitch, roll), gravity_cam, atol=1e-12)
-
-
-@given(pitch=st.floats(-90, 30))
-@PROPERTY
-def test_ground_normal_is_the_papers_equation_2_at_zero_roll(pitch):
-    p = np.radians(pitch)
-    assert np.allclose(ground_normal_cam(pitch, 0.0), [0.0, np.cos(p), -np.sin(p)], atol=1e-15)
-
-
-def test_ground_normal_broadcasts_over_frames():
-    n = ground_normal_cam(np.array([-90.0, -45.0, 0.0]), 0.0)
-    assert n.shape == (3, 3)
-    assert np.allclose(n, [[0, 0, 1], [0, np.sqrt(0.5), np.sqrt(0.5)], [0, 1, 0]], atol=1e-15)
-
-
-@given(yaw=st.floats(-180, 180), pitch=st.floats(-90, 0), roll=st.floats(-5, 5), gauge=rotations)
-@PROPERTY
-def test_up_world_is_up_in_any_reconstruction_gauge(yaw, pitch, roll, gauge):
-    # The reconstruction world is ENU turned by an unknown gauge rotation.
-    cam2world = np.eye(4)
-    cam2world[:3, :3] = gauge @ gimbal_to_rotation(yaw, pitch, roll)
-    cam2world[:3, 3] = [4.0, -2.0, 7.0]
-    assert np.allclose(up_world(cam2world, pitch, roll), gauge[:, 2], atol=1e-12)
 
 
 # --- PCA fit ---------------------------------------------------------------------------------

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wildlift.annotate.fit import up_world
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes, axis_angle_to_matrix
+from wildlift.geometry.gravity import up_world
 from wildlift.sim import build_scene
 from wildlift.viewpoint.directions import (
     body_directions,

@@ -1,0 +1,87 @@
+"""The store session: a held session serves every call on its one store, from any thread;
+a plain one opens the database per read or append; reads in one ``reading()`` see one
+position."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from store import AppendBatch
+from wildlift import service
+from wildlift.errors import InputError
+from wildlift.events import NoteAdded
+from wildlift.session import Session
+
+
+def note(text: str):
+    return NoteAdded(video_id="v1", text=text).to_new_event(actor="user:test")
+
+
+def test_a_held_store_is_lent_to_every_call_and_closed_once(tmp_path):
+    path = tmp_path / "s"
+    service.init_store(path)
+    with Session.hold(path) as held:
+        for i in range(3):
+            with held.writing() as lent:
+                lent.append("note:v1", [note(f"n{i}")])
+        with held.reading() as reader:
+            assert reader.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 3
+        assert held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 3
+        with pytest.raises(InputError, match="already holds"):
+            with Session.hold(path):
+                pass
+    # Released: a fresh open works and sees everything.
+    with service.open_store(path) as store:
+        assert store.head_position() == 3
+
+
+def test_calls_from_threads_are_serialised(tmp_path):
+    path = tmp_path / "s"
+    service.init_store(path)
+    errors = []
+
+    def work(k: int) -> None:
+        try:
+            for i in range(10):
+                held.append([AppendBatch(stream_id=f"note:t{k}", events=[note(f"{k}-{i}")])])
+        except Exception as error:  # noqa: BLE001  (reported below)
+            errors.append(error)
+
+    with Session.hold(path) as held:
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors
+        assert held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 40
+
+
+def test_a_plain_session_holds_nothing_between_calls(tmp_path):
+    path = tmp_path / "s"
+    service.init_store(path)
+    session = Session.open(path)
+    session.append([AppendBatch(stream_id="note:v1", events=[note("a")])])
+    # Nothing is left open: another writer (here, a holder) can take the store at once.
+    with Session.hold(path) as held:
+        assert held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 1
+
+
+def test_reads_in_one_reading_see_one_position(tmp_path):
+    path = tmp_path / "s"
+    service.init_store(path)
+    with Session.hold(path) as held:
+        seen = []
+        with held.reading() as store:
+            first = store.head_position()
+            # Another thread's append waits for the read to end.
+            t = threading.Thread(target=held.append, args=(
+                [AppendBatch(stream_id="note:v1", events=[note("x")])],))
+            t.start()
+            t.join(timeout=0.3)
+            seen.append(store.head_position())
+        t.join()
+        assert seen == [first]
+        assert held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 1
