@@ -370,7 +370,7 @@ class ReadFilter:
 
 
 class Recorder(abc.ABC):
-    """An append-only event log with the guarantees of DESIGN section 4."""
+    """An append-only event log with the guarantees of docs/architecture.md §2."""
 
     def __init__(self, schemas: SchemaRegistry, *, default_actor: str = "system") -> None:
         self.schemas = schemas

@@ -1,6 +1,6 @@
 """The DuckDB recorder: one read-write process owns ``events.duckdb``.
 
-How each guarantee is kept (DESIGN section 4, research/store.md):
+How each guarantee is kept (docs/architecture.md §2):
 
 - append-only: statement triggers on ``events`` abort any UPDATE, DELETE or TRUNCATE;
 - idempotency and optimistic concurrency: decided by ``plan_commit`` inside the

@@ -83,7 +83,7 @@ class NewEvent:
 
 @dataclasses.dataclass(frozen=True, kw_only=True, slots=True)
 class RecordedEvent:
-    """An event as stored: the envelope of DESIGN section 4."""
+    """An event as stored: the envelope of docs/architecture.md §2.2."""
 
     global_position: int
     """Position in the whole log, 1-based, strictly increasing in commit order."""

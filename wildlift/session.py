@@ -145,6 +145,11 @@ class Session:
         """Whether this session keeps the store open for writing (`Session.hold`)."""
         return self._held is not None
 
+    @property
+    def store(self) -> Store | None:
+        """The held store (None for a plain session)."""
+        return self._held
+
     def exists(self) -> bool:
         """Whether there is a store at the session's path yet."""
         return (self.path / MARKER).exists()

@@ -152,3 +152,24 @@ def test_a_split_past_the_tracks_last_box_is_refused(store):
     assert run("history", "--store", store, "--video", "v").stdout == ""
     assert "frames 9 on are track 2" in run("edit", "split", "--store", store, "v", "1",
                                              "9").stdout
+
+
+def test_undo_compensates_the_tracks_last_edit_and_refuses_what_it_cannot(store):
+    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1")
+    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "5,1,1")
+    assert run("edit", "undo", "--store", store, "v", "1").stdout.strip() == \
+        "track:v:1: now at version 3"
+    assert _box(store, 2)["l"] == 3.0  # back to the first edit's box, not the fit's
+    run("edit", "propagate", "--store", store, "v", "1", "--from-frame", "2")
+    assert _box(store, 7)["l"] == 3.0
+    run("edit", "undo", "--store", store, "v", "1")  # the whole propagate, in one batch
+    assert (_box(store, 7)["l"], _box(store, 2)["l"]) == (2.0, 3.0)
+    run("edit", "split", "--store", store, "v", "1", "5")
+    result = run("edit", "undo", "--store", store, "v", "1", code=1)
+    assert "cannot be compensated" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    result = run("edit", "undo", "--store", store, "v", "9", code=1)
+    assert "no boxes for track 9" in result.stderr
+    history = run("history", "--store", store, "--track", "1", "--frame", "2").stdout
+    assert [json.loads(line)["event_type"] for line in history.strip().splitlines()] == [
+        "BoxSet", "BoxSet", "BoxSet", "BoxSet", "BoxSet"]

@@ -1,7 +1,7 @@
 """Automatic boxes: PCA oriented boxes and their heading (gravity: `wildlift.geometry.gravity`).
 
 Frames: "world" is the reconstruction's; cameras are OpenCV (x right, y down, z forward).
-Box-local axes follow DESIGN §6: x is the length (heading, front), y the width (left),
+Box-local axes follow docs/architecture.md §6.3: x is the length (heading, front), y the width (left),
 z the height (up); a box's rotation maps box-local to world.
 """
 

@@ -62,7 +62,7 @@ def keyframe_fill(frames: np.ndarray,
     strictly increasing frames. Each of ``frames`` strictly between two consecutive
     keyframes t1 < t2 gets `interpolate_boxes` at alpha = (t - t1) / (t2 - t1); frames at
     a keyframe or outside the keyframes' span are left out (the caller passes only the
-    frames without an explicit edit of their own, DESIGN §5).
+    frames without an explicit edit of their own, docs/architecture.md §5.3).
     """
     t = as_array(frames, "frames", (None,))
     given = np.asarray(frames)  # returned with its own dtype (frame numbers are ints)

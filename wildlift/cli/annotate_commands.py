@@ -302,6 +302,27 @@ def split(store_path: Path, video_id: str, track_id: int, frame: int,
     _done(result, f"; frames {frame} on are track {result.new_track_id}")
 
 
+@edit.command()
+@store_option
+@click.argument("video_id")
+@click.argument("track_id", type=int)
+@_version
+def undo(store_path: Path, video_id: str, track_id: int, expected_version: int | None) -> None:
+    """Undo the last edit of TRACK_ID (the events one edit command appended to its stream)
+    with compensating events: the history keeps both. Merges, splits and a box made where
+    there was none are refused, with the reason.
+
+    Example:
+
+    \b
+        wildlift edit undo --store ./survey DJI_0068 3
+        wildlift history --store ./survey DJI_0068 --track 3
+    """
+    from wildlift.annotate import service
+
+    _done(service.undo(store_path, video_id, track_id, expected_version=expected_version))
+
+
 def _review_command(verdict: str, help_text: str):
     @store_option
     @click.argument("video_id")

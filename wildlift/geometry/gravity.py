@@ -15,7 +15,7 @@ def ground_normal_cam(pitch_deg: float | np.ndarray, roll_deg: float | np.ndarra
     pitch and roll (...) in degrees (pitch positive up, -90 nadir; roll positive right
     side down). Yaw does not enter: it turns about gravity.
 
-    DJI composes yaw, pitch, roll as Z-Y-X (docs/architecture.md, telemetry), which puts gravity
+    DJI composes yaw, pitch, roll as Z-Y-X (docs/architecture.md §6.4), which puts gravity
     at [sin r cos p, cos r cos p, -sin p]. The paper's Equation 2,
     [sin r, cos p cos r, -sin p cos r], applies roll first: it is the same vector at
     r = 0 and otherwise off by |r| (1 - cos p) to first order (1.4 degrees at r = 3,

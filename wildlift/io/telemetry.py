@@ -1,4 +1,4 @@
-"""Drone telemetry readers: DJI SRT sidecars (every family in research/telemetry.md §1) and
+"""Drone telemetry readers: DJI SRT sidecars (every family in docs/architecture.md §6.5) and
 AirData flight-log CSV, one `Cue` per record.
 
 Fields and where they come from:

@@ -1,6 +1,6 @@
 """The simulated drone: where it flies, where the gimbal points, and the camera that gives.
 
-Gimbal angles follow DJI's telemetry convention (research/telemetry.md §6): degrees,
+Gimbal angles follow DJI's telemetry convention (docs/architecture.md §6.4): degrees,
 yaw clockwise from north, pitch positive upwards (-90 = nadir), roll positive when the
 right side goes down, composed as Z-Y-X (yaw, then pitch, then roll) in NED. Cameras are
 OpenCV (x right, y down, z forward) and poses are cam2world in the sim's ENU world.

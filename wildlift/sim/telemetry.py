@@ -1,6 +1,6 @@
 """DJI-style telemetry for a simulated flight: one SRT cue per video frame.
 
-The cue layout is that of the gimbal-reporting DJI families (research/telemetry.md,
+The cue layout is that of the gimbal-reporting DJI families (docs/architecture.md §6.5,
 families D'/E: ``FrameCnt``, ``DiffTime``, a local timestamp, ``[focal_len]``,
 ``[dzoom_ratio]``, ``[latitude]``, ``[longitude]``, ``[rel_alt ... abs_alt ...]``,
 ``[gb_yaw ... gb_pitch ... gb_roll ...]``), rounded as DJI rounds: 6 decimals of

@@ -5,7 +5,7 @@ Body frame: a semantic box's local axes (x front, y left, z top). The camera's d
 from the animal in that frame has an azimuth (0 front, +90 left, 180 back, -90 right) and
 an elevation (+90 straight above).
 
-Wildbook / WBIA label the viewpoint on a 5 x 8 grid (research/formats.md §7): the ring
+Wildbook / WBIA label the viewpoint on a 5 x 8 grid (docs/architecture.md §6.8): the ring
 front, frontleft, left, backleft, back, backright, right, frontright in 45-degree sectors
 centred on those azimuths, with the prefix "up" between 22.5 and 67.5 degrees of
 elevation and plain "up" above 67.5 ("down" mirrors it). A drone at any useful height sees

@@ -246,7 +246,7 @@ def test_undo_compensates_and_deletes_nothing(app, session):
     session.select_track(track)
     session.set_frame(frame)
     old = app.view.box(track, frame)
-    n_history = len(annotate.history(app.store_path, video_id=VIDEO, track_id=track,
+    n_history = len(annotate.history(app.session, video_id=VIDEO, track_id=track,
                                      frame=frame))
     session.handles["Length"].value = 3.0
     session.handles["Width"].value = 1.0
@@ -260,7 +260,7 @@ def test_undo_compensates_and_deletes_nothing(app, session):
     restored = app.view.box(track, frame)
     assert np.allclose(restored.dims, old.dims) and np.allclose(restored.center, old.center)
     assert np.allclose(restored.quat, old.quat)
-    rows = annotate.history(app.store_path, video_id=VIDEO, track_id=track, frame=frame)
+    rows = annotate.history(app.session, video_id=VIDEO, track_id=track, frame=frame)
     assert len(rows) == n_history + 2 and [r["event_type"] for r in rows[-2:]] == ["BoxSet"] * 2
     # A keyframe goes back to its old mode the same way.
     session.keyframe("semantic")
@@ -319,7 +319,7 @@ def test_stale_version_is_refused_and_refreshed(app, session):
     try:
         seen = session.versions.get(track, 0)
         # Another writer edits the track first (no refresh reaches this client: no poller).
-        annotate.set_box(app.store_path, VIDEO, track, frame, dims=[2.0, 1.0, 1.0])
+        annotate.set_box(app.session, VIDEO, track, frame, dims=[2.0, 1.0, 1.0])
         head = app.head_now()
         assert session.keyframe("full") is None
         title, body = session.notices[-1]
@@ -378,7 +378,7 @@ class ShiftedApp(AnnotationApp):
 def test_cloud_is_float32_recentred(app):
     # Frame-switch time is measured by benchmarks/app_bench.py, not here.
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    shifted = ShiftedApp(app.store_path, VIDEO, server, max_points=100_000, poll_s=None)
+    shifted = ShiftedApp(app.session, VIDEO, server, max_points=100_000, poll_s=None)
     try:
         s = shifted.session_for_tests()
         for f in shifted.frames[1:] + shifted.frames[:1]:

@@ -24,7 +24,6 @@ from support import browser as ui
 from support.sim import fitted_store
 
 from store import AppendBatch
-from wildlift import service as store_service
 from wildlift.events import BoxReviewed, track_stream
 from wildlift.session import Session
 
@@ -71,7 +70,8 @@ def served(browser, store):
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         app = AnnotationApp(held, VIDEO, server, max_points=MAX_POINTS)
         try:
-            yield server, held
+            _HELD[store] = held
+            yield server, held.store
         finally:
             for name in ("close", "stop"):
                 if callable(getattr(app, name, None)):
@@ -117,8 +117,12 @@ def track(store) -> tuple[int, int]:
 # --- helpers -------------------------------------------------------------------------------
 
 
+_HELD: dict[Path, Session] = {}
+"""The session the app holds, by store path: this process reads through it."""
+
+
 def _rows(store: Path, sql: str, params: list | None = None) -> list[dict]:
-    with store_service.open_for_reading(store) as opened:
+    with _HELD[store].reading() as opened:
         return opened.query(sql, params or []).to_pylist()
 
 
@@ -135,7 +139,7 @@ def _history(store: Path, track: int, frame: int, event_type: str) -> list[dict]
 
 
 def _version(store: Path, track: int) -> int:
-    with store_service.open_for_reading(store) as opened:  # lent, under the holder's lock
+    with _HELD[store].reading() as opened:  # the held store, under its lock
         return opened.stream_version(track_stream(VIDEO, track))
 
 

@@ -1,5 +1,5 @@
-"""The boxes, face_labels and history views follow DESIGN §5's one rule, whatever order
-the edits arrive in, and an incremental update equals a rebuild."""
+"""The boxes, face_labels and history views follow the one rule of docs/architecture.md
+§5, whatever order the edits arrive in, and an incremental update equals a rebuild."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Telemetry parsers against every real DJI SRT sample, the families without a real sample
-(research/telemetry.md §1 excerpts), AirData CSV, damaged input and frame matching."""
+(docs/architecture.md §6.5), AirData CSV, damaged input and frame matching."""
 
 from __future__ import annotations
 
@@ -135,7 +135,7 @@ def test_real_samples_keep_their_encodings():
     assert "°".encode() in (DATA / "juanirache_p4_rtk.SRT").read_bytes()
 
 
-# --- families without a real sample (research/telemetry.md §1) ----------------------------
+# --- families without a real sample (docs/architecture.md §6.5) ----------------------------
 
 LEGACY = """1
 00:00:00,000 --> 00:00:01,000

@@ -1,7 +1,7 @@
 """The Grounded SAM 2 backend on tiny random-weight models built offline.
 
 The models are real transformers Grounding DINO and SAM 2 at toy sizes (configs in
-research/models.md), with a BERT tokenizer over a vocabulary of the prompt words, saved
+docs/architecture.md §8.1), with a BERT tokenizer over a vocabulary of the prompt words, saved
 once per session the way a downloaded model folder looks. With thresholds at 0 the random
 weights still produce boxes, so every code path runs; what the masks show means nothing.
 """
