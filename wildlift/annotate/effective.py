@@ -1,4 +1,5 @@
-"""The one rule for a track's effective boxes and face labels (docs/architecture.md §5), as pure code.
+"""The one rule for a track's effective boxes and face labels (docs/architecture.md §5),
+as pure code.
 
 A frame's base box is its latest explicit edit, else the automatic fit. Frames strictly
 between two consecutive full keyframes that carry no explicit edit of their own take the

@@ -2,7 +2,8 @@
 
 A labelling maps each name of `wildlift.geometry.FACES` to a signed box-local axis
 ('+x', '-x', '+y', '-y', '+z', '-z'). Labels are right-handed like the box itself:
-left = top x front, which gives the default (docs/architecture.md §6.3) front +x, top +z, left +y. A mirrored
+left = top x front, which gives the default (docs/architecture.md §6.3) front +x, top +z,
+left +y. A mirrored
 triple (left = front x top) describes no real animal, so it is refused.
 """
 
@@ -60,7 +61,8 @@ def complete_labels(front: str, top: str, left: str) -> dict[str, str]:
 
 def auto_labels() -> dict[str, str]:
     """The default labelling of a fitted box whose heading is known: front +x, top +z,
-    left +y (docs/architecture.md §6.3). A fresh dict each call (views label thousands of frames with it)."""
+    left +y (docs/architecture.md §6.3). A fresh dict each call (views label thousands of
+    frames with it)."""
     return dict(_AUTO)
 
 

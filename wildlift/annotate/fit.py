@@ -1,8 +1,8 @@
 """Automatic boxes: PCA oriented boxes and their heading (gravity: `wildlift.geometry.gravity`).
 
 Frames: "world" is the reconstruction's; cameras are OpenCV (x right, y down, z forward).
-Box-local axes follow docs/architecture.md §6.3: x is the length (heading, front), y the width (left),
-z the height (up); a box's rotation maps box-local to world.
+Box-local axes follow docs/architecture.md §6.3: x is the length (heading, front), y the
+width (left), z the height (up); a box's rotation maps box-local to world.
 """
 
 from __future__ import annotations
