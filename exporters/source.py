@@ -22,13 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from store import Store
+from wildlift import reads
 from wildlift.errors import ExportError, InputError, shown
 from wildlift.geometry import OrientedBoxes
-from wildlift.geometry.gravity import up_world
 from wildlift.io.cut3r import Cut3rLayout
-from wildlift.service import open_for_reading, stale_notes
-from wildlift.viewpoint.visibility import semantic_boxes
-from wildlift.views.annotate import track_classes
+from wildlift.reads import BoxTable, FrameCamera
+from wildlift.service import stale_notes
+from wildlift.session import Session, SessionLike, as_session
 from wildlift.views.viewpoint import VIEWPOINT_VIEWS
 
 REVIEWED_SOURCES = ("edited", "snapped", "proportions", "copied", "propagated")
@@ -38,22 +39,6 @@ box "reviewed" for ``--only-reviewed`` (interpolated boxes are not, unless accep
 UNLABELLED_POLICIES = ("ignore", "skip-frame")
 """What a training export does with the animals of a kept frame that it does not export:
 mark them as regions to ignore (the default), or leave such frames out."""
-
-
-@dataclass(frozen=True)
-class FrameCamera:
-    """One sampled frame's camera: ``cam2world (4, 4)`` to the reconstruction's world,
-    ``K (3, 3)`` at the video's resolution, ``up_world (3,)`` gravity's opposite from the
-    gimbal (None without telemetry), the model-resolution depth artifact (None if absent)."""
-
-    frame: int
-    source_frame: int
-    t: float
-    cam2world: np.ndarray
-    K: np.ndarray
-    up_world: np.ndarray | None
-    depth_artifact: str | None
-    model_K: np.ndarray
 
 
 _NO_BOXES = OrientedBoxes(np.zeros((0, 3)), np.ones((0, 3)), np.tile([1.0, 0, 0, 0], (0, 1)))
@@ -177,7 +162,7 @@ def unlabelled_policy(value: str) -> str:
     return value
 
 
-def known_videos(opened: Any, wanted: Sequence[str] = ()) -> list[str]:
+def known_videos(opened: Store, wanted: Sequence[str] = ()) -> list[str]:
     """The store's video ids, sorted; an `InputError` names any of ``wanted`` it lacks."""
     known = [r["video_id"] for r in opened.query(
         "SELECT video_id FROM videos ORDER BY video_id").to_pylist()]
@@ -187,138 +172,73 @@ def known_videos(opened: Any, wanted: Sequence[str] = ()) -> list[str]:
     return known
 
 
-def load_export(store_path: Path, video_ids: Sequence[str] = (), *, where: str | None = None,
+def load_export(store: SessionLike, video_ids: Sequence[str] = (), *, where: str | None = None,
                 only_reviewed: bool = False) -> ExportSet:
     """The boxes to export: every video (or ``video_ids``), boxes matching ``where`` (a SQL
     predicate over ``boxes b`` and ``face_visibility fv``: a box is kept when any of its
     face rows matches), reviewed ones only if asked; and the animals of their frames that
-    are not exported (`VideoExport.unlabelled`)."""
+    are not exported (`VideoExport.unlabelled`). Read at one log position."""
     selected = selection_sql(where, only_reviewed)
+    session = as_session(store)
     out = []
-    with open_for_reading(Path(store_path)) as opened:
+    with session.reading() as opened:
         known = known_videos(opened, video_ids)
-        has_viewpoints = bool(opened.query(
-            "SELECT count(*) AS n FROM frame_viewpoints").to_pylist()[0]["n"])
         for video_id in video_ids or known:
-            out.append(_video(opened, video_id, selected, has_viewpoints))
+            out.append(_video(session, video_id, selected))
         position = opened.head_position()
-        notes = stale_notes(opened, Path(store_path), VIEWPOINT_VIEWS, video_ids)
+        notes = stale_notes(opened, session.path, VIEWPOINT_VIEWS, video_ids)
     return ExportSet([v for v in out if v is not None], position, notes)
 
 
-def _video(opened: Any, video_id: str, selected: str, has_viewpoints: bool
-           ) -> VideoExport | None:
-    v = opened.query("SELECT path, width, height, fps FROM videos WHERE video_id = ?",
-                     [video_id]).to_pylist()[0]
-    frames = opened.query(
-        "SELECT frame, source_frame, t, cam2world, K, model_width, model_height, gimbal_pitch, "
-        "gimbal_roll, depth_artifact FROM frames WHERE video_id = ? AND cam2world IS NOT NULL "
-        "ORDER BY frame", [video_id]).to_pylist()
-    if not frames:
+def _video(session: Session, video_id: str, selected: str) -> VideoExport | None:
+    """One video's export; None when it has no reconstruction (nothing to place a box in)."""
+    record = reads.video(session, video_id, need_file=False)
+    _, layout, cameras = reads.cameras(session, video_id, record.width, record.height)
+    if layout is None:
         return None
-    layout = Cut3rLayout.for_frame(v["width"], v["height"],
-                                   max(frames[0]["model_width"], frames[0]["model_height"]))
-    telemetry = all(f["gimbal_pitch"] is not None for f in frames)
-    cameras = {}
-    for f in frames:
-        c2w = np.asarray(f["cam2world"], float).reshape(4, 4)
-        model_K = np.asarray(f["K"], float).reshape(3, 3)
-        up = up_world(c2w, f["gimbal_pitch"], f["gimbal_roll"] or 0.0) if telemetry else None
-        cameras[f["frame"]] = FrameCamera(f["frame"], f["source_frame"], f["t"], c2w,
-                                          layout.original_intrinsics(model_K), up,
-                                          f["depth_artifact"], model_K)
-    occlusion = ("(SELECT occlusion_pct FROM frame_viewpoints fvp WHERE fvp.video_id = "
-                 "b.video_id AND fvp.track_id = b.track_id AND fvp.frame = b.frame)"
-                 if has_viewpoints else "NULL")
     # Every box that is not rejected, marked whether the selection keeps it: the others in
-    # an exported frame are animals the export must not call background.
-    rows = opened.query(f"""
-        SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy, b.qz,
-               b.source, b.reviewed, l.front, l."left", l.top,
-               (SELECT d.rle FROM detections d WHERE d.video_id = b.video_id
-                  AND d.frame = b.frame AND d.track_id = b.det_track_id AND d.dropped IS NULL
-                  ORDER BY d.det_id LIMIT 1) AS rle,
-               (SELECT [d.x1, d.y1, d.x2, d.y2, d.score] FROM detections d
-                  WHERE d.video_id = b.video_id AND d.frame = b.frame
-                  AND d.track_id = b.det_track_id AND d.dropped IS NULL
-                  ORDER BY d.det_id LIMIT 1) AS det,
-               {occlusion} AS occlusion_pct,
-               coalesce({selected}, false) AS selected
-        FROM boxes b
-        JOIN face_labels l ON l.video_id = b.video_id AND l.track_id = b.track_id
-             AND l.frame = b.frame
-        WHERE b.video_id = ? AND b.reviewed IS DISTINCT FROM 'rejected'
-        ORDER BY b.frame, b.track_id""", [video_id]).to_pylist()
-    rows = [r for r in rows if r["frame"] in cameras]
-    kept = {r["frame"] for r in rows if r["selected"]}
-    chosen = [r for r in rows if r["selected"]]
-    left_out = [r for r in rows if not r["selected"] and r["frame"] in kept]
-    # A detection has a box when a box (rejected ones too) was fitted to it, as the box
-    # query above finds it.
-    unboxed = [d for d in opened.query("""
+    # an exported frame are animals the export must not call background. Boxes on frames
+    # without a camera cannot be placed in an image and are left out.
+    table = reads.box_table(session, video_id, select=selected, occlusion=True)
+    table = table[table.has_camera]
+    chosen = table[table.selected]
+    kept = set(chosen.frames.tolist())
+    left_out = table[~table.selected & np.isin(table.frames, list(kept))]
+    # A detection has a box when a box (rejected ones too) was fitted to it, as box_table
+    # finds it.
+    unboxed = [d for d in session.rows("""
         SELECT d.frame, d.class, d.x1, d.y1, d.x2, d.y2 FROM detections d
         WHERE d.video_id = ? AND NOT (d.dropped IS NULL AND EXISTS (SELECT 1 FROM boxes b
             WHERE b.video_id = d.video_id AND b.frame = d.frame
             AND b.det_track_id = d.track_id))
-        ORDER BY d.frame, d.det_id""", [video_id]).to_pylist() if d["frame"] in kept]
-    species = track_classes(opened, video_id)
-    col = _columns(chosen)
-    boxes = _boxes(chosen)
-    det = _detection_boxes(chosen)
+        ORDER BY d.frame, d.det_id""", [video_id]) if d["frame"] in kept]
+    species = reads.track_classes(session, video_id)
     return VideoExport(
-        video_id=video_id, path=Path(v["path"]), width=v["width"], height=v["height"],
-        fps=v["fps"], layout=layout, cameras=cameras,
-        frames=np.array(col.get("frame", []), dtype=np.int64),
-        track_ids=np.array(col.get("track_id", []), dtype=np.int64),
-        classes=[species.get(t, "animal") for t in col.get("track_id", [])], boxes=boxes,
-        sources=col.get("source", []), reviewed=col.get("reviewed", []),
-        rles=col.get("rle", []), bbox2d=det[:, :4], scores=det[:, 4],
-        occlusion_pct=_occlusion(chosen),
-        unlabelled=_unlabelled(left_out, unboxed, species))
+        video_id=video_id, path=record.path, width=record.width, height=record.height,
+        fps=record.fps, layout=layout, cameras=cameras, frames=chosen.frames,
+        track_ids=chosen.track_ids,
+        classes=[species.get(int(t), "animal") for t in chosen.track_ids],
+        boxes=chosen.semantic(), sources=chosen.sources, reviewed=chosen.reviewed,
+        rles=chosen.rles, bbox2d=chosen.bbox2d, scores=chosen.scores,
+        occlusion_pct=chosen.occlusion_pct, unlabelled=_unlabelled(left_out, unboxed, species))
 
 
-def _columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
-    return {k: [r[k] for r in rows] for k in (rows[0] if rows else ())}
-
-
-def _boxes(rows: list[dict[str, Any]]) -> OrientedBoxes:
-    if not rows:
-        return _NO_BOXES
-    col = _columns(rows)
-    fitted = OrientedBoxes(np.column_stack([col["cx"], col["cy"], col["cz"]]),
-                           np.column_stack([col["l"], col["w"], col["h"]]),
-                           np.column_stack([col["qw"], col["qx"], col["qy"], col["qz"]]))
-    return semantic_boxes(fitted, [{"front": r["front"], "left": r["left"], "top": r["top"]}
-                                   for r in rows])
-
-
-def _detection_boxes(rows: list[dict[str, Any]]) -> np.ndarray:
-    """(N, 5) x1, y1, x2, y2, score of each box's detection, NaN without one."""
-    return np.array([r["det"] if r["det"] is not None else [np.nan] * 5 for r in rows],
-                    dtype=float).reshape(len(rows), 5)
-
-
-def _occlusion(rows: list[dict[str, Any]]) -> np.ndarray:
-    return np.array([np.nan if r["occlusion_pct"] is None else r["occlusion_pct"]
-                     for r in rows], dtype=float)
-
-
-def _unlabelled(left_out: list[dict[str, Any]], unboxed: list[dict[str, Any]],
+def _unlabelled(left_out: BoxTable, unboxed: list[dict[str, Any]],
                 species: dict[int, str]) -> Unlabelled:
-    n_boxes = len(left_out)
-    frames = np.array([r["frame"] for r in left_out] + [d["frame"] for d in unboxed],
-                      dtype=np.int64)
+    frames = np.concatenate([left_out.frames, np.array([d["frame"] for d in unboxed],
+                                                       dtype=np.int64)])
     # Stable on the frame: each frame's boxes (track order), then its detections.
     order = np.argsort(frames, kind="stable")
-    bbox2d = np.vstack([_detection_boxes(left_out)[:, :4],
+    bbox2d = np.vstack([left_out.bbox2d,
                         np.array([[d["x1"], d["y1"], d["x2"], d["y2"]] for d in unboxed],
                                  dtype=float).reshape(len(unboxed), 4)])
-    box_rows = np.concatenate([np.arange(n_boxes), np.full(len(unboxed), -1)]).astype(np.int64)
-    classes = ([species.get(r["track_id"], "animal") for r in left_out]
+    box_rows = np.concatenate([np.arange(len(left_out)),
+                               np.full(len(unboxed), -1)]).astype(np.int64)
+    classes = ([species.get(int(t), "animal") for t in left_out.track_ids]
                + [d["class"] for d in unboxed])
-    occlusion = np.concatenate([_occlusion(left_out), np.full(len(unboxed), np.nan)])
+    occlusion = np.concatenate([left_out.occlusion_pct, np.full(len(unboxed), np.nan)])
     return Unlabelled(frames[order], [classes[i] for i in order], bbox2d[order],
-                      box_rows[order], _boxes(left_out), occlusion[order])
+                      box_rows[order], left_out.semantic(), occlusion[order])
 
 
 def metres_per_unit(export: ExportSet, reference: str | None) -> dict[str, float]:
