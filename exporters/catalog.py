@@ -81,7 +81,7 @@ from exporters.source import (
     selection_sql,
 )
 from wildlift.errors import ExportError, InputError
-from wildlift.service import open_for_reading
+from wildlift.session import as_session
 from wildlift.views import projectors
 
 FORMAT = "wildlift-catalog"
@@ -367,7 +367,7 @@ def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = (
     ``boxes`` rows. A bad predicate is refused before anything is written."""
     filtered = where is not None or only_reviewed
     selected = _selected_cte(selection_sql(where, only_reviewed), videos) if filtered else None
-    with open_for_reading(Path(store_path)) as opened:
+    with as_session(store_path).reading() as opened:
         known = known_videos(opened, videos)
         tables = {name: _read(opened, name, videos, selected) for name in EXPORTED_TABLES}
         position = opened.head_position()

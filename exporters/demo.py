@@ -147,9 +147,9 @@ def print_answer(console: Any, query: DemoQuery, rows: Sequence[dict[str, Any]])
 def run_queries(store: Path, queries: Sequence[DemoQuery] = QUERIES
                 ) -> dict[str, list[dict[str, Any]]]:
     """Each query's rows, read through the store's views."""
-    from wildlift.service import open_for_reading
+    from wildlift.session import as_session
 
-    with open_for_reading(store) as opened:
+    with as_session(store).reading() as opened:
         return {q.title: opened.query(q.sql).to_pylist() for q in queries}
 
 

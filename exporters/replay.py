@@ -52,7 +52,7 @@ from wildlift.geometry import OrientedBoxes, matrix_to_quat, wxyz_to_xyzw
 from wildlift.io import rle as rle_codec
 from wildlift.rt.types import Reconstruction
 from wildlift.rt.video import SampledFrame, read_frames
-from wildlift.service import open_for_reading
+from wildlift.session import as_session
 
 APPLICATION_ID = "wildlift"
 JPEG_QUALITY = 90
@@ -135,7 +135,7 @@ def _store_rows(store_path: Path, export: ExportSet
     if not ids:
         return history, quality, {}
     marks = ", ".join("?" for _ in ids)
-    with open_for_reading(store_path) as opened:
+    with as_session(store_path).reading() as opened:
         hashes = {r["video_id"]: r["sha256"] for r in opened.query(
             f"SELECT video_id, sha256 FROM videos WHERE video_id IN ({marks})", ids
         ).to_pylist()}

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from exporters.source import ExportResult, ExportSet, VideoExport, inside, prepare_out_dir
-from wildlift.service import open_for_reading
+from wildlift.session import as_session
 
 TRAJECTORY_COLUMNS = ("video_id", "track_id", "class", "frame", "t", "cx", "cy", "cz", "l",
                       "w", "h", "heading_x", "heading_y", "heading_z", "speed", "source",
@@ -152,7 +152,7 @@ def _coverage_rows(store_path: Path, tracks: set[tuple[str, int]]) -> list[list[
     if not videos:
         return []
     columns = ", ".join(f'"{c}"' for c in COVERAGE_COLUMNS)
-    with open_for_reading(Path(store_path)) as opened:
+    with as_session(store_path).reading() as opened:
         found = opened.query(
             f"SELECT {columns} FROM coverage WHERE video_id IN "
             f"({', '.join('?' * len(videos))}) ORDER BY video_id, track_id",

@@ -52,9 +52,6 @@ from wildlift.viewpoint.service import ViewpointSettings
 
 STAGES = ("ingest", "reconstruct", "segment", "track", "fit", "viewpoints")
 
-_FINISHED = dict(zip(STAGES, ("VideoRegistered", "ReconstructionRan", "SegmentationRan",
-                              "TrackingRan", "FittingRan", "ViewpointsRan"), strict=True))
-
 _RUN_EVENTS = ("VideoRegistered", "TelemetryMatched", "ReconstructionRan", "SegmentationRan",
                "TrackingRan", "FittingRan", "ViewpointsRan")
 
@@ -395,7 +392,7 @@ class _Plan:
             self.current[stage] = decision.existing
             return StageReport(stage, "skipped", time.perf_counter() - started,
                                decision.existing, decision.reason)
-        run_id, detail, warnings = self._run(stage)
+        run_id, detail, warnings = STAGE[stage].run(self, self.session)
         self.current[stage] = run_id
         self.ran.append(stage)
         if decision.reason:
@@ -408,20 +405,19 @@ class _Plan:
     def _decide(self, stage: str, log: _Log) -> _Decision:
         if stage == "ingest":
             # Decided even when forced: a different file under the same id is refused.
-            decision = self._decide_ingest(log)
+            decision = self.decide_ingest(log)
         elif self.ran:
             # The fingerprint would differ anyway (new upstream runs); say why plainly,
             # unless the stage never ran before.
-            first = log.latest(_FINISHED[stage]) is None
+            first = log.latest(STAGE[stage].finished_by) is None
             decision = _Decision(True, "" if first else f"{self.ran[-1]} ran")
         else:
-            decide: Callable[[_Log], _Decision] = getattr(self, f"_decide_{stage}")
-            decision = decide(log)
+            decision = STAGE[stage].decide(self, log)
         if stage in self.force:
             return _Decision(True, "forced")
         return decision
 
-    def _decide_ingest(self, log: _Log) -> _Decision:
+    def decide_ingest(self, log: _Log) -> _Decision:
         from wildlift.rt.video import sha256_of
 
         registered = log.latest("VideoRegistered")
@@ -460,16 +456,16 @@ class _Plan:
             stored["prompt"] = p["prompt"]
         return _compare(wanted, stored, _run_of(ran), same)
 
-    def _decide_reconstruct(self, log: _Log) -> _Decision:
+    def decide_reconstruct(self, log: _Log) -> _Decision:
         return self._decide_backend_stage(log, "ReconstructionRan", self.recon_backend, {},
                                           "same video and backend settings")
 
-    def _decide_segment(self, log: _Log) -> _Decision:
+    def decide_segment(self, log: _Log) -> _Decision:
         return self._decide_backend_stage(log, "SegmentationRan", self.seg_backend,
                                           {"prompt": self.prompt},
                                           "same video, prompt and backend settings")
 
-    def _decide_track(self, log: _Log) -> _Decision:
+    def decide_track(self, log: _Log) -> _Decision:
         wanted = {"reconstruction run": self.current["reconstruct"],
                   "segmentation run": self.current["segment"],
                   "lift settings": _plain(self.settings.lift),
@@ -487,7 +483,7 @@ class _Plan:
         lift = dataclasses.replace(self.settings.lift, depth_median=self.settings.depth_median)
         return _plain({"trim": self.settings.trim, "lift": dataclasses.asdict(lift)})
 
-    def _decide_fit(self, log: _Log) -> _Decision:
+    def decide_fit(self, log: _Log) -> _Decision:
         wanted = {"tracking run": self.current["track"], "fit settings": self._fit_settings()}
         ran = log.latest("FittingRan")
         if ran is None:
@@ -496,7 +492,7 @@ class _Plan:
         stored = {"tracking run": p["track_run_id"], "fit settings": p["settings"]}
         return _compare(wanted, stored, _run_of(ran), "same tracks and fit settings")
 
-    def _decide_viewpoints(self, log: _Log) -> _Decision:
+    def decide_viewpoints(self, log: _Log) -> _Decision:
         wanted = {"fit run": self.current["fit"], "box edits": log.last_edit(),
                   "viewpoint settings": _plain(self.settings.viewpoints.to_json())}
         ran = log.latest("ViewpointsRan")
@@ -509,44 +505,90 @@ class _Plan:
                   "box edits": log.last_edit(until=as_of), "viewpoint settings": p["settings"]}
         return _compare(wanted, stored, _run_of(ran), "same boxes, edits and settings")
 
-    # -- running ---------------------------------------------------------------------------
 
-    def _run(self, stage: str) -> tuple[str, str, tuple[str, ...]]:
-        """The stage's new run, what it made, and its warnings."""
-        from wildlift.annotate.service import fit_video
-        from wildlift.rt import service as rt
-        from wildlift.viewpoint.service import compute_viewpoints
+# --- the stages ------------------------------------------------------------------------------
 
-        path, vid = self.session, self.video_id
-        if stage == "ingest":
-            r = rt.ingest(path, self.video, telemetry=self.telemetry, prompt=self.prompt,
-                          # _decide_ingest refused another file unless forced, and what
-                          # follows an ingest runs again here.
-                          fps=self.fps, video_id=vid, replace=True,
-                          partial_telemetry=self.partial_telemetry)
-            c = r.counts
-            detail = f"{c['frames']:,} frames"
-            if "matched" in c:
-                detail += f", {c['matched']:,} matched to telemetry"
-            return r.run_id, detail, r.warnings
-        if stage == "reconstruct":
-            r = rt.reconstruct(path, vid, self.recon_backend)
-            return r.run_id, f"{r.counts['frames']:,} frames ({self.recon_backend.name})", ()
-        if stage == "segment":
-            r = rt.segment(path, vid, self.seg_backend, self.prompt)
-            return r.run_id, (f"{r.counts['detections']:,} detections in "
-                              f"{r.counts['frames']:,} frames ({self.seg_backend.name})"), ()
-        if stage == "track":
-            r = rt.track_video(path, vid, lift_config=self.settings.lift,
-                               tracker_config=self.settings.tracker)
-            c = r.counts
-            return r.run_id, (f"{c['tracks']:,} tracks, {c['assigned']:,} detections assigned, "
-                              f"{c['dropped']:,} dropped"), ()
-        if stage == "fit":
-            f = fit_video(path, vid, trim=self.settings.trim,
-                          depth_median=self.settings.depth_median)
-            return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", f.warnings
-        v = compute_viewpoints(path, vid, self.settings.viewpoints)
-        grades = " ".join(f"{t}:{g}" for t, g in sorted(v.grades.items()))
-        return v.run_id, (f"{v.n_tracks:,} tracks over {v.n_frames:,} frames"
-                          + (f", grades {grades}" if grades else "")), ()
+StageRun = tuple[str, str, tuple[str, ...]]
+"""What a stage's run made: its run id, a line for the report, and its warnings."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of `run_video`: the event that finishes its run, how it decides whether
+    its latest run had the same inputs (`_Decision`), and how it runs on the session."""
+
+    name: str
+    finished_by: str
+    decide: Callable[[_Plan, _Log], _Decision]
+    run: Callable[[_Plan, Session], StageRun]
+
+
+def _run_ingest(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.rt import service as rt
+
+    r = rt.ingest(session, plan.video, telemetry=plan.telemetry, prompt=plan.prompt,
+                  # decide_ingest refused another file unless forced, and what follows an
+                  # ingest runs again here.
+                  fps=plan.fps, video_id=plan.video_id, replace=True,
+                  partial_telemetry=plan.partial_telemetry)
+    c = r.counts
+    detail = f"{c['frames']:,} frames"
+    if "matched" in c:
+        detail += f", {c['matched']:,} matched to telemetry"
+    return r.run_id, detail, r.warnings
+
+
+def _run_reconstruct(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.rt import service as rt
+
+    r = rt.reconstruct(session, plan.video_id, plan.recon_backend)
+    return r.run_id, f"{r.counts['frames']:,} frames ({plan.recon_backend.name})", ()
+
+
+def _run_segment(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.rt import service as rt
+
+    r = rt.segment(session, plan.video_id, plan.seg_backend, plan.prompt)
+    return r.run_id, (f"{r.counts['detections']:,} detections in "
+                      f"{r.counts['frames']:,} frames ({plan.seg_backend.name})"), ()
+
+
+def _run_track(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.rt import service as rt
+
+    r = rt.track_video(session, plan.video_id, lift_config=plan.settings.lift,
+                       tracker_config=plan.settings.tracker)
+    c = r.counts
+    return r.run_id, (f"{c['tracks']:,} tracks, {c['assigned']:,} detections assigned, "
+                      f"{c['dropped']:,} dropped"), ()
+
+
+def _run_fit(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.annotate.service import fit_video
+
+    f = fit_video(session, plan.video_id, trim=plan.settings.trim,
+                  depth_median=plan.settings.depth_median)
+    return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", f.warnings
+
+
+def _run_viewpoints(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.viewpoint.service import compute_viewpoints
+
+    v = compute_viewpoints(session, plan.video_id, plan.settings.viewpoints)
+    grades = " ".join(f"{t}:{g}" for t, g in sorted(v.grades.items()))
+    return v.run_id, (f"{v.n_tracks:,} tracks over {v.n_frames:,} frames"
+                      + (f", grades {grades}" if grades else "")), ()
+
+
+PIPELINE = (
+    Stage("ingest", "VideoRegistered", _Plan.decide_ingest, _run_ingest),
+    Stage("reconstruct", "ReconstructionRan", _Plan.decide_reconstruct, _run_reconstruct),
+    Stage("segment", "SegmentationRan", _Plan.decide_segment, _run_segment),
+    Stage("track", "TrackingRan", _Plan.decide_track, _run_track),
+    Stage("fit", "FittingRan", _Plan.decide_fit, _run_fit),
+    Stage("viewpoints", "ViewpointsRan", _Plan.decide_viewpoints, _run_viewpoints),
+)
+"""The stages of `run_video`, in order."""
+
+STAGE = {stage.name: stage for stage in PIPELINE}
+assert tuple(STAGE) == STAGES

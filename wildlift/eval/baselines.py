@@ -87,9 +87,9 @@ class VideoDetections:
 
 def load_detections(store_path: Path, video_id: str) -> VideoDetections:
     """The video's detections and WildLIFT-RT's tracks from the store's views."""
-    from wildlift.service import open_for_reading
+    from wildlift.session import as_session
 
-    with open_for_reading(Path(store_path)) as opened:
+    with as_session(store_path).reading() as opened:
         t = opened.query(
             "SELECT frame, det_id, class, score, x1, y1, x2, y2, centroid_x, centroid_y, "
             "centroid_z, dropped, track_id FROM detections WHERE video_id = ? "

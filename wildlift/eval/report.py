@@ -19,7 +19,6 @@ Tracking is scored by two protocols:
 from __future__ import annotations
 
 import dataclasses
-import json
 import shutil
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
@@ -58,9 +57,9 @@ def _flight_truth(flight_dir: Path) -> tuple[Path, dict[int, str]]:
 
 
 def _query(store_path: Path, sql: str, params: Sequence[Any]) -> list[dict[str, Any]]:
-    from wildlift.service import open_for_reading
+    from wildlift.session import as_session
 
-    with open_for_reading(Path(store_path)) as opened:
+    with as_session(store_path).reading() as opened:
         return opened.query(sql, list(params)).to_pylist()
 
 
@@ -68,13 +67,13 @@ def _reconstruction_truth(store_path: Path, video_id: str, flight_dir: Path):  #
     """What the video's reconstruction did to the world, if a simulator backend made it;
     None (with the reason) for a real model, whose frame no truth describes."""
     from wildlift.eval.boxes import reconstruction_truth, synthetic_reconstruction_truth
+    from wildlift.reads import latest_run
     from wildlift.sim.emulate import ReconstructionSettings
 
-    runs = _query(store_path, "SELECT backend, settings FROM rt_runs WHERE video_id = ? AND "
-                  "stage = 'reconstruct' ORDER BY global_position DESC LIMIT 1", [video_id])
-    if not runs:
+    run = latest_run(store_path, video_id, "reconstruct")
+    if run is None:
         return None, "not reconstructed"
-    backend, settings = runs[0]["backend"], json.loads(runs[0]["settings"] or "{}")
+    backend, settings = run.backend, run.settings
     if backend == "synthetic":
         return synthetic_reconstruction_truth(
             flight_dir, seed=int(settings.get("seed", 0)),
@@ -116,11 +115,12 @@ class _Frames:
 
 
 def _tracker_config(store_path: Path, video_id: str) -> TrackerConfig:
-    runs = _query(store_path, "SELECT settings FROM rt_runs WHERE video_id = ? AND stage = "
-                  "'track' ORDER BY global_position DESC LIMIT 1", [video_id])
-    if not runs:
+    from wildlift.reads import latest_run
+
+    run = latest_run(store_path, video_id, "track")
+    if run is None:
         raise InputError(f"video {video_id!r} has no tracks; run `wildlift track` first")
-    return TrackerConfig(**json.loads(runs[0]["settings"])["tracker"])
+    return TrackerConfig(**run.settings["tracker"])
 
 
 def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: str | None = None,
@@ -195,16 +195,17 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
 def _retracked(store_path: Path, video_id: str, config: TrackerConfig) -> np.ndarray:
     """Our tracker's ids (per detection, in `load_detections` order) with ``config``,
     tracked on a scratch copy of the store."""
+    from wildlift.reads import latest_run
     from wildlift.rt.lift import LiftConfig
     from wildlift.rt.service import track_video
 
-    lift = _query(store_path, "SELECT settings FROM rt_runs WHERE video_id = ? AND stage = "
-                  "'track' ORDER BY global_position DESC LIMIT 1", [video_id])[0]
+    run = latest_run(store_path, video_id, "track")
+    assert run is not None  # _tracker_config refused a video without tracks
 
     with tempfile.TemporaryDirectory(prefix="wildlift-retrack-") as tmp:
         copy = scratch_copy(store_path, Path(tmp))
         track_video(copy, video_id, tracker_config=config,
-                    lift_config=LiftConfig(**json.loads(lift["settings"])["lift"]))
+                    lift_config=LiftConfig(**run.settings["lift"]))
         return bl.load_detections(copy, video_id).track_id
 
 
@@ -239,9 +240,9 @@ def _viewpoint_material(store_path: Path, video_id: str, flight_dir: Path
 def scratch_copy(store_path: Path, into: Path) -> Path:
     """A copy of the store to edit without touching it: its log and views copied, its
     (read-only) artifacts linked."""
-    from wildlift.service import open_for_reading
+    from wildlift.session import as_session
 
-    with open_for_reading(store_path):
+    with as_session(store_path).reading():
         pass  # catch the views up before copying them
     copy = Path(into) / "store"
     shutil.copytree(store_path, copy, ignore=shutil.ignore_patterns("artifacts", "*.lock"))

@@ -91,9 +91,9 @@ def evaluate(truth: Mapping[str, Sequence[Row]], predicted: Mapping[str, Sequenc
 def predicted_rows(store: Path, video_id: str) -> list[Row]:
     """The tracked detections of a video in the store: mask box and track id per frame
     (detections without a track are left out, as a tracker would not report them)."""
-    from wildlift.service import open_for_reading
+    from wildlift.session import as_session
 
-    with open_for_reading(Path(store)) as opened:
+    with as_session(store).reading() as opened:
         t = opened.query("SELECT frame, track_id, x1, y1, x2, y2 FROM detections WHERE "
                          "video_id = ? AND track_id IS NOT NULL", [video_id]).to_pydict()
     return list(zip(t["frame"], t["track_id"], t["x1"], t["y1"], t["x2"], t["y2"], strict=True))

@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 from wildlift.errors import InputError
 from wildlift.eval.boxes import match_detections_to_truth
 from wildlift.geometry import OrientedBoxes
-from wildlift.service import open_for_reading
+from wildlift.session import as_session
 from wildlift.viewpoint.occlusion import face_occlusion
 from wildlift.viewpoint.visibility import VIEW_FACES
 
@@ -107,7 +107,7 @@ class ViewpointScores:
 def score_against_truth(store_path: Path, video_id: str, flight_dir: Path) -> ViewpointScores:
     """The latest viewpoint run of ``video_id`` against the flight's truth."""
     gt = Path(flight_dir) / "ground_truth"
-    with open_for_reading(store_path) as opened:
+    with as_session(store_path).reading() as opened:
         rows = opened.query("""
             SELECT fv.frame, fv.track_id, fv.face, fv.visible, fv.cos_view, fv.occlusion_pct,
                    fv.e, d.rle

@@ -27,7 +27,7 @@ from wildlift.errors import InputError
 from wildlift.geometry import project
 from wildlift.reads import video as load_video
 from wildlift.rt.video import read_frames
-from wildlift.service import open_for_reading
+from wildlift.session import as_session
 from wildlift.viewpoint import plots
 from wildlift.viewpoint.coverage import GradeSettings
 from wildlift.viewpoint.directions import RING
@@ -79,7 +79,7 @@ def write_report(store_path: Path, video_id: str, directory: Path, *,
     """Draw the pictures of the video's latest viewpoint run into ``directory`` and
     return its index.html. ``workers``: processes that draw the pictures (default one per
     CPU, at most 4; 1 draws them in this process)."""
-    with open_for_reading(store_path) as opened:
+    with as_session(store_path).reading() as opened:
         if not opened.query("SELECT 1 FROM coverage WHERE video_id = ? LIMIT 1",
                             [video_id]).num_rows:
             raise _no_run(video_id)
@@ -94,7 +94,7 @@ def _no_run(video_id: str) -> InputError:
 
 
 def _write_report(store_path: Path, video_id: str, directory: Path, painter: _Painter) -> Path:
-    with open_for_reading(store_path) as opened:
+    with as_session(store_path).reading() as opened:
         coverage = opened.query("SELECT * FROM coverage WHERE video_id = ? ORDER BY track_id",
                                 [video_id]).to_pylist()
         if not coverage:
