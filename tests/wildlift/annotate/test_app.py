@@ -24,7 +24,8 @@ from support.sim import fitted_store
 
 from store import AppendBatch, write_segment
 from wildlift.annotate import service as annotate
-from wildlift.annotate.app import DASHES, MERGE_CHOICES, AnnotationApp, _box_edges
+from wildlift.annotate.app import DASHES, MERGE_CHOICES, AnnotationApp
+from wildlift.annotate.app.scene import box_edges
 from wildlift.cli import app_commands, main
 from wildlift.events import NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_registry
@@ -87,13 +88,13 @@ def _frames_of(app, track: int) -> list[int]:
 
 
 def test_box_edges_colour_the_labelled_faces():
-    segments, roles = _box_edges(np.array([4.0, 2.0, 1.0]), "-x", "+z", dashed=False)
+    segments, roles = box_edges(np.array([4.0, 2.0, 1.0]), "-x", "+z", dashed=False)
     assert segments.shape == (12, 2, 3)
     front = segments[roles == 0]
     assert len(front) == 4 and np.allclose(front[..., 0], -2.0)
     top = segments[roles == 1]  # the edge of both faces is the front's
     assert len(top) == 3 and np.allclose(top[..., 2], 0.5)
-    dashed, dashed_roles = _box_edges(np.ones(3), "+x", "+z", dashed=True)
+    dashed, dashed_roles = box_edges(np.ones(3), "+x", "+z", dashed=True)
     assert dashed.shape == (12 * DASHES, 2, 3) and (np.bincount(dashed_roles) % DASHES == 0).all()
 
 
