@@ -263,12 +263,12 @@ def _options(options: Mapping[str, Any], backend: str, video: Path) -> dict[str,
 
 
 @contextlib.contextmanager
-def _held(store: SessionLike) -> Iterator[Session]:
-    """``store`` if it is a held session (a server's), else the store held for the run."""
-    if isinstance(store, Session) and store.held:
-        yield store
+def _held(session: Session) -> Iterator[Session]:
+    """``session`` if it is held (a server's), else its store held for the run."""
+    if session.held:
+        yield session
         return
-    with Session.hold(Path(store.path if isinstance(store, Session) else store)) as held:
+    with Session.hold(session.path) as held:
         yield held
 
 

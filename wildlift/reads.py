@@ -205,14 +205,6 @@ def reconstruction(store: SessionLike, record: VideoRecord) -> ReconstructionRun
     return ReconstructionRun(run_id, layout, by_frame, session.artifacts)
 
 
-def gravity_from_gimbal(store: SessionLike, video_id: str) -> bool:
-    """Whether every sampled frame has the gimbal's pitch (the rule for ``up``)."""
-    session = as_session(store)
-    row = session.rows("SELECT count(*) AS n, count(gimbal_pitch) AS g FROM frames "
-                       "WHERE video_id = ?", [video_id])[0]
-    return bool(row["n"]) and row["g"] == row["n"]
-
-
 # --- detections --------------------------------------------------------------------------
 
 

@@ -36,6 +36,7 @@ from store import (
     AppendBatch,
     AppendResult,
     ArtifactStore,
+    IngestReport,
     SegmentRejectedError,
     Store,
     StoreLockedError,
@@ -103,8 +104,8 @@ class AppendOutcome:
 class Session:
     """The store at ``path`` for one operation (see the module's docstring).
 
-    Use `Session.open` (a plain session) or `Session.hold` (keeps the store open for
-    writing); close it, or use ``with``.
+    Use `Session.open` (a plain session, which holds nothing between calls) or
+    ``with Session.hold(path)`` (keeps the store open for writing until the block ends).
     """
 
     def __init__(self, path: Path | str, *, held: Store | None = None) -> None:
@@ -153,16 +154,6 @@ class Session:
     def exists(self) -> bool:
         """Whether there is a store at the session's path yet."""
         return (self.path / MARKER).exists()
-
-    def close(self) -> None:
-        """Nothing to release for a plain session; a held one closes when its ``hold``
-        ends."""
-
-    def __enter__(self) -> Session:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- reading ------------------------------------------------------------------
     @contextlib.contextmanager
@@ -230,7 +221,7 @@ class Session:
         with store:
             return AppendOutcome(store.append_batches(batches))
 
-    def ingest_inbox(self) -> Any:
+    def ingest_inbox(self) -> IngestReport:
         """Commit the inbox segments now (a held session; its background thread does it
         every second anyway)."""
         with self.writing() as store:

@@ -85,3 +85,27 @@ def test_reads_in_one_reading_see_one_position(tmp_path):
         t.join()
         assert seen == [first]
         assert held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 1
+
+
+def test_a_held_read_sees_one_position_while_the_inbox_waits(tmp_path):
+    # Another process's edit, already in the inbox: the background ingest (every second)
+    # must not commit it in the middle of a read.
+    import time
+
+    from store import write_segment
+    from wildlift.registry import schema_registry
+
+    path = tmp_path / "s"
+    service.init_store(path)
+    with Session.hold(path) as held:
+        with held.reading() as store:
+            first = store.head_position()
+            write_segment(path / "inbox", [AppendBatch(stream_id="note:v1",
+                                                       events=[note("from elsewhere")])],
+                          schema_registry())
+            time.sleep(2.5)
+            assert store.head_position() == first
+        deadline = time.monotonic() + 10
+        while held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 0:
+            assert time.monotonic() < deadline, "the inbox was never ingested"
+            time.sleep(0.1)

@@ -70,38 +70,33 @@ def fit_video(store: SessionLike, video_id: str, *, trim: float = 0.02,
     lift adds a masked depth median of ``depth_median`` pixels (`LiftConfig`; 0 = off)."""
     session = as_session(store)
     with session.reading():
-        record, track_settings, frames_in = frames_to_fit(session, video_id)
-        track_run = reads.latest_run(session, video_id, "track")
-        assert track_run is not None
-        n_detections = len(reads.tracked_detections(session, video_id))
-        use_gimbal = reads.gravity_from_gimbal(session, video_id)
-        warnings = _edited_on_another_run(session, video_id, track_run.run_id)
-    lift_config = dataclasses.replace(LiftConfig(**track_settings["lift"]),
+        given = fit_input(session, video_id)
+        warnings = _edited_on_another_run(session, video_id, given.track_run.run_id)
+    track_run = given.track_run
+    lift_config = dataclasses.replace(LiftConfig(**track_run.settings["lift"]),
                                       depth_median=depth_median)
-    fitted: dict[int, list[ClusterFit]] = {}
-    for fit in fit_clusters(frames_in, lift_config, size=[record.height, record.width],
-                            trim=trim):
+    fitted: dict[int, list[tuple[ClusterFit, Box]]] = {}
+    for fit in fit_clusters(given.frames, lift_config,
+                            size=[given.record.height, given.record.width], trim=trim):
         if fit.box is not None:
-            fitted.setdefault(fit.track_id, []).append(fit)
-    skipped = n_detections - sum(len(rows) for rows in fitted.values())
+            fitted.setdefault(fit.track_id, []).append((fit, fit.box))
+    skipped = given.n_detections - sum(len(rows) for rows in fitted.values())
+    use_gimbal = given.gravity
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     n_boxes = 0
     for track_id, rows in sorted(fitted.items()):
-        frames = np.array([r.frame for r in rows])
-        fitted_boxes = [r.box for r in rows if r.box is not None]
-        rotations = np.array([b.rotation for b in fitted_boxes])
+        frames = np.array([r.frame for r, _ in rows])
+        rotations = np.array([b.rotation for _, b in rows])
         signs, confidence = propose_heading(
-            np.array([b.center for b in fitted_boxes]), rotations[:, :, 0],
-            np.array([r.up if r.up is not None else b.up
-                      for r, b in zip(rows, fitted_boxes, strict=True)]), frames=frames)
+            np.array([b.center for _, b in rows]), rotations[:, :, 0],
+            np.array([r.up if r.up is not None else b.up for r, b in rows]), frames=frames)
         rotations = apply_heading(rotations, signs)
         boxes = [{"frame": int(f), "center": [float(v) for v in b.center],
                   "dims": [float(v) for v in b.dims],
                   "quat": [float(v) for v in matrix_to_quat(R)],
                   "heading_confidence": float(c), "n_points": int(r.n_points)}
-                 for f, r, b, R, c in zip(frames, rows, fitted_boxes, rotations, confidence,
-                                          strict=True)]
+                 for f, (r, b), R, c in zip(frames, rows, rotations, confidence, strict=True)]
         n_boxes += len(boxes)
         events.append(BoxesFitted(video_id=video_id, run_id=run_id,
                                   track_run_id=track_run.run_id, track_id=int(track_id),
@@ -115,12 +110,23 @@ def fit_video(store: SessionLike, video_id: str, *, trim: float = 0.02,
                      "gimbal" if use_gimbal else "none", warnings)
 
 
-def frames_to_fit(session: Session, video_id: str) -> tuple[
-        reads.VideoRecord, dict[str, Any],
-        Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]]:
-    """What `fit_video` fits, read in one go: the video, the tracking run's settings and
-    `fit_clusters`' frames (each frame's depth read only when the fit reaches it). The
-    evaluation's raw fits take the same."""
+@dataclasses.dataclass(frozen=True)
+class FitInput:
+    """What `fit_video` fits, read at one position (`fit_input`); the evaluation's raw fits
+    take the same."""
+
+    record: reads.VideoRecord
+    track_run: reads.Run
+    n_detections: int
+    """The tracked detections, each a cluster to fit."""
+    gravity: bool
+    """Whether every frame has the gimbal's up (the fit's vertical)."""
+    frames: Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]
+    """`fit_clusters`' input; each frame's depth is read only when the fit reaches it."""
+
+
+def fit_input(session: Session, video_id: str) -> FitInput:
+    """The video, its latest tracking run and its tracked detections by frame."""
     with session.reading():
         record = reads.video(session, video_id)
         recon = reads.reconstruction(session, record)
@@ -136,7 +142,8 @@ def frames_to_fit(session: Session, video_id: str) -> tuple[
         for frame, dets in sorted(by_frame.items()):
             yield recon.load(frame), recon.cameras[frame].up_world, dets
 
-    return record, track_run.settings, frames()
+    gravity = all(c.up_world is not None for c in recon.cameras.values())
+    return FitInput(record, track_run, len(detections), gravity, frames())
 
 
 def _edited_on_another_run(session: Session, video_id: str, track_run: str
@@ -570,20 +577,20 @@ def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
 
 def last_commit(store: SessionLike, video_id: str, track_id: int) -> tuple[int, int]:
     """The stream versions (before, after) of the track's last commit: its last events
-    that were appended together (one edit command's batch)."""
+    that were appended together (one edit command's batch: one timestamp, contiguous
+    positions)."""
     rows = as_session(store).rows(
-        "SELECT stream_version, global_position, recorded_at FROM events WHERE stream_id = ? "
-        "ORDER BY stream_version DESC LIMIT 10000", [track_stream(video_id, track_id)])
+        "SELECT stream_version, global_position FROM events WHERE stream_id = ? AND "
+        "recorded_at = (SELECT max(recorded_at) FROM events WHERE stream_id = ?) "
+        "ORDER BY stream_version DESC", [track_stream(video_id, track_id)] * 2)
     if not rows:
         raise InputError(f"track {track_id} of {video_id!r} has no edits to undo")
-    first = rows[0]
-    before = first["stream_version"] - 1
+    before = rows[0]["stream_version"] - 1
     for previous, row in zip(rows, rows[1:], strict=False):
-        if (row["recorded_at"] != first["recorded_at"]
-                or row["global_position"] != previous["global_position"] - 1):
+        if row["global_position"] != previous["global_position"] - 1:
             break
         before = row["stream_version"] - 1
-    return before, first["stream_version"]
+    return before, rows[0]["stream_version"]
 
 
 def plan_undo(store: SessionLike, video_id: str, track_id: int, version_before: int,
@@ -643,11 +650,10 @@ def undo(store: SessionLike, video_id: str, track_id: int, *,
          expected_version: int | None = None) -> EditResult:
     """Undo the track's last edit (`last_commit`) with compensating events."""
     session = as_session(store)
-    with session.reading():
+    with session.reading() as opened:
         if not session.rows("SELECT 1 FROM track_lineage WHERE video_id = ? AND track_id = ?",
                             [video_id, track_id]):
-            with session.reading() as opened:
-                raise _missing_track(opened, video_id, track_id)
+            raise _missing_track(opened, video_id, track_id)
         before, after = last_commit(session, video_id, track_id)
         events = plan_undo(session, video_id, track_id, before, after)
     return apply_undo(session, video_id, track_id, events,

@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 
 from wildlift import reads
 from wildlift.annotate.fit import ClusterFit, fit_clusters
-from wildlift.annotate.service import DEPTH_MEDIAN, frames_to_fit
+from wildlift.annotate.service import DEPTH_MEDIAN, fit_input
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes
 from wildlift.io import rle as rle_io
@@ -305,9 +305,11 @@ def raw_fits(store: SessionLike, video_id: str, *, trim: float = 0.02,
     tracking run's lift settings, the gimbal's up when every frame has it), but with PCA's
     own heading signs; ``box`` is None where the fit refused the cluster. Pass the
     ``trim`` and ``depth_median`` the fit used."""
-    record, track_settings, frames = frames_to_fit(as_session(store), video_id)
-    config = dataclasses.replace(LiftConfig(**track_settings["lift"]), depth_median=depth_median)
-    return fit_clusters(frames, config, size=[record.height, record.width], trim=trim)
+    given = fit_input(as_session(store), video_id)
+    config = dataclasses.replace(LiftConfig(**given.track_run.settings["lift"]),
+                                 depth_median=depth_median)
+    return fit_clusters(given.frames, config, size=[given.record.height, given.record.width],
+                        trim=trim)
 
 
 def heading_dots(box_rotations: np.ndarray, true_rotations: np.ndarray) -> np.ndarray:

@@ -104,7 +104,7 @@ def choose_video_id(store: SessionLike, video: Path, sha256: str | None = None) 
     the store has another file under that name (every `wildlift sim` flight is
     ``video.mp4``; DJI cards restart at DJI_0001): then the name and the first 8 hex digits
     of the file's sha256. The file is hashed only when its name is taken."""
-    return _free_video_id(video, reads.known_videos(as_session(store)), sha256)
+    return _free_video_id(video, reads.known_videos(store), sha256)
 
 
 def _free_video_id(video: Path, known: dict[str, dict[str, Any]], sha256: str | None) -> str:
