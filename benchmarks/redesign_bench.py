@@ -3,7 +3,7 @@ a 10,000-frame track (a CLI edit, and an edit through the held store as the box 
 makes it), the pipeline's stages in frames per second, and the demo's wall time; writes
 its section of BENCHMARKS.md.
 
-Run: .venv/bin/python benchmarks/redesign_bench.py [BASE_COMMIT]   (about 9 minutes)
+Run: .venv/bin/python benchmarks/redesign_bench.py [BASE_COMMIT]   (about 12 minutes)
 
 Each measurement (`redesign_probe.py`) runs in its own process with PYTHONPATH on one
 checkout (a git worktree of BASE_COMMIT, default 060f1b8, or this one), alternating
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from store_bench import cpu_model, write_section  # noqa: E402
 
-ROUNDS = 2
+ROUNDS = {"edits": 4, "demo": 2}
 FRAMES = 200
 
 
@@ -53,7 +53,7 @@ def main(base: str) -> None:
     runs: dict[str, dict[str, list[dict]]] = {k: {"edits": [], "demo": []} for k in trees}
     try:
         for what in ("edits", "demo"):
-            for r in range(ROUNDS):
+            for r in range(ROUNDS[what]):
                 for name, tree in trees.items():
                     runs[name][what].append(_probe(tree, what, work / f"{what}-{name}-{r}"))
     finally:
@@ -80,21 +80,21 @@ def main(base: str) -> None:
     n = len(edits("after", "cli"))
     text = f"""## The store-session redesign, side by side
 
-Run with `.venv/bin/python benchmarks/redesign_bench.py` (about 9 minutes); it rewrites
+Run with `.venv/bin/python benchmarks/redesign_bench.py` (about 12 minutes); it rewrites
 this section. Machine: {cpu_model()}, {os.cpu_count()} cores. Date: {when}. Before:
 {base} (`holding()`, per-call opens); after: {head} (`Session`, `wildlift.reads`). Each
-measurement is its own process on its checkout, alternating before and after, {ROUNDS}
-rounds.
+measurement is its own process on its checkout, alternating before and after:
+{ROUNDS['edits']} rounds of edits, {ROUNDS['demo']} demos each.
 
 **Edits on a 10,000-frame track** (two fitted tracks of 10,000 frames; `set_box` at
-{n // ROUNDS} random frames per round), ms, p50 / p95:
+{n // ROUNDS['edits']} random frames per round), ms, p50 / p95:
 
 | edit | before | after |
 |---|---|---|
 | CLI-style: the service call by store path, then a read of the changed row | {_ms(edits('before', 'cli'))} | {_ms(edits('after', 'cli'))} |
 | through the held store (the box tool's path) | {_ms(edits('before', 'held'))} | {_ms(edits('after', 'held'))} |
 
-**`wildlift demo`** (`mixed`, 512x288, {FRAMES} frames), median of {ROUNDS}: before
+**`wildlift demo`** (`mixed`, 512x288, {FRAMES} frames), median of {ROUNDS['demo']}: before
 {median('before', 'wall'):.1f} s, after {median('after', 'wall'):.1f} s wall.
 Its pipeline stages in frames per second:
 
