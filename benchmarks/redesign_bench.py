@@ -3,7 +3,7 @@ a 10,000-frame track (a CLI edit, and an edit through the held store as the box 
 makes it), the pipeline's stages in frames per second, and the demo's wall time; writes
 its section of BENCHMARKS.md.
 
-Run: .venv/bin/python benchmarks/redesign_bench.py [BASE_COMMIT]   (about 12 minutes)
+Run: .venv/bin/python benchmarks/redesign_bench.py [BASE_COMMIT]   (about 14 minutes)
 
 Each measurement (`redesign_probe.py`) runs in its own process with PYTHONPATH on one
 checkout (a git worktree of BASE_COMMIT, default 060f1b8, or this one), alternating
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from store_bench import cpu_model, write_section  # noqa: E402
 
-ROUNDS = {"edits": 4, "demo": 2}
+ROUNDS = {"edits": 4, "demo": 3}
 FRAMES = 200
 
 
@@ -68,11 +68,17 @@ def main(base: str) -> None:
         return statistics.median(run[key] if sub is None else run[key][sub]
                                  for run in runs[name]["demo"])
 
+    def paired(key: str, sub: str | None = None) -> float:
+        """The median over rounds of before / after, each round's two runs side by side
+        (the host's drift between rounds cancels)."""
+        pick = (lambda run: run[key]) if sub is None else (lambda run: run[key][sub])  # noqa: E731
+        return statistics.median(pick(b) / pick(a) for b, a in zip(
+            runs["before"]["demo"], runs["after"]["demo"], strict=True))
+
     stages = list(runs["after"]["demo"][0]["stages"])
     stage_rows = "\n".join(
         f"| {s} | {FRAMES / median('before', 'stages', s):,.0f} | "
-        f"{FRAMES / median('after', 'stages', s):,.0f} | "
-        f"{median('before', 'stages', s) / median('after', 'stages', s):.2f}x |"
+        f"{FRAMES / median('after', 'stages', s):,.0f} | {paired('stages', s):.2f}x |"
         for s in stages)
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], check=True,
                           capture_output=True, text=True).stdout.strip()
@@ -80,7 +86,7 @@ def main(base: str) -> None:
     n = len(edits("after", "cli"))
     text = f"""## The store-session redesign, side by side
 
-Run with `.venv/bin/python benchmarks/redesign_bench.py` (about 12 minutes); it rewrites
+Run with `.venv/bin/python benchmarks/redesign_bench.py` (about 14 minutes); it rewrites
 this section. Machine: {cpu_model()}, {os.cpu_count()} cores. Date: {when}. Before:
 {base} (`holding()`, per-call opens); after: {head} (`Session`, `wildlift.reads`). Each
 measurement is its own process on its checkout, alternating before and after:
@@ -95,10 +101,12 @@ measurement is its own process on its checkout, alternating before and after:
 | through the held store (the box tool's path) | {_ms(edits('before', 'held'))} | {_ms(edits('after', 'held'))} |
 
 **`wildlift demo`** (`mixed`, 512x288, {FRAMES} frames), median of {ROUNDS['demo']}: before
-{median('before', 'wall'):.1f} s, after {median('after', 'wall'):.1f} s wall.
-Its pipeline stages in frames per second:
+{median('before', 'wall'):.1f} s, after {median('after', 'wall'):.1f} s wall (paired ratio
+before / after {paired('wall'):.2f}x; above 1 is faster). Its pipeline stages in frames per
+second (reconstruct and segment are the emulators, whose code the redesign did not touch:
+their ratio shows the machine's noise):
 
-| stage | before | after | speed ratio |
+| stage | before | after | speed ratio (paired) |
 |---|---|---|---|
 {stage_rows}
 """
