@@ -281,7 +281,7 @@ class BoxesFitted(DomainEvent):
     """The automatic oriented boxes of one track, from one fitting run."""
 
     EVENT_TYPE: ClassVar[str] = "BoxesFitted"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     video_id: str
     run_id: str
@@ -290,7 +290,18 @@ class BoxesFitted(DomainEvent):
     up: str
     """"gimbal" (vertical from telemetry) or "none" (unconstrained PCA)."""
     boxes: list[dict[str, Any]]
-    """``[{frame, center [3], dims [3], quat [4] wxyz, heading_confidence, n_points}]``."""
+    """``[{frame, center [3], dims [3], quat [4] wxyz, heading_confidence, n_points,
+    confidence?, outline_fit?, inliers?}]`` (the last three optional; None on v1 fits)."""
+
+
+def _fitted_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
+    # v1 fits were per frame: nothing measured their confidence.
+    boxes = [{"confidence": None, "outline_fit": None, "inliers": None, **b}
+             for b in payload["boxes"]]
+    return {**payload, "boxes": boxes}
+
+
+UPCASTERS["BoxesFitted", 1] = _fitted_v1_v2
 
 
 @register

@@ -5,7 +5,7 @@ and configuration.
 Resumability. Every stage has a fingerprint: the sha256 of the canonical JSON of its
 inputs (the video's and telemetry's sha256, the run ids of the upstream stages it reads)
 and its configuration (backend name and ``describe()``, prompt, lift and tracker
-settings, fit trim and depth median, viewpoint settings). The events' schemas have no
+settings, fit options and depth median, viewpoint settings). The events' schemas have no
 place for the fingerprint, so it is not stored: it is recomputed from what each run
 already records (its settings, its upstream run ids, its log position) and compared with
 the fingerprint of what is asked now. A stage is skipped when its latest run matches;
@@ -19,7 +19,7 @@ Where each stage's stored inputs come from:
   (backend, settings, prompt); their ingest run is the latest ingest before them (a new
   ingest clears the video's frames and detections, so a run before it is stale).
 - track: the latest ``TrackingRan`` (lift, tracker, seg_run_id, recon_run_id).
-- fit: the latest ``FittingRan`` (trim, lift with depth median, track_run_id).
+- fit: the latest ``FittingRan`` (fit options, lift with depth median, track_run_id).
 - viewpoints: the latest ``ViewpointsRan`` (settings); the fit run and the last edit of
   the video's track streams at its ``as_of_position``, so an edit made after it
   (a box moved, faces labelled) makes the viewpoints run again.
@@ -43,7 +43,8 @@ import rich.progress
 import rich.table
 
 from store import Store
-from wildlift.annotate.service import DEPTH_MEDIAN
+from wildlift.annotate.service import DEPTH_MEDIAN, fit_settings
+from wildlift.annotate.track_fit import FitSettings
 from wildlift.errors import InputError
 from wildlift.rt.lift import LiftConfig
 from wildlift.rt.track import TrackerConfig
@@ -113,7 +114,7 @@ class PipelineSettings:
 
     lift: LiftConfig = field(default_factory=LiftConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    trim: float = 0.02
+    fit: FitSettings = field(default_factory=FitSettings)
     depth_median: int = DEPTH_MEDIAN
     viewpoints: ViewpointSettings = field(default_factory=ViewpointSettings)
 
@@ -481,7 +482,7 @@ class _Plan:
 
     def _fit_settings(self) -> dict[str, Any]:
         lift = dataclasses.replace(self.settings.lift, depth_median=self.settings.depth_median)
-        return _plain({"trim": self.settings.trim, "lift": dataclasses.asdict(lift)})
+        return _plain(fit_settings(lift, self.settings.fit))
 
     def decide_fit(self, log: _Log) -> _Decision:
         wanted = {"tracking run": self.current["track"], "fit settings": self._fit_settings()}
@@ -566,7 +567,7 @@ def _run_track(plan: _Plan, session: Session) -> StageRun:
 def _run_fit(plan: _Plan, session: Session) -> StageRun:
     from wildlift.annotate.service import fit_video
 
-    f = fit_video(session, plan.video_id, trim=plan.settings.trim,
+    f = fit_video(session, plan.video_id, fit=plan.settings.fit,
                   depth_median=plan.settings.depth_median)
     return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", f.warnings
 

@@ -19,9 +19,10 @@ from store import AppendBatch, Store, uuid7
 from wildlift import reads
 from wildlift.annotate.effective import merge_changes, plan_merge
 from wildlift.annotate.faces import complete_labels
-from wildlift.annotate.fit import Box, ClusterFit, apply_heading, fit_clusters, propose_heading
+from wildlift.annotate.fit import Box, ClusterFit, fit_clusters
 from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
 from wildlift.annotate.proportions import apply_proportions, species_ratios
+from wildlift.annotate.track_fit import FitSettings, fit_track
 from wildlift.errors import InputError, number_ranges
 from wildlift.events import (
     BoxesFitted,
@@ -37,7 +38,7 @@ from wildlift.events import (
     track_stream,
     video_stream,
 )
-from wildlift.geometry import matrix_to_quat, quat_normalize
+from wildlift.geometry import quat_normalize
 from wildlift.rt.lift import LiftConfig, lift
 from wildlift.rt.service import append_run
 from wildlift.rt.types import Reconstruction
@@ -62,52 +63,58 @@ class FitResult:
     """What the user should know (one line each)."""
 
 
-def fit_video(store: SessionLike, video_id: str, *, trim: float = 0.02,
+def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = None,
               depth_median: int = DEPTH_MEDIAN) -> FitResult:
     """Fit an oriented box to every tracked cluster of the video (re-lifted from the
-    stored reconstruction and masks with the tracking run's settings), vertical from the
-    gimbal when the frames have telemetry, heading proposed from the track's motion. The
-    lift adds a masked depth median of ``depth_median`` pixels (`LiftConfig`; 0 = off)."""
+    stored reconstruction and masks with the tracking run's settings), one track at a
+    time (`fit_track`, options ``fit``; default `FitSettings()`): vertical from the gimbal
+    when the frames have telemetry, one size per track, the heading from the track's
+    motion. The lift adds a masked depth median of ``depth_median`` pixels (`LiftConfig`;
+    0 = off)."""
+    settings = fit or FitSettings()
     session = as_session(store)
     with session.reading():
         given = fit_input(session, video_id)
+        classes = reads.track_classes(session, video_id)
         warnings = _edited_on_another_run(session, video_id, given.track_run.run_id)
     track_run = given.track_run
     lift_config = dataclasses.replace(LiftConfig(**track_run.settings["lift"]),
                                       depth_median=depth_median)
-    fitted: dict[int, list[tuple[ClusterFit, Box]]] = {}
-    for fit in fit_clusters(given.frames, lift_config,
-                            size=[given.record.height, given.record.width], trim=trim):
-        if fit.box is not None:
-            fitted.setdefault(fit.track_id, []).append((fit, fit.box))
-    skipped = given.n_detections - sum(len(rows) for rows in fitted.values())
-    use_gimbal = given.gravity
+    clusters: dict[int, list[ClusterFit]] = {}
+    for cluster in fit_clusters(given.frames, lift_config,
+                                size=[given.record.height, given.record.width]):
+        clusters.setdefault(cluster.track_id, []).append(cluster)
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     n_boxes = 0
-    for track_id, rows in sorted(fitted.items()):
-        frames = np.array([r.frame for r, _ in rows])
-        rotations = np.array([b.rotation for _, b in rows])
-        signs, confidence = propose_heading(
-            np.array([b.center for _, b in rows]), rotations[:, :, 0],
-            np.array([r.up if r.up is not None else b.up for r, b in rows]), frames=frames)
-        rotations = apply_heading(rotations, signs)
-        boxes = [{"frame": int(f), "center": [float(v) for v in b.center],
-                  "dims": [float(v) for v in b.dims],
-                  "quat": [float(v) for v in matrix_to_quat(R)],
-                  "heading_confidence": float(c), "n_points": int(r.n_points)}
-                 for f, (r, b), R, c in zip(frames, rows, rotations, confidence, strict=True)]
+    for track_id, rows in sorted(clusters.items()):
+        fitted = fit_track(rows, settings, species=classes.get(track_id))
+        if not fitted:
+            continue
+        boxes = [{"frame": b.frame, "center": [float(v) for v in b.box.center],
+                  "dims": [float(v) for v in b.box.dims],
+                  "quat": [float(v) for v in b.box.quat_wxyz],
+                  "heading_confidence": b.heading_confidence, "n_points": b.n_points,
+                  "confidence": b.confidence, "outline_fit": b.outline_fit,
+                  "inliers": b.inliers}
+                 for b in fitted]
         n_boxes += len(boxes)
         events.append(BoxesFitted(video_id=video_id, run_id=run_id,
                                   track_run_id=track_run.run_id, track_id=int(track_id),
-                                  up="gimbal" if use_gimbal else "none", boxes=boxes))
+                                  up="gimbal" if given.gravity else "none", boxes=boxes))
+    n_tracks = len(events)
     events.append(FittingRan(video_id=video_id, run_id=run_id,
                              track_run_id=track_run.run_id,
-                             settings={"trim": trim, "lift": dataclasses.asdict(lift_config)},
-                             n_tracks=len(fitted), n_boxes=n_boxes))
+                             settings=fit_settings(lift_config, settings),
+                             n_tracks=n_tracks, n_boxes=n_boxes))
     append_run(session, video_id, events, "fit", run_id)
-    return FitResult(video_id, run_id, len(fitted), n_boxes, skipped,
-                     "gimbal" if use_gimbal else "none", warnings)
+    return FitResult(video_id, run_id, n_tracks, n_boxes, given.n_detections - n_boxes,
+                     "gimbal" if given.gravity else "none", warnings)
+
+
+def fit_settings(lift_config: LiftConfig, fit: FitSettings) -> dict[str, Any]:
+    """A fitting run's settings as `FittingRan` records them (and the pipeline compares)."""
+    return {"lift": dataclasses.asdict(lift_config), "fit": fit.to_dict()}
 
 
 @dataclasses.dataclass(frozen=True)

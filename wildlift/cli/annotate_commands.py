@@ -47,24 +47,30 @@ def _done(result, also: str = "") -> None:
 @click.command()
 @store_option
 @click.argument("video_id")
-@click.option("--trim", type=float, default=0.02, show_default=True,
-              help="Share of points ignored at each end of each axis when measuring extents.")
 @click.option("--depth-median", type=int, default=5, show_default=True,
               help="Window (odd pixels, 0 = off) of the median that takes depth noise off "
                    "each mask before the fit.")
-def fit(store_path: Path, video_id: str, trim: float, depth_median: int) -> None:
-    """Fit an oriented 3D box to every tracked cluster of VIDEO_ID: PCA, the vertical from
-    the gimbal telemetry when there is some, the heading proposed from the track's motion.
+@click.option("--option", "options", multiple=True, metavar="NAME=VALUE",
+              help="A fit option (repeatable), e.g. amodal=false or turn_deg=5; "
+                   "docs/fitting.md lists them. Default: every option's default.")
+def fit(store_path: Path, video_id: str, depth_median: int, options: tuple[str, ...]) -> None:
+    """Fit an oriented 3D box to every track of VIDEO_ID from all of its frames: the
+    vertical from the gimbal telemetry when there is some, one size per track, the
+    centre behind the visible surface, the yaw chosen over the whole track, the heading
+    from the track's motion, and a confidence per box (boxes.confidence).
 
     Example:
 
     \b
         wildlift fit --store ./survey DJI_0068
-        wildlift query --store ./survey "SELECT track_id, count(*) FROM boxes GROUP BY 1"
+        wildlift fit --store ./survey DJI_0068 --option amodal=false
+        wildlift query --store ./survey "SELECT frame, confidence FROM boxes ORDER BY 2 LIMIT 5"
     """
     from wildlift.annotate import service
+    from wildlift.annotate.track_fit import FitSettings
 
-    r = service.fit_video(store_path, video_id, trim=trim, depth_median=depth_median)
+    fit = FitSettings.parse(options)
+    r = service.fit_video(store_path, video_id, fit=fit, depth_median=depth_median)
     click.echo(f"{r.video_id}: fit run {r.run_id}: {r.n_boxes} boxes on {r.n_tracks} tracks, "
                f"{r.n_skipped} clusters skipped, vertical from {r.up}")
     for warning in r.warnings:

@@ -118,6 +118,25 @@ def synthetic_reconstruction_truth(flight_dir: Path, *, seed: int = 0,
     return emulator.truth()
 
 
+def store_reconstruction_truth(store: SessionLike, video_id: str, flight_dir: Path
+                               ) -> tuple[ReconstructionTruth | None, str | None]:
+    """What the video's reconstruction did to the world, if a simulator backend made it;
+    None (with the reason) for a real model, whose frame no truth describes."""
+    from wildlift.sim.emulate import ReconstructionSettings
+
+    run = reads.latest_run(as_session(store), video_id, "reconstruct")
+    if run is None:
+        return None, "not reconstructed"
+    backend, settings = run.backend, run.settings
+    if backend == "synthetic":
+        return synthetic_reconstruction_truth(
+            flight_dir, seed=int(settings.get("seed", 0)),
+            settings=ReconstructionSettings.from_dict(settings.get("settings", {}))), None
+    if backend == "precomputed":
+        return reconstruction_truth(flight_dir), None
+    return None, f"the {backend} reconstruction has no known frame to carry the truth into"
+
+
 def true_boxes_in_recon(flight_dir: Path, frame: int, track_ids: Sequence[int], *,
                         truth: ReconstructionTruth | None = None,
                         per_frame_scale: bool = True) -> OrientedBoxes:

@@ -63,26 +63,6 @@ def _query(store_path: Path, sql: str, params: Sequence[Any]) -> list[dict[str, 
         return opened.query(sql, list(params)).to_pylist()
 
 
-def _reconstruction_truth(store_path: Path, video_id: str, flight_dir: Path):  # noqa: ANN202
-    """What the video's reconstruction did to the world, if a simulator backend made it;
-    None (with the reason) for a real model, whose frame no truth describes."""
-    from wildlift.eval.boxes import reconstruction_truth, synthetic_reconstruction_truth
-    from wildlift.reads import latest_run
-    from wildlift.sim.emulate import ReconstructionSettings
-
-    run = latest_run(store_path, video_id, "reconstruct")
-    if run is None:
-        return None, "not reconstructed"
-    backend, settings = run.backend, run.settings
-    if backend == "synthetic":
-        return synthetic_reconstruction_truth(
-            flight_dir, seed=int(settings.get("seed", 0)),
-            settings=ReconstructionSettings.from_dict(settings.get("settings", {}))), None
-    if backend == "precomputed":
-        return reconstruction_truth(flight_dir), None
-    return None, f"the {backend} reconstruction has no known frame to carry the truth into"
-
-
 def _check_frames(store_path: Path, video_id: str) -> int:
     rows = _query(store_path, "SELECT count(*) AS n, count(*) FILTER (WHERE frame <> "
                   "source_frame) AS moved FROM frames WHERE video_id = ?", [video_id])[0]
@@ -169,7 +149,9 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
             [int(detections.frame[i]), int(method_ids[i]), *map(float, detections.xyxy[i]),
              str(detections.label[i])] for i in keep]
 
-    truth, why = _reconstruction_truth(store_path, video_id, flight_dir)
+    from wildlift.eval.boxes import store_reconstruction_truth
+
+    truth, why = store_reconstruction_truth(store_path, video_id, flight_dir)
     fitted = _query(store_path, "SELECT count(*) AS n FROM boxes WHERE video_id = ?",
                     [video_id])[0]["n"]
     if truth is None:

@@ -47,7 +47,7 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(Projector):
     name = "annotate"
-    version = 3
+    version = 4
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
               "face_labels", "history", "track_lineage")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
@@ -58,7 +58,8 @@ class AnnotateProjector(Projector):
         faces = ", ".join(f'"{c}" VARCHAR' for c in _FACE_COLUMNS)
         con.execute(f"CREATE TABLE box_fits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], heading_confidence DOUBLE, n_points BIGINT, "
-                    "fit_run_id VARCHAR, det_track_id BIGINT, track_run_id VARCHAR)")
+                    "fit_run_id VARCHAR, det_track_id BIGINT, track_run_id VARCHAR, "
+                    "confidence DOUBLE)")
         con.execute(f"CREATE TABLE box_edits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], source VARCHAR, global_position BIGINT)")
         con.execute(f"CREATE TABLE keyframes ({key}, mode VARCHAR)")
@@ -67,7 +68,7 @@ class AnnotateProjector(Projector):
         con.execute(f"""CREATE TABLE boxes ({key}, cx DOUBLE, cy DOUBLE, cz DOUBLE,
             l DOUBLE, w DOUBLE, h DOUBLE, qw DOUBLE, qx DOUBLE, qy DOUBLE, qz DOUBLE,
             source VARCHAR, keyframe VARCHAR, reviewed VARCHAR, last_position BIGINT,
-            det_track_id BIGINT)""")
+            det_track_id BIGINT, confidence DOUBLE)""")
         con.execute(f"CREATE TABLE face_labels ({key}, {faces}, source VARCHAR)")
         # Every id a track of the video ever had (so a split never hands out an old one),
         # the tracker's track it descends from, and the split that made it.
@@ -196,6 +197,11 @@ def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
               boxes: list[EffectiveBox], detected: dict[int, int], position: int) -> pa.Table:
     reviews = dict(con.execute("SELECT frame, verdict FROM reviews WHERE video_id = ? AND "
                                "track_id = ?", [video, track]).fetchall())
+    # Only a box shown as fitted carries the fit's confidence.
+    span = [min((b.frame for b in boxes), default=0), max((b.frame for b in boxes), default=-1)]
+    confidence = dict(con.execute("SELECT frame, confidence FROM box_fits WHERE video_id = ? "
+                                  "AND track_id = ? AND frame BETWEEN ? AND ?",
+                                  [video, track, *span]).fetchall())
     c = np.array([b.center for b in boxes]).reshape(-1, 3)
     d = np.array([b.dims for b in boxes]).reshape(-1, 3)
     q = np.array([b.quat_wxyz for b in boxes]).reshape(-1, 4)
@@ -207,7 +213,9 @@ def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
         "source": [b.source for b in boxes], "keyframe": [b.keyframe for b in boxes],
         "reviewed": pa.array([reviews.get(b.frame) for b in boxes], pa.string()),
         "last_position": [position] * n,
-        "det_track_id": pa.array([detected.get(b.frame) for b in boxes], pa.int64())})
+        "det_track_id": pa.array([detected.get(b.frame) for b in boxes], pa.int64()),
+        "confidence": pa.array([confidence.get(b.frame) if b.source == "auto" else None
+                                for b in boxes], pa.float64())})
 
 
 def _replace(con: duckdb.DuckDBPyConnection, table: str, video: str, track: int,
@@ -276,7 +284,8 @@ def _fitted(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> N
         "quat": pa.array([b["quat"] for b in boxes], _LIST),
         "heading_confidence": [float(b["heading_confidence"]) for b in boxes],
         "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n,
-        "det_track_id": [tracker] * n, "track_run_id": [p["track_run_id"]] * n})
+        "det_track_id": [tracker] * n, "track_run_id": [p["track_run_id"]] * n,
+        "confidence": pa.array([b.get("confidence") for b in boxes], pa.float64())})
     with registered(con, "_annotate_batch", rows):
         con.execute("INSERT INTO box_fits SELECT * FROM _annotate_batch")
     con.execute("INSERT INTO track_lineage VALUES (?, ?, ?, NULL, NULL) ON CONFLICT DO NOTHING",

@@ -1,0 +1,275 @@
+"""The box fit's ablation on held-out simulator flights: every fit option on, each off in
+turn, scored against the truth and against the reconstruction; writes its section of
+EVALUATION.md (or prints it with --print).
+
+    .venv/bin/python benchmarks/fit_ablation.py prepare WORK --seeds 61,62 --preset realistic
+    .venv/bin/python benchmarks/fit_ablation.py score WORK [--print]
+
+``prepare`` simulates every scenario of the suite at the given seeds (never the suite's 0
+and 1: these are held-out flights), runs each through tracking with the commands'
+defaults and keeps the stores in WORK. ``score`` fits every prepared store with each
+configuration in memory (the fit's own core, `wildlift.annotate.track_fit`), never
+writing to the stores, and scores the boxes with the evaluation's own truth
+(`wildlift.eval.boxes`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SIZE = (512, 288)
+
+
+def _prepare_one(work: str, scenario: str, seed: int, frames: int, preset: str) -> str:
+    from wildlift.pipeline import run_video
+    from wildlift.sim import SimOptions, reconstruction_preset, simulate
+
+    name = f"{preset}-{scenario}-{seed}"
+    flight, store = Path(work) / "flights" / name, Path(work) / "stores" / name
+    if (store / "done").is_file():
+        return f"{name}: kept"
+    shutil.rmtree(store, ignore_errors=True)
+    shutil.rmtree(flight, ignore_errors=True)
+    began = time.perf_counter()
+    simulate(flight, scenario, seed, frames=frames, size=SIZE,
+             options=SimOptions(reconstruction=reconstruction_preset(preset)))
+    species = sorted({a["species"] for a in
+                      json.loads((flight / "scene.json").read_text())["animals"]})
+    run_video(store, flight / "video.mp4", prompt=species, telemetry=flight / "video.SRT",
+              video_id="v")
+    (store / "done").write_text(json.dumps({"scenario": scenario, "seed": seed,
+                                            "preset": preset, "flight": str(flight)}))
+    return f"{name}: {time.perf_counter() - began:.0f} s"
+
+
+def prepare(work: Path, seeds: list[int], preset: str, frames: int, workers: int) -> None:
+    from wildlift.sim import SUITE
+
+    scenarios = sorted({e.scenario for e in SUITE})
+    if {0, 1} & set(seeds):
+        raise SystemExit("seeds 0 and 1 are the suite's: pick held-out seeds")
+    jobs = [(str(work), scenario, s, frames, preset) for scenario in scenarios
+            for s in sorted(seeds)]
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        for line in pool.map(_prepare_one, *zip(*jobs, strict=True)):
+            print(line, flush=True)
+
+
+ALL_ON = "all on (the defaults)"
+
+
+def configurations() -> dict[str, Any]:
+    """The ablation's rows: the defaults, each option off in turn, all off, and the fit
+    before the track-level fit (per-frame PCA, `fit_video` until this fit)."""
+    from wildlift.annotate.track_fit import FitSettings
+
+    base = FitSettings()
+    rows: dict[str, Any] = {ALL_ON: base}
+    toggles = {"track dimensions": {"track_dims": False},
+               "amodal centre": {"amodal": False},
+               "yaw chosen over the track": {"smooth_yaw": False},
+               "species proportions": {"shape_prior": False}}
+    for name, change in toggles.items():
+        rows[f"without {name}"] = dataclasses.replace(base, **change)
+    rows["yaw from the outline"] = dataclasses.replace(base, yaw_from="silhouette")
+    rows["dims from the outline"] = dataclasses.replace(base, dims_from="outline")
+    rows["surface at the 25 % distance"] = dataclasses.replace(base, range_quantile=0.25)
+    rows["with centre smoothing"] = dataclasses.replace(base, smooth_center=True)
+    rows["turns cost 1 deg per frame"] = dataclasses.replace(base, turn_deg=1.0)
+    rows["turns cost 10 deg per frame"] = dataclasses.replace(base, turn_deg=10.0)
+    rows["all off"] = dataclasses.replace(base, track_dims=False, amodal=False,
+                                          smooth_yaw=False, shape_prior=False)
+    rows["per-frame PCA (before)"] = None
+    return rows
+
+
+class _Flight:
+    """One prepared store's clusters (per mask erosion) and its truth, kept in memory."""
+
+    def __init__(self, store: Path) -> None:
+        from wildlift import reads
+        from wildlift.eval.boxes import match_detections_to_truth, store_reconstruction_truth
+        from wildlift.session import Session
+
+        info = json.loads((store / "done").read_text())
+        self.name = store.name
+        self.flight = Path(info["flight"])
+        self.session = Session.open(store)
+        self.truth, why = store_reconstruction_truth(self.session, "v", self.flight)
+        if self.truth is None:
+            raise SystemExit(f"{store}: {why}")
+        scene = json.loads((self.flight / "scene.json").read_text())
+        self.species = {int(a["track_id"]): a["species"] for a in scene["animals"]}
+        record = reads.video(self.session, "v", need_file=False)
+        dets = reads.tracked_detections(self.session, "v")
+        matches = match_detections_to_truth(self.flight, [
+            {"frame": d["frame"], "rle": d["rle"], "size": [record.height, record.width]}
+            for d in dets])
+        self.true_id = {(d["frame"], d["det_id"]): m.track_id
+                        for d, m in zip(dets, matches, strict=True)}
+        self.classes = reads.track_classes(self.session, "v")
+        self._clusters: dict[int, list[Any]] = {}
+        self._recon_boxes: dict[tuple[int, int], Any] = {}
+
+    def clusters(self, erode_px: int) -> list[Any]:
+        import dataclasses as dc
+
+        from wildlift.annotate.fit import fit_clusters
+        from wildlift.annotate.service import DEPTH_MEDIAN, fit_input
+        from wildlift.rt.lift import LiftConfig
+
+        if erode_px not in self._clusters:
+            given = fit_input(self.session, "v")
+            config = dc.replace(LiftConfig(**given.track_run.settings["lift"]),
+                                depth_median=DEPTH_MEDIAN)
+            self._clusters[erode_px] = fit_clusters(
+                given.frames, config, size=[given.record.height, given.record.width],
+                erode_px=erode_px)
+        return self._clusters[erode_px]
+
+    def recon_boxes(self, keys: list[tuple[int, int]]) -> Any:
+        from wildlift.eval.boxes import reconstruction_boxes
+
+        missing = [k for k in keys if k not in self._recon_boxes]
+        if missing:
+            boxes = reconstruction_boxes(self.flight, [f for f, _ in missing],
+                                         [t for _, t in missing], truth=self.truth)
+            for i, k in enumerate(missing):
+                self._recon_boxes[k] = boxes[i]
+        return [self._recon_boxes[k] for k in keys]
+
+
+def fitted_boxes(flight: _Flight, settings: Any) -> list[tuple[int, int, Any]]:
+    """(frame, det_id, Box) of every fitted cluster under ``settings`` (None: the fit
+    before, per-frame PCA with the motion heading)."""
+    from wildlift.annotate.fit import Box, apply_heading, propose_heading
+    from wildlift.annotate.track_fit import fit_track
+
+    clusters = flight.clusters(0)
+    by_track: dict[int, list[Any]] = {}
+    for c in clusters:
+        if settings is not None or c.box is not None:
+            by_track.setdefault(c.track_id, []).append(c)
+    out = []
+    for rows in by_track.values():
+        if settings is None:
+            rot = np.array([c.box.rotation for c in rows])
+            signs, _ = propose_heading(np.array([c.box.center for c in rows]), rot[:, :, 0],
+                                       np.array([c.up if c.up is not None else c.box.up
+                                                 for c in rows]),
+                                       frames=np.array([c.frame for c in rows]))
+            rot = apply_heading(rot, signs)
+            out += [(c.frame, c.det_id, Box(c.box.center, c.box.dims, R))
+                    for c, R in zip(rows, rot, strict=True)]
+        else:
+            det = {c.frame: c.det_id for c in rows}
+            species = flight.classes.get(rows[0].track_id)
+            out += [(b.frame, det[b.frame], b.box)
+                    for b in fit_track(rows, settings, species=species)]
+    return out
+
+
+def score(flight: _Flight, boxes: list[tuple[int, int, Any]]) -> dict[str, list]:
+    """Per box matched to a true animal: species, IoU and yaw error against the truth and
+    against the reconstruction, and the heading's cosine with the true front."""
+    from wildlift.eval.boxes import heading_dots, true_boxes_in_recon, yaw_error_deg
+    from wildlift.geometry import OrientedBoxes
+    from wildlift.geometry.iou import iou_3d
+
+    kept = [(f, flight.true_id[(f, d)], b) for f, d, b in boxes
+            if flight.true_id.get((f, d)) is not None]
+    fitted = OrientedBoxes.from_matrices(np.array([b.center for _, _, b in kept]),
+                                         np.array([b.dims for _, _, b in kept]),
+                                         np.array([b.rotation for _, _, b in kept]))
+    true = [true_boxes_in_recon(flight.flight, f, [t], truth=flight.truth) for f, t, _ in kept]
+    true = OrientedBoxes(np.concatenate([t.center for t in true]),
+                         np.concatenate([t.dims for t in true]),
+                         np.concatenate([t.quat_wxyz for t in true]))
+    recon = flight.recon_boxes([(f, t) for f, t, _ in kept])
+    recon = OrientedBoxes(np.concatenate([r.center for r in recon]),
+                          np.concatenate([r.dims for r in recon]),
+                          np.concatenate([r.quat_wxyz for r in recon]))
+    return {"species": [flight.species[t] for _, t, _ in kept],
+            "iou": iou_3d(fitted, true).tolist(),
+            "yaw": yaw_error_deg(fitted.rotation, true.rotation).tolist(),
+            "iou_recon": iou_3d(fitted, recon).tolist(),
+            "yaw_recon": yaw_error_deg(fitted.rotation, recon.rotation).tolist(),
+            "dot": heading_dots(fitted.rotation, true.rotation).tolist()}
+
+
+def summarise(scores: list[dict[str, list]]) -> dict[str, dict[str, float]]:
+    from wildlift.eval.effort import ACCEPT_IOU, ACCEPT_YAW_DEG
+
+    pooled = {k: np.concatenate([np.asarray(s[k]) for s in scores]) for k in scores[0]}
+    out = {}
+    for group in [*sorted(set(pooled["species"])), "all"]:
+        sel = np.ones(len(pooled["iou"]), bool) if group == "all" else (
+            pooled["species"] == group)
+        truth = (pooled["iou"][sel] >= ACCEPT_IOU) & (pooled["yaw"][sel] <= ACCEPT_YAW_DEG)
+        recon = ((pooled["iou_recon"][sel] >= ACCEPT_IOU)
+                 & (pooled["yaw_recon"][sel] <= ACCEPT_YAW_DEG))
+        out[group] = {"boxes": int(sel.sum()), "truth": float(truth.mean()),
+                      "recon": float(recon.mean()),
+                      "flips": float(np.mean(pooled["dot"][sel] < 0)),
+                      "iou": float(np.median(pooled["iou"][sel])),
+                      "iou_recon": float(np.median(pooled["iou_recon"][sel]))}
+    return out
+
+
+def run_scores(work: Path, only: list[str] | None = None) -> dict[str, Any]:
+    stores = sorted(p for p in (work / "stores").iterdir() if (p / "done").is_file())
+    presets = sorted({p.name.split("-")[0] for p in stores})
+    configs = configurations()
+    results: dict[str, Any] = {}
+    for preset in presets:
+        flights = [_Flight(p) for p in stores if p.name.startswith(preset + "-")]
+        results[preset] = {}
+        for name, settings in configs.items():
+            if only and name not in only:
+                continue
+            began = time.perf_counter()
+            results[preset][name] = summarise([score(f, fitted_boxes(f, settings))
+                                               for f in flights])
+            print(f"{preset} / {name}: {time.perf_counter() - began:.0f} s "
+                  f"{results[preset][name]['all']}", flush=True)
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("prepare")
+    p.add_argument("work", type=Path)
+    p.add_argument("--seeds", default="61,62")
+    p.add_argument("--preset", default="realistic")
+    p.add_argument("--frames", type=int, default=100)
+    p.add_argument("--workers", type=int, default=2)
+    p = sub.add_parser("score")
+    p.add_argument("work", type=Path)
+    p.add_argument("--only", action="append")
+    args = parser.parse_args()
+    if args.command == "score":
+        results = run_scores(args.work, args.only)
+        (args.work / "ablation.json").write_text(json.dumps(results, indent=1))
+    elif args.command == "prepare":
+        prepare(args.work, [int(s) for s in args.seeds.split(",")], args.preset, args.frames,
+                args.workers)
+
+
+if __name__ == "__main__":
+    main()

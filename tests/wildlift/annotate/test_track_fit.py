@@ -1,0 +1,207 @@
+"""The track-level fit: its pure parts on cases with known answers, and whole tracks of
+a known box seen from a moving camera."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from wildlift.annotate.fit import ClusterFit
+from wildlift.annotate.priors import SPECIES_SIZE_M, proportions, size_prior
+from wildlift.annotate.track_fit import (
+    FitSettings,
+    chain_argmin,
+    fit_track,
+    frame_view,
+    horizontal_axis,
+    rts_smooth,
+    weighted_median,
+)
+from wildlift.errors import InputError
+from wildlift.eval.boxes import yaw_error_deg
+from wildlift.geometry import OrientedBoxes
+from wildlift.geometry.iou import iou_3d
+
+PROPERTY = settings(max_examples=30, deadline=None)
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def yaw_rotation(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def visible_surface(center: np.ndarray, dims: np.ndarray, rotation: np.ndarray,
+                    eye: np.ndarray, rng: np.random.Generator, n: int = 4000) -> np.ndarray:
+    """Points on the faces of the box that face ``eye``, as a camera would see them
+    (denser where a face turns towards it)."""
+    out = []
+    for k in range(3):
+        for side in (-1.0, 1.0):
+            normal = side * rotation[:, k]
+            facing = float(normal @ (eye - center)) / np.linalg.norm(eye - center)
+            if facing <= 0:
+                continue
+            local = rng.uniform(-0.5, 0.5, (int(n * facing), 3)) * dims
+            local[:, k] = side * dims[k] / 2
+            out.append(center + local @ rotation.T)
+    return np.concatenate(out)
+
+
+def box_track(rng: np.random.Generator, *, frames: int = 30, dims=(2.4, 0.6, 1.6),
+              yaw0: float = 0.4, turn: float = 0.01, speed: float = 0.05,
+              depth_noise: float = 0.0, bearing_step: float = 0.05
+              ) -> tuple[list[ClusterFit], list[tuple]]:
+    """A box walking along its length, seen from a drone circling it at ~40 m, 45
+    degrees down; ``depth_noise`` moves each point along its ray (std, world units)."""
+    dims = np.asarray(dims, float)
+    fits, truth = [], []
+    position = np.zeros(3)
+    for i in range(frames):
+        yaw = yaw0 + turn * i
+        R = yaw_rotation(yaw)
+        position = position + speed * R[:, 0]
+        center = position + np.array([0.0, 0.0, dims[2] / 2])
+        bearing = bearing_step * i
+        eye = center + 28.0 * np.array([np.cos(bearing), np.sin(bearing), 1.0])
+        points = visible_surface(center, dims, R, eye, rng)
+        if depth_noise:
+            rays = (points - eye) / np.linalg.norm(points - eye, axis=1, keepdims=True)
+            points = points + rays * rng.normal(0, depth_noise, (len(points), 1))
+        fits.append(ClusterFit(i, i, 1, points, len(points), UP, None, eye))
+        truth.append((center, dims, R))
+    return fits, truth
+
+
+def scores(boxes, truth) -> tuple[np.ndarray, np.ndarray]:
+    fitted = OrientedBoxes.from_matrices(np.array([b.box.center for b in boxes]),
+                                         np.array([b.box.dims for b in boxes]),
+                                         np.array([b.box.rotation for b in boxes]))
+    true = OrientedBoxes.from_matrices(np.array([c for c, _, _ in truth]),
+                                       np.array([d for _, d, _ in truth]),
+                                       np.array([R for _, _, R in truth]))
+    return iou_3d(fitted, true), yaw_error_deg(fitted.rotation, true.rotation)
+
+
+def test_a_known_box_is_recovered_from_its_visible_half():
+    fits, truth = box_track(np.random.default_rng(1))
+    boxes = fit_track(fits, species="zebra")
+    iou, yaw = scores(boxes, truth)
+    assert len(boxes) == len(fits)
+    assert np.median(iou) > 0.8 and iou.min() > 0.6
+    assert yaw.max() < 5
+    # The heading follows the motion: the length axis points the way the box walks.
+    fronts = np.array([b.box.rotation[:, 0] for b in boxes])
+    assert np.all(np.sum(fronts * np.array([R[:, 0] for _, _, R in truth]), axis=1) > 0.9)
+    # One size for the whole track.
+    assert np.ptp(np.array([b.box.dims for b in boxes]), axis=0).max() < 1e-9
+
+
+def test_the_amodal_centre_and_track_dims_are_what_recover_it():
+    fits, truth = box_track(np.random.default_rng(2))
+    on = np.median(scores(fit_track(fits), truth)[0])
+    off = np.median(scores(fit_track(fits, FitSettings(amodal=False)), truth)[0])
+    assert off < on - 0.05
+    # Circled once with depth error along the rays: each frame's extents stretch along
+    # its view; the track's dims come from the frames that see each axis across it.
+    fits, truth = box_track(np.random.default_rng(2), depth_noise=0.3, bearing_step=0.2)
+    on = np.median(scores(fit_track(fits), truth)[0])
+    off = np.median(scores(fit_track(fits, FitSettings(track_dims=False)), truth)[0])
+    assert off < on - 0.05
+
+
+def test_depth_noise_along_the_rays_leaves_the_yaw_chosen_over_the_track():
+    fits, truth = box_track(np.random.default_rng(3), depth_noise=0.4)
+    _, yaw_track = scores(fit_track(fits), truth)
+    _, yaw_frame = scores(fit_track(fits, FitSettings(smooth_yaw=False)), truth)
+    assert np.mean(yaw_track) <= np.mean(yaw_frame)
+    assert np.median(yaw_track) < 15
+
+
+def test_fit_track_refuses_frames_out_of_order_and_skips_tiny_clusters():
+    fits, _ = box_track(np.random.default_rng(4), frames=5)
+    with pytest.raises(InputError, match="frame order"):
+        fit_track(fits[::-1])
+    tiny = dataclasses.replace(fits[2], points_world=fits[2].points_world[:3])
+    assert [b.frame for b in fit_track([*fits[:2], tiny, *fits[3:]])] == [0, 1, 3, 4]
+    assert fit_track([]) == []
+
+
+def test_settings_are_checked():
+    for bad in ({"yaw_from": "mask"}, {"dims_from": "x"}, {"turn_deg": 0},
+                {"range_quantile": 1.0}, {"trim": 0.5}, {"outline": "sphere"}):
+        with pytest.raises(InputError):
+            FitSettings(**bad)
+    assert FitSettings().to_dict()["yaw_from"] == "points"
+
+
+@PROPERTY
+@given(st.floats(0, np.pi), st.floats(1.5, 4.0), st.floats(0.2, 0.8))
+def test_horizontal_axis_finds_the_length_of_a_flat_cloud(yaw, length, width):
+    rng = np.random.default_rng(0)
+    local = rng.uniform(-0.5, 0.5, (2000, 3)) * np.array([length, width, 1.0])
+    axis, elongation = horizontal_axis(local @ yaw_rotation(yaw).T, UP)
+    assert abs(axis @ yaw_rotation(yaw)[:, 0]) > np.cos(np.radians(3))
+    assert elongation == pytest.approx(1 - (width / length) ** 2, abs=0.1)
+
+
+def test_frame_view_measures_the_outline_at_the_clusters_distance():
+    rng = np.random.default_rng(5)
+    eye = np.array([0.0, 0.0, 0.0])
+    # A flat square 2 x 2 facing the camera at distance 50, its depth scrambled along the
+    # rays: the outline does not change, because every point keeps its ray.
+    square = np.column_stack([rng.uniform(-1, 1, (4000, 2)), np.full(4000, 50.0)])
+    scrambled = square * rng.uniform(0.8, 1.2, (4000, 1))
+    for points in (square, scrambled):
+        view = frame_view(points, eye, trim=0.0)
+        assert view.extents[0] == pytest.approx(2.0, rel=0.05)
+        assert view.extents.max() == pytest.approx(2 * np.sqrt(2), rel=0.05)
+    with pytest.raises(InputError, match="at least 4"):
+        frame_view(square[:3], eye)
+
+
+def test_rts_smooth_recovers_a_constant_velocity_track():
+    rng = np.random.default_rng(6)
+    t = np.arange(200.0)
+    truth = np.column_stack([0.1 * t, -0.05 * t + 3])
+    noisy = truth + rng.normal(0, 0.5, truth.shape)
+    smoothed = rts_smooth(t, noisy, np.full(200, 0.25), 1e-6)
+    assert np.sqrt(np.mean((smoothed - truth) ** 2)) < 0.1
+    assert np.sqrt(np.mean((noisy - truth) ** 2)) > 0.4
+    # A gap in time is bridged by the velocity.
+    kept = np.r_[0:80, 120:200]
+    bridged = rts_smooth(t[kept], noisy[kept], np.full(160, 0.25), 1e-6)
+    assert np.abs(bridged - truth[kept]).max() < 0.5
+    with pytest.raises(InputError):
+        rts_smooth(t[::-1], noisy, np.full(200, 0.25), 1e-6)
+
+
+def test_chain_argmin_trades_misfit_against_turns_exactly():
+    # Bin 0 is best everywhere but frame 2, where bin 10 is slightly better: a costly turn
+    # is not worth it, a cheap one is.
+    unary = np.zeros((5, 20)) + 1.0
+    unary[:, 0] = 0.0
+    unary[2, 0], unary[2, 10] = 1.0, 0.0
+    assert chain_argmin(unary, np.ones(4), 1.0).tolist() == [0, 0, 0, 0, 0]
+    assert chain_argmin(unary, np.ones(4), 1e-4).tolist() == [0, 0, 10, 0, 0]
+    # Yaw wraps at 180 degrees: bin 19 is next to bin 0.
+    wrap = np.ones((2, 20))
+    wrap[0, 19], wrap[1, 0] = 0.0, 0.0
+    assert chain_argmin(wrap, np.ones(1), 0.4).tolist() == [19, 0]
+
+
+def test_weighted_median():
+    assert weighted_median(np.array([1.0, 2.0, 10.0]), np.array([1.0, 1.0, 1.0])) == 2.0
+    assert weighted_median(np.array([1.0, 2.0, 10.0]), np.array([0.0, 0.0, 1.0])) == 10.0
+    assert weighted_median(np.array([1.0, 2.0, 3.0]), np.zeros(3)) == 2.0
+
+
+def test_size_priors_are_plausible_and_unknown_species_have_none():
+    for species, (length, width, height) in SPECIES_SIZE_M.items():
+        assert length > width > 0 and height > 0, species
+    assert proportions("Zebra")[0] == 1.0
+    assert size_prior("okapi") is None and proportions(None) is None

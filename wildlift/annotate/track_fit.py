@@ -1,0 +1,455 @@
+"""The track-level box fit: one animal's boxes from all of its frames (docs/fitting.md).
+
+A per-frame PCA box (`wildlift.annotate.fit.fit_obb`) sees only the visible surface of one
+frame. Over a track the footage knows more: the animal's size does not change, its
+centre and heading move smoothly, and the hidden half of the body lies behind the visible
+surface. `fit_track` uses each of these, every one an option of `FitSettings` so that
+each can be switched off and measured (EVALUATION.md, the fit's ablation).
+
+Frames follow `wildlift.annotate.fit`: world is the reconstruction's, box-local x is the
+length (front), y the width (left), z the height (up).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from wildlift.annotate.fit import Box, ClusterFit, apply_heading, propose_heading
+from wildlift.annotate.priors import SIZE_SPREAD, proportions
+from wildlift.errors import InputError
+from wildlift.geometry.checks import as_array, unit
+
+
+@dataclass(frozen=True, eq=False)
+class TrackBox:
+    """One fitted box of a track and what the fit knows of it."""
+
+    frame: int
+    box: Box
+    heading_confidence: float
+    """In [0, 1] (`propose_heading`)."""
+    outline_fit: float
+    """In (0, 1]: exp(-misfit) of the box's outline against the cluster's, the misfit in
+    units of the track's typical one (1: a perfect outline)."""
+    inliers: float
+    """Share of the frame's points inside the box."""
+    n_points: int
+
+    @property
+    def confidence(self) -> float:
+        """In [0, 1]: how far the box can be trusted as it is (docs/fitting.md): the
+        outline's fit and the heading's confidence together; the browser tool's "next
+        frame to check" and the simulated annotator visit the lowest first."""
+        return float(self.outline_fit * (0.5 + 0.5 * self.heading_confidence))
+
+
+def _horizontal_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    seed = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = unit(seed - (seed @ up) * up, "basis")
+    return e1, np.cross(up, e1)
+
+
+def horizontal_axis(points_world: np.ndarray, up_world: np.ndarray) -> tuple[np.ndarray, float]:
+    """The major axis (3,) of ``points_world (N, 3)`` in the plane normal to ``up_world``,
+    and the elongation 1 - minor / major variance there, in [0, 1]."""
+    points = as_array(points_world, "points_world", (None, 3))
+    up = unit(as_array(up_world, "up_world", (3,)), "up_world")
+    e1, e2 = _horizontal_basis(up)
+    xy = (points - points.mean(axis=0)) @ np.column_stack([e1, e2])
+    variances, vectors = np.linalg.eigh(xy.T @ xy / max(len(points), 1))
+    major = vectors[:, 1]
+    elongation = 1.0 - variances[0] / variances[1] if variances[1] > 0 else 0.0
+    return unit(major[0] * e1 + major[1] * e2, "major axis"), float(np.clip(elongation, 0, 1))
+
+
+def rts_smooth(t: np.ndarray, z: np.ndarray, r: np.ndarray, q: float) -> np.ndarray:
+    """Rauch-Tung-Striebel smoothing of observations ``z (F, D)`` at strictly increasing
+    times ``t (F,)`` with a constant-velocity model per coordinate: observation variance
+    ``r (F,)`` (> 0) and white acceleration of spectral density ``q`` (> 0). Returns the
+    smoothed positions (F, D)."""
+    t = as_array(t, "t", (None,))
+    n = len(t)
+    z = as_array(z, "z", (n, None))
+    r = as_array(r, "r", (n,))
+    if n and (np.diff(t) <= 0).any():
+        raise InputError("t must be strictly increasing")
+    if not q > 0 or (r <= 0).any():
+        raise InputError("need q > 0 and r > 0")
+    if n == 0:
+        return z.copy()
+    d = z.shape[1]
+    H = np.array([1.0, 0.0])
+    filtered = np.zeros((n, 2, d))  # (position, velocity) per coordinate
+    filtered_P = np.zeros((n, 2, 2))  # one covariance serves every coordinate
+    predicted = np.zeros((n, 2, d))
+    predicted_P = np.zeros((n, 2, 2))
+    x = np.stack([z[0], np.zeros(d)])
+    P = np.diag([r[0], 1e6 * r[0] + 1.0])
+    for i in range(n):
+        if i > 0:
+            dt = t[i] - t[i - 1]
+            F = np.array([[1.0, dt], [0.0, 1.0]])
+            x = F @ x
+            P = F @ P @ F.T + q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+        predicted[i], predicted_P[i] = x, P
+        gain = P @ H / (H @ P @ H + r[i])
+        x = x + np.outer(gain, z[i] - x[0])
+        P = P - np.outer(gain, H @ P)
+        filtered[i], filtered_P[i] = x, P
+    out = filtered.copy()
+    for i in range(n - 2, -1, -1):
+        F = np.array([[1.0, t[i + 1] - t[i]], [0.0, 1.0]])
+        C = filtered_P[i] @ F.T @ np.linalg.inv(predicted_P[i + 1])
+        out[i] = filtered[i] + C @ (out[i + 1] - predicted[i + 1])
+    return out[:, 0, :]
+
+
+def _jitter(z: np.ndarray) -> float:
+    """Per-frame noise (std per coordinate) of positions ``z (F, D)`` from the median norm
+    of their second differences (white noise of sigma gives sqrt(6) sigma per coordinate)."""
+    if len(z) < 3:
+        return 0.0
+    second = z[2:] - 2 * z[1:-1] + z[:-2]
+    return float(np.median(np.linalg.norm(second, axis=1)) / (np.sqrt(6) * np.sqrt(z.shape[1])))
+
+
+N_DIRECTIONS = 12
+"""Directions across the view along which a silhouette's extent is measured."""
+YAW_BINS = 90
+"""Yaw hypotheses over 180 degrees (2 degrees apart)."""
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """The options of the fit, recorded in each `FittingRan` (``settings["fit"]``).
+
+    The defaults are the ones the ablation on held-out flights supports (EVALUATION.md).
+    """
+
+    yaw_from: str = "points"
+    """"silhouette": the yaw whose box best explains the cluster's outline across the
+    view (the rays' directions, exact, and one distance; docs/fitting.md); "points": the
+    horizontal PCA of the points, whose spread along the rays is mostly depth error at
+    drone ranges."""
+    track_dims: bool = True
+    """One length, width and height per track (each a weighted median over its frames);
+    off: each frame's own."""
+    amodal: bool = True
+    """Place the centre behind the visible surface by the body's half-depth along the
+    view; off: at the visible surface's median distance."""
+    smooth_yaw: bool = True
+    """Choose the whole track's yaws at once (dynamic programming over the yaw bins, a
+    turn costing as much as ``turn_deg`` per frame of misfit); off: each frame's best."""
+    turn_deg: float = 3.0
+    """The turn per frame that costs as much as one unit of silhouette misfit."""
+    smooth_center: bool = False
+    """Smooth the centres over the track with a constant-velocity Rauch-Tung-Striebel
+    smoother, across the view only (along it each frame keeps its distance: a
+    reconstruction's per-frame scale moves the whole frame along the rays)."""
+    smoothing: float = 0.01
+    """The centre smoother's process noise as a share of its observation noise."""
+    shape_prior: bool = True
+    """Regularise the track's proportions towards its species' (`priors`), where the
+    class is known."""
+    dims_from: str = "extents"
+    """"extents": each axis' length from the points' extents in the frames that show it
+    across the view; "outline": the box whose silhouette best explains the outlines."""
+    range_quantile: float = 0.5
+    """The quantile of the cluster's distances taken as its visible surface's: a smear
+    at the mask's edges only adds points behind the animal, so a lower one resists it."""
+    outline: str = "box"
+    """The body the outline is explained by: "box" or "ellipsoid" (semi-axes half the
+    box's dims)."""
+    trim: float = 0.005
+    """Quantile trimmed at each end of an outline's extent (a box's extent is reached at
+    one corner, so a large trim cuts it)."""
+
+    def __post_init__(self) -> None:
+        if self.dims_from not in ("extents", "outline"):
+            raise InputError(f"dims_from must be 'extents' or 'outline', got {self.dims_from!r}")
+        if not 0 < self.range_quantile < 1:
+            raise InputError(f"range_quantile must be in (0, 1), got {self.range_quantile}")
+        if self.outline not in ("box", "ellipsoid"):
+            raise InputError(f"outline must be 'box' or 'ellipsoid', got {self.outline!r}")
+        if self.yaw_from not in ("silhouette", "points"):
+            raise InputError(f"yaw_from must be 'silhouette' or 'points', got {self.yaw_from!r}")
+        if not self.turn_deg > 0:
+            raise InputError(f"turn_deg must be > 0, got {self.turn_deg}")
+        if not self.smoothing > 0:
+            raise InputError(f"smoothing must be > 0, got {self.smoothing}")
+        if not 0 <= self.trim < 0.5:
+            raise InputError(f"trim must be in [0, 0.5), got {self.trim}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def parse(cls, options: Sequence[str]) -> FitSettings:
+        """Settings from ``NAME=VALUE`` strings (the CLI's ``--option``), each value read
+        as its field's type; InputError naming the options for anything else."""
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values: dict[str, Any] = {}
+        for option in options:
+            name, sep, text = option.partition("=")
+            name = name.strip().replace("-", "_")
+            if not sep or name not in fields:
+                raise InputError(f"fit option {option!r}: expected NAME=VALUE with NAME one "
+                                 f"of {', '.join(fields)}")
+            default = fields[name].default
+            try:
+                if isinstance(default, bool):
+                    if text.strip().lower() not in ("true", "false", "1", "0", "on", "off"):
+                        raise ValueError(text)
+                    values[name] = text.strip().lower() in ("true", "1", "on")
+                else:
+                    values[name] = type(default)(text.strip())
+            except ValueError:
+                raise InputError(f"fit option {name}: {text!r} is not a "
+                                 f"{type(default).__name__}") from None
+        return cls(**values)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameView:
+    """One frame's cluster as its camera sees it (`frame_view`)."""
+
+    ray: np.ndarray
+    """(3,) unit direction from the camera centre to the cluster."""
+    across: np.ndarray
+    """(2, 3) orthonormal basis of the plane across ``ray``."""
+    distance: float
+    """Median distance of the cluster's points from the camera centre."""
+    extents: np.ndarray
+    """(N_DIRECTIONS,) the outline's extent along each direction of `directions`, at
+    ``distance``, world units."""
+    center: np.ndarray
+    """(2,) the outline's centre in ``across`` coordinates at ``distance``."""
+
+
+def directions(n: int = N_DIRECTIONS) -> np.ndarray:
+    """(n, 2) unit directions over half a turn, in a `FrameView`'s ``across`` plane."""
+    phi = np.arange(n) * np.pi / n
+    return np.column_stack([np.cos(phi), np.sin(phi)])
+
+
+def frame_view(points_world: np.ndarray, eye_world: np.ndarray, *, trim: float = 0.02
+               ) -> FrameView:
+    """The outline of ``points_world (N, 3)`` seen from ``eye_world (3,)``: every point
+    is carried along its own ray to the cluster's median distance (a ray's direction
+    comes from the pixel and is exact; its depth is what errs), and the outline is
+    measured there by its trimmed extent along `directions`."""
+    points = as_array(points_world, "points_world", (None, 3))
+    eye = as_array(eye_world, "eye_world", (3,))
+    if len(points) < 4:
+        raise InputError(f"a frame view needs at least 4 points, got {len(points)}")
+    rel = points - eye
+    norm = np.linalg.norm(rel, axis=1)
+    ray = unit((rel / norm[:, None]).mean(axis=0), "the cluster's mean ray")
+    seed = np.array([0.0, 0.0, 1.0]) if abs(ray[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    p1 = unit(np.cross(ray, seed), "basis")
+    across = np.stack([p1, np.cross(ray, p1)])
+    distance = float(np.median(norm))
+    q = distance * (rel @ across.T) / (rel @ ray)[:, None]
+    u = directions()
+    lo, hi = np.quantile(q @ u.T, [trim, 1 - trim], axis=0)
+    center = np.linalg.lstsq(u, (lo + hi) / 2, rcond=None)[0]
+    return FrameView(ray, across, distance, hi - lo, center)
+
+
+def _yaw_axes(up: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Rotations (G, 3, 3) box-local to world for yaws (G,) about ``up`` (3,), measured in
+    `_horizontal_basis` of ``up``."""
+    e1, e2 = _horizontal_basis(up)
+    length = np.cos(yaw)[:, None] * e1 + np.sin(yaw)[:, None] * e2
+    width = np.cross(up, length)
+    return np.stack([length, width, np.broadcast_to(up, length.shape)], axis=-1)
+
+
+def outline_model(view: FrameView, rotations: np.ndarray) -> np.ndarray:
+    """(G, N_DIRECTIONS, 3): how much each box axis of ``rotations (G, 3, 3)`` adds to the
+    outline's extent along each direction per unit of its dimension. A box's silhouette
+    under a distant camera is the zonotope of its three projected edges, so its extent
+    along u is sum_k dims_k |u . P a_k|."""
+    projected = np.einsum("ij,gjk->gik", view.across, rotations)  # (G, 2, 3)
+    return np.abs(np.einsum("dj,gjk->gdk", directions(), projected))
+
+
+def _solve_dims(model: np.ndarray, extents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares dims (G, 3) >= 0 of ``model (G, J, 3) @ dims = extents (J,)``, and the
+    relative squared misfit (G,)."""
+    mtm = np.einsum("gjk,gjl->gkl", model, model) + 1e-6 * np.eye(3)
+    rhs = np.einsum("gjk,j->gk", model, extents)[..., None]
+    dims = np.clip(np.linalg.solve(mtm, rhs)[..., 0], 1e-6, None)
+    misfit = np.sum((np.einsum("gjk,gk->gj", model, dims) - extents) ** 2, axis=1)
+    return dims, misfit / max(float(extents @ extents), 1e-12)
+
+
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The weighted median of ``values (N,)`` under ``weights (N,)`` >= 0 (the plain median
+    when every weight is 0)."""
+    values, weights = np.asarray(values, float), np.asarray(weights, float)
+    order = np.argsort(values)
+    cum = np.cumsum(weights[order])
+    if cum[-1] <= 0:
+        return float(np.median(values))
+    return float(values[order[np.searchsorted(cum, 0.5 * cum[-1])]])
+
+
+def chain_argmin(unary: np.ndarray, dt: np.ndarray, turn_cost: float) -> np.ndarray:
+    """The yaw bin per frame (F,) minimising ``unary (F, G)`` plus, between consecutive
+    frames ``dt (F - 1,)`` apart, ``turn_cost`` x (turn in bins, modulo G)^2 / dt: exact
+    dynamic programming (Viterbi) over the chain."""
+    n, g = unary.shape
+    bins = np.arange(g)
+    turn = np.abs(bins[:, None] - bins[None, :])
+    turn = np.minimum(turn, g - turn).astype(float) ** 2  # yaw is modulo 180 degrees
+    cost = unary[0].copy()
+    back = np.zeros((n, g), dtype=int)
+    for i in range(1, n):
+        total = cost[:, None] + turn_cost * turn / dt[i - 1]
+        back[i] = np.argmin(total, axis=0)
+        cost = total[back[i], bins] + unary[i]
+    path = np.empty(n, dtype=int)
+    path[-1] = int(np.argmin(cost))
+    for i in range(n - 1, 0, -1):
+        path[i - 1] = back[i, path[i]]
+    return path
+
+
+def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(), *,
+              species: str | None = None) -> list[TrackBox]:
+    """The boxes of one track's clusters ``fits`` (in frame order, one per frame, each with
+    its frame's ``up`` and ``eye``), under ``settings``; ``species`` (the track's class)
+    names its proportions prior (`wildlift.annotate.priors`)."""
+    rows = [f for f in fits if len(f.points_world) >= 4]
+    if not rows:
+        return []
+    frames = np.array([f.frame for f in rows], dtype=float)
+    if (np.diff(frames) <= 0).any():
+        raise InputError("fit_track needs one cluster per frame, in frame order")
+    ups = np.array([unit(np.asarray(f.up if f.up is not None else (0.0, 0.0, 1.0), float),
+                         "up") for f in rows])
+    points = [np.asarray(f.points_world, dtype=float) for f in rows]
+    views = [frame_view(p, np.asarray(f.eye, float), trim=settings.trim)
+             for p, f in zip(points, rows, strict=True)]
+    yaws = np.arange(YAW_BINS) * np.pi / YAW_BINS
+    rotations = np.array([_yaw_axes(u, yaws) for u in ups])  # (F, G, 3, 3)
+    projected = np.array([outline_model(v, r) for v, r in zip(views, rotations, strict=True)])
+    extents = np.array([v.extents for v in views])
+    # The outline's extent is linear in the dims for a box (a zonotope) and its square
+    # linear in the squared dims for an ellipsoid: either way, a linear model in `x`.
+    power = 1 if settings.outline == "box" else 2
+    models, target = projected ** power, extents ** power
+    index = np.arange(len(rows))
+    majors = [horizontal_axis(p, u) for p, u in zip(points, ups, strict=True)]
+    major = np.array([_yaw_of(a, u) for (a, _), u in zip(majors, ups, strict=True)])
+    elongation = np.array([e for _, e in majors])
+    pca_unary = elongation[:, None] * np.sin(yaws[None, :] - major[:, None]) ** 2
+    turn_cost = (np.pi / YAW_BINS / np.radians(settings.turn_deg)) ** 2
+    dt = np.diff(frames)
+
+    def choose(unary: np.ndarray) -> np.ndarray:
+        unary = unary / max(float(np.median(unary.min(axis=1))), 1e-9)
+        if settings.smooth_yaw and len(rows) > 1:
+            return chain_argmin(unary, dt, turn_cost), unary
+        return np.argmin(unary, axis=1), unary
+
+    ratios = proportions(species) if settings.shape_prior else None
+
+    def solve(chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The track's x at the chosen yaws (all frames at once), with the yaws turned a
+        quarter where that makes the length the longer horizontal."""
+        m = models[index, chosen].reshape(-1, 3)
+        t = target.reshape(-1)
+        x = np.clip(np.linalg.lstsq(m, t, rcond=None)[0], 1e-9, None)
+        if ratios is not None:
+            # The outline cannot part length from height when both project alike; the
+            # species' proportions can. Weighted as SIZE_SPREAD against the fit's misfit.
+            r = ratios ** power
+            misfit = max(float(np.sqrt(np.mean((m @ x - t) ** 2) / np.mean(t ** 2))), 0.02)
+            w = np.sqrt(len(t)) * misfit / (power * SIZE_SPREAD)
+            prior = w * np.array([[-r[1], 1.0, 0.0], [-r[2], 0.0, 1.0]])
+            x = np.clip(np.linalg.lstsq(np.vstack([m, prior]), np.concatenate([t, [0, 0]]),
+                                        rcond=None)[0], 1e-9, None)
+        if x[1] > x[0]:
+            x[[0, 1]] = x[[1, 0]]
+            chosen = (chosen + YAW_BINS // 2) % YAW_BINS
+        return x, chosen
+
+    chosen, unary = choose(pca_unary)
+    x, chosen = solve(chosen)
+    if settings.yaw_from == "silhouette":
+        for _ in range(3):
+            misfit = np.sum((np.einsum("fgjk,k->fgj", models, x) - target[:, None, :]) ** 2,
+                            axis=2) / np.sum(target ** 2, axis=1, keepdims=True)
+            chosen, unary = choose(misfit)
+            x, chosen = solve(chosen)
+    R = rotations[index, chosen]  # (F, 3, 3)
+    rays = np.array([v.ray for v in views])
+    along = np.einsum("fk,fkj->fj", rays, R)  # ray . each box axis, (F, 3)
+    if settings.dims_from == "outline":
+        frame_dims = np.array([
+            np.clip(np.linalg.lstsq(models[i, c], target[i], rcond=None)[0], 1e-9, None)
+            for i, c in enumerate(chosen)]) ** (1 / power)
+        dims = x ** (1 / power)
+    else:
+        # The points' extents along each axis: exact across the view (the outline shows
+        # the axis whole), short and noisy along it (the far half hidden, depth error).
+        local = [p @ r for p, r in zip(points, R, strict=True)]
+        lo = np.array([np.quantile(q, settings.trim, axis=0) for q in local])
+        hi = np.array([np.quantile(q, 1 - settings.trim, axis=0) for q in local])
+        frame_dims = np.maximum(hi - lo, 1e-9)
+        weight = (1 - along ** 2) ** 2
+        dims = np.array([weighted_median(frame_dims[:, k], weight[:, k]) for k in range(3)])
+        if ratios is not None:
+            # Each axis' estimate pulled to the others' by the species' proportions, in
+            # proportion to how little the track's views show it (log space).
+            shown = weight.sum(axis=0) / max(len(rows), 1)
+            implied = np.exp(np.mean(np.log(dims / ratios)))  # the length they agree on
+            trust = shown / (shown + SIZE_SPREAD)
+            dims = np.exp(trust * np.log(dims) + (1 - trust) * np.log(implied * ratios))
+    box_dims = np.broadcast_to(dims, (len(rows), 3)) if settings.track_dims else frame_dims
+    half_depth = 0.5 * np.sqrt(np.sum((box_dims * along) ** 2, axis=1))
+    q = settings.range_quantile
+    distance = np.array([np.quantile(np.linalg.norm(p - np.asarray(f.eye, float), axis=1), q)
+                         for p, f in zip(points, rows, strict=True)])
+    if settings.amodal:
+        # An ellipsoid's nearest share q of the visible surface lies within
+        # sqrt(1 - q) of its half-depth in front of the centre (docs/fitting.md).
+        distance = distance + np.sqrt(1 - q) * half_depth
+    eyes = np.array([np.asarray(f.eye, float) for f in rows])
+    offsets = np.einsum("fi,fij->fj", np.array([v.center for v in views]),
+                        np.array([v.across for v in views]))
+    sight = rays + offsets / np.array([v.distance for v in views])[:, None]
+    sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+    centers = eyes + sight * distance[:, None]
+    raw_centers = centers.copy()
+    if settings.smooth_center and len(rows) >= 3:
+        sigma = max(_jitter(centers), 1e-9)
+        smoothed = rts_smooth(frames, centers, np.full(len(rows), sigma ** 2),
+                              settings.smoothing * sigma ** 2)
+        direction = smoothed - eyes
+        centers = eyes + direction / np.linalg.norm(direction, axis=1,
+                                                    keepdims=True) * distance[:, None]
+    signs, confidence = propose_heading(raw_centers, R[:, :, 0], ups, frames=frames)
+    R = apply_heading(R, signs)
+    fitted = unary[index, chosen]
+    out = []
+    for i, f in enumerate(rows):
+        box = Box(centers[i], box_dims[i], R[i])
+        local = (points[i] - box.center) @ box.rotation
+        inside = np.all(np.abs(local) <= box.dims / 2 + 1e-9, axis=1)
+        out.append(TrackBox(int(f.frame), box, float(confidence[i]),
+                            float(np.exp(-fitted[i])), float(inside.mean()),
+                            len(points[i])))
+    return out
+
+
+def _yaw_of(axis: np.ndarray, up: np.ndarray) -> float:
+    e1, e2 = _horizontal_basis(up)
+    return float(np.arctan2(axis @ e2, axis @ e1) % np.pi)
