@@ -80,20 +80,16 @@ def configurations() -> dict[str, Any]:
 
     base = FitSettings()
     rows: dict[str, Any] = {ALL_ON: base}
-    toggles = {"track dimensions": {"track_dims": False},
-               "amodal centre": {"amodal": False},
-               "yaw chosen over the track": {"smooth_yaw": False},
-               "species proportions": {"shape_prior": False}}
+    toggles = {"yaw chosen over the track": {"smooth_yaw": False},
+               "track dimensions": {"track_dims": False},
+               "species proportions": {"shape_prior": False},
+               "amodal centre": {"amodal": False}}
     for name, change in toggles.items():
         rows[f"without {name}"] = dataclasses.replace(base, **change)
+    rows["near surface at the median distance"] = dataclasses.replace(base, range_quantile=0.5)
     rows["yaw from the outline"] = dataclasses.replace(base, yaw_from="silhouette")
-    rows["dims from the outline"] = dataclasses.replace(base, dims_from="outline")
-    rows["surface at the 25 % distance"] = dataclasses.replace(base, range_quantile=0.25)
-    rows["with centre smoothing"] = dataclasses.replace(base, smooth_center=True)
-    rows["turns cost 1 deg per frame"] = dataclasses.replace(base, turn_deg=1.0)
-    rows["turns cost 10 deg per frame"] = dataclasses.replace(base, turn_deg=10.0)
-    rows["all off"] = dataclasses.replace(base, track_dims=False, amodal=False,
-                                          smooth_yaw=False, shape_prior=False)
+    rows["all off"] = dataclasses.replace(base, smooth_yaw=False, track_dims=False,
+                                          shape_prior=False, amodal=False)
     rows["per-frame PCA (before)"] = None
     return rows
 
@@ -155,8 +151,8 @@ class _Flight:
 
 
 def fitted_boxes(flight: _Flight, settings: Any) -> list[tuple[int, int, Any]]:
-    """(frame, det_id, Box) of every fitted cluster under ``settings`` (None: the fit
-    before, per-frame PCA with the motion heading)."""
+    """(frame, det_id, box) of every fitted cluster under ``settings``: a `TrackBox`, or
+    for None (the fit before: per-frame PCA with the motion heading) a `Box`."""
     from wildlift.annotate.fit import Box, apply_heading, propose_heading
     from wildlift.annotate.track_fit import fit_track
 
@@ -179,7 +175,7 @@ def fitted_boxes(flight: _Flight, settings: Any) -> list[tuple[int, int, Any]]:
         else:
             det = {c.frame: c.det_id for c in rows}
             species = flight.classes.get(rows[0].track_id)
-            out += [(b.frame, det[b.frame], b.box)
+            out += [(b.frame, det[b.frame], b)
                     for b in fit_track(rows, settings, species=species)]
     return out
 
@@ -191,8 +187,10 @@ def score(flight: _Flight, boxes: list[tuple[int, int, Any]]) -> dict[str, list]
     from wildlift.geometry import OrientedBoxes
     from wildlift.geometry.iou import iou_3d
 
-    kept = [(f, flight.true_id[(f, d)], b) for f, d, b in boxes
+    kept = [(f, flight.true_id[(f, d)], getattr(b, "box", b)) for f, d, b in boxes
             if flight.true_id.get((f, d)) is not None]
+    confidence = [getattr(b, "confidence", np.nan) for f, d, b in boxes
+                  if flight.true_id.get((f, d)) is not None]
     fitted = OrientedBoxes.from_matrices(np.array([b.center for _, _, b in kept]),
                                          np.array([b.dims for _, _, b in kept]),
                                          np.array([b.rotation for _, _, b in kept]))
@@ -209,7 +207,8 @@ def score(flight: _Flight, boxes: list[tuple[int, int, Any]]) -> dict[str, list]
             "yaw": yaw_error_deg(fitted.rotation, true.rotation).tolist(),
             "iou_recon": iou_3d(fitted, recon).tolist(),
             "yaw_recon": yaw_error_deg(fitted.rotation, recon.rotation).tolist(),
-            "dot": heading_dots(fitted.rotation, true.rotation).tolist()}
+            "dot": heading_dots(fitted.rotation, true.rotation).tolist(),
+            "confidence": confidence}
 
 
 def summarise(scores: list[dict[str, list]]) -> dict[str, dict[str, float]]:
@@ -223,7 +222,14 @@ def summarise(scores: list[dict[str, list]]) -> dict[str, dict[str, float]]:
         truth = (pooled["iou"][sel] >= ACCEPT_IOU) & (pooled["yaw"][sel] <= ACCEPT_YAW_DEG)
         recon = ((pooled["iou_recon"][sel] >= ACCEPT_IOU)
                  & (pooled["yaw_recon"][sel] <= ACCEPT_YAW_DEG))
+        conf = pooled["confidence"][sel]
+        auc = None
+        if np.isfinite(conf).all() and 0 < recon.mean() < 1:
+            from sklearn.metrics import roc_auc_score
+
+            auc = float(roc_auc_score(recon, conf))
         out[group] = {"boxes": int(sel.sum()), "truth": float(truth.mean()),
+                      "confidence_auc": auc,
                       "recon": float(recon.mean()),
                       "flips": float(np.mean(pooled["dot"][sel] < 0)),
                       "iou": float(np.median(pooled["iou"][sel])),

@@ -291,12 +291,12 @@ class BoxesFitted(DomainEvent):
     """"gimbal" (vertical from telemetry) or "none" (unconstrained PCA)."""
     boxes: list[dict[str, Any]]
     """``[{frame, center [3], dims [3], quat [4] wxyz, heading_confidence, n_points,
-    confidence?, outline_fit?, inliers?}]`` (the last three optional; None on v1 fits)."""
+    confidence?, inliers?}]`` (the last two optional; None on v1 fits)."""
 
 
 def _fitted_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
     # v1 fits were per frame: nothing measured their confidence.
-    boxes = [{"confidence": None, "outline_fit": None, "inliers": None, **b}
+    boxes = [{"confidence": None, "inliers": None, **b}
              for b in payload["boxes"]]
     return {**payload, "boxes": boxes}
 

@@ -95,8 +95,7 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
                   "dims": [float(v) for v in b.box.dims],
                   "quat": [float(v) for v in b.box.quat_wxyz],
                   "heading_confidence": b.heading_confidence, "n_points": b.n_points,
-                  "confidence": b.confidence, "outline_fit": b.outline_fit,
-                  "inliers": b.inliers}
+                  "confidence": b.confidence, "inliers": b.inliers}
                  for b in fitted]
         n_boxes += len(boxes)
         events.append(BoxesFitted(video_id=video_id, run_id=run_id,

@@ -33,19 +33,17 @@ class TrackBox:
     box: Box
     heading_confidence: float
     """In [0, 1] (`propose_heading`)."""
-    outline_fit: float
-    """In (0, 1]: exp(-misfit) of the box's outline against the cluster's, the misfit in
-    units of the track's typical one (1: a perfect outline)."""
     inliers: float
     """Share of the frame's points inside the box."""
     n_points: int
 
     @property
     def confidence(self) -> float:
-        """In [0, 1]: how far the box can be trusted as it is (docs/fitting.md): the
-        outline's fit and the heading's confidence together; the browser tool's "next
-        frame to check" and the simulated annotator visit the lowest first."""
-        return float(self.outline_fit * (0.5 + 0.5 * self.heading_confidence))
+        """In [0, 1]: how far the box can be trusted as it is (docs/fitting.md §5): the
+        share of the frame's points the box holds, halved where the heading has no
+        evidence. The browser tool's "next frame to check" and the simulated annotator
+        visit the lowest first."""
+        return float(self.inliers * (0.5 + 0.5 * self.heading_confidence))
 
 
 def _horizontal_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -132,54 +130,45 @@ class FitSettings:
     """
 
     yaw_from: str = "points"
-    """"silhouette": the yaw whose box best explains the cluster's outline across the
-    view (the rays' directions, exact, and one distance; docs/fitting.md); "points": the
-    horizontal PCA of the points, whose spread along the rays is mostly depth error at
-    drone ranges."""
+    """"points": the horizontal PCA axis of each frame's points, weighted by how elongated
+    they are; "silhouette": the yaw whose box of the track's size best explains each
+    frame's outline (docs/fitting.md §1; measured worse: the bodies are not boxes)."""
+    smooth_yaw: bool = True
+    """Choose the whole track's yaws at once (dynamic programming over `YAW_BINS`, a turn
+    of ``turn_deg`` in one frame costing one unit of the typical misfit); off: each
+    frame's best yaw alone."""
+    turn_deg: float = 3.0
+    """The turn per frame that costs as much as one unit of the typical misfit."""
     track_dims: bool = True
-    """One length, width and height per track (each a weighted median over its frames);
-    off: each frame's own."""
+    """One length, width and height per track, each the weighted median of its frames'
+    extents where that axis lies across the view; off: each frame's own extents."""
+    shape_prior: bool = True
+    """Pull the track's size towards its species' proportions (`priors`) where its views
+    show an axis little; needs the track's class."""
     amodal: bool = True
     """Place the centre behind the visible surface by the body's half-depth along the
-    view; off: at the visible surface's median distance."""
-    smooth_yaw: bool = True
-    """Choose the whole track's yaws at once (dynamic programming over the yaw bins, a
-    turn costing as much as ``turn_deg`` per frame of misfit); off: each frame's best."""
-    turn_deg: float = 3.0
-    """The turn per frame that costs as much as one unit of silhouette misfit."""
-    smooth_center: bool = False
-    """Smooth the centres over the track with a constant-velocity Rauch-Tung-Striebel
-    smoother, across the view only (along it each frame keeps its distance: a
-    reconstruction's per-frame scale moves the whole frame along the rays)."""
+    view; off: at the visible surface."""
+    range_quantile: float = 0.1
+    """The quantile of a cluster's distances from the camera taken as its near surface:
+    the smear at a mask's edges only adds points behind the animal."""
+    motion_window: int = 3
+    """Half-window (frames) of the velocity the heading reads (`propose_heading`)."""
     smoothing: float = 0.01
-    """The centre smoother's process noise as a share of its observation noise."""
-    shape_prior: bool = True
-    """Regularise the track's proportions towards its species' (`priors`), where the
-    class is known."""
-    dims_from: str = "extents"
-    """"extents": each axis' length from the points' extents in the frames that show it
-    across the view; "outline": the box whose silhouette best explains the outlines."""
-    range_quantile: float = 0.5
-    """The quantile of the cluster's distances taken as its visible surface's: a smear
-    at the mask's edges only adds points behind the animal, so a lower one resists it."""
-    outline: str = "box"
-    """The body the outline is explained by: "box" or "ellipsoid" (semi-axes half the
-    box's dims)."""
+    """Process noise of the distance smoother the heading reads, as a share of the
+    distances' jitter (smaller: smoother)."""
     trim: float = 0.005
-    """Quantile trimmed at each end of an outline's extent (a box's extent is reached at
-    one corner, so a large trim cuts it)."""
+    """Quantile trimmed at each end of an extent (an extent is reached at a corner, so a
+    large trim cuts it)."""
 
     def __post_init__(self) -> None:
-        if self.dims_from not in ("extents", "outline"):
-            raise InputError(f"dims_from must be 'extents' or 'outline', got {self.dims_from!r}")
         if not 0 < self.range_quantile < 1:
             raise InputError(f"range_quantile must be in (0, 1), got {self.range_quantile}")
-        if self.outline not in ("box", "ellipsoid"):
-            raise InputError(f"outline must be 'box' or 'ellipsoid', got {self.outline!r}")
         if self.yaw_from not in ("silhouette", "points"):
             raise InputError(f"yaw_from must be 'silhouette' or 'points', got {self.yaw_from!r}")
         if not self.turn_deg > 0:
             raise InputError(f"turn_deg must be > 0, got {self.turn_deg}")
+        if self.motion_window < 1:
+            raise InputError(f"motion_window must be >= 1, got {self.motion_window}")
         if not self.smoothing > 0:
             raise InputError(f"smoothing must be > 0, got {self.smoothing}")
         if not 0 <= self.trim < 0.5:
@@ -321,11 +310,57 @@ def chain_argmin(unary: np.ndarray, dt: np.ndarray, turn_cost: float) -> np.ndar
     return path
 
 
+def _outline_yaws(views: Sequence[FrameView], rotations: np.ndarray, start: np.ndarray,
+                  choose: Any, ratios: np.ndarray | None) -> np.ndarray:
+    """The yaw bins (F,) whose box of the track's one size best explains every frame's
+    outline, alternating with that size (a least-squares zonotope fit, the species'
+    proportions as a prior) three times from the bins ``start``."""
+    index = np.arange(len(views))
+    models = np.array([outline_model(v, r) for v, r in zip(views, rotations, strict=True)])
+    extents = np.array([v.extents for v in views])
+    chosen = start
+    for _ in range(3):
+        m, t = models[index, chosen].reshape(-1, 3), extents.reshape(-1)
+        x = np.clip(np.linalg.lstsq(m, t, rcond=None)[0], 1e-9, None)
+        if ratios is not None:
+            # The outline cannot part length from height when both project alike; the
+            # proportions can, weighted as SIZE_SPREAD against the fit's misfit.
+            misfit = max(float(np.sqrt(np.mean((m @ x - t) ** 2) / np.mean(t ** 2))), 0.02)
+            prior = (np.sqrt(len(t)) * misfit / SIZE_SPREAD
+                     * np.array([[-ratios[1], 1.0, 0.0], [-ratios[2], 0.0, 1.0]]))
+            x = np.clip(np.linalg.lstsq(np.vstack([m, prior]), np.concatenate([t, [0, 0]]),
+                                        rcond=None)[0], 1e-9, None)
+        if x[1] > x[0]:  # the length is the longer horizontal: turn a quarter
+            x[[0, 1]] = x[[1, 0]]
+            chosen = (chosen + YAW_BINS // 2) % YAW_BINS
+        misfit = np.sum((np.einsum("fgjk,k->fgj", models, x) - extents[:, None, :]) ** 2,
+                        axis=2) / np.sum(extents ** 2, axis=1, keepdims=True)
+        chosen = choose(misfit)
+    return chosen
+
+
+def _track_dims(frame_dims: np.ndarray, along: np.ndarray, ratios: np.ndarray | None
+                ) -> np.ndarray:
+    """One (length, width, height) (3,) from the frames' extents ``frame_dims (F, 3)``,
+    each axis weighted by how far it lies across the view (``along (F, 3)``: the ray's
+    cosine with each axis), pulled towards the species' proportions ``ratios`` where the
+    views show an axis little (in log space)."""
+    weight = (1 - along ** 2) ** 2
+    dims = np.array([weighted_median(frame_dims[:, k], weight[:, k]) for k in range(3)])
+    if ratios is None:
+        return dims
+    shown = weight.mean(axis=0)
+    implied = np.exp(np.mean(np.log(dims / ratios)))  # the length the three agree on
+    trust = shown / (shown + SIZE_SPREAD)
+    return np.exp(trust * np.log(dims) + (1 - trust) * np.log(implied * ratios))
+
+
 def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(), *,
               species: str | None = None) -> list[TrackBox]:
     """The boxes of one track's clusters ``fits`` (in frame order, one per frame, each with
     its frame's ``up`` and ``eye``), under ``settings``; ``species`` (the track's class)
-    names its proportions prior (`wildlift.annotate.priors`)."""
+    names its proportions prior (`wildlift.annotate.priors`). docs/fitting.md gives the
+    steps."""
     rows = [f for f in fits if len(f.points_world) >= 4]
     if not rows:
         return []
@@ -334,118 +369,77 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
         raise InputError("fit_track needs one cluster per frame, in frame order")
     ups = np.array([unit(np.asarray(f.up if f.up is not None else (0.0, 0.0, 1.0), float),
                          "up") for f in rows])
+    eyes = np.array([np.asarray(f.eye, float) for f in rows])
     points = [np.asarray(f.points_world, dtype=float) for f in rows]
-    views = [frame_view(p, np.asarray(f.eye, float), trim=settings.trim)
-             for p, f in zip(points, rows, strict=True)]
+    views = [frame_view(p, e, trim=settings.trim) for p, e in zip(points, eyes, strict=True)]
+    ratios = proportions(species) if settings.shape_prior else None
+
+    # 1. Yaw: PCA's horizontal axis per frame, weighted by how elongated the cluster is,
+    # chosen for the whole track at once.
     yaws = np.arange(YAW_BINS) * np.pi / YAW_BINS
     rotations = np.array([_yaw_axes(u, yaws) for u in ups])  # (F, G, 3, 3)
-    projected = np.array([outline_model(v, r) for v, r in zip(views, rotations, strict=True)])
-    extents = np.array([v.extents for v in views])
-    # The outline's extent is linear in the dims for a box (a zonotope) and its square
-    # linear in the squared dims for an ellipsoid: either way, a linear model in `x`.
-    power = 1 if settings.outline == "box" else 2
-    models, target = projected ** power, extents ** power
-    index = np.arange(len(rows))
     majors = [horizontal_axis(p, u) for p, u in zip(points, ups, strict=True)]
     major = np.array([_yaw_of(a, u) for (a, _), u in zip(majors, ups, strict=True)])
     elongation = np.array([e for _, e in majors])
-    pca_unary = elongation[:, None] * np.sin(yaws[None, :] - major[:, None]) ** 2
     turn_cost = (np.pi / YAW_BINS / np.radians(settings.turn_deg)) ** 2
-    dt = np.diff(frames)
 
     def choose(unary: np.ndarray) -> np.ndarray:
         unary = unary / max(float(np.median(unary.min(axis=1))), 1e-9)
         if settings.smooth_yaw and len(rows) > 1:
-            return chain_argmin(unary, dt, turn_cost), unary
-        return np.argmin(unary, axis=1), unary
+            return chain_argmin(unary, np.diff(frames), turn_cost)
+        return np.argmin(unary, axis=1)
 
-    ratios = proportions(species) if settings.shape_prior else None
-
-    def solve(chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The track's x at the chosen yaws (all frames at once), with the yaws turned a
-        quarter where that makes the length the longer horizontal."""
-        m = models[index, chosen].reshape(-1, 3)
-        t = target.reshape(-1)
-        x = np.clip(np.linalg.lstsq(m, t, rcond=None)[0], 1e-9, None)
-        if ratios is not None:
-            # The outline cannot part length from height when both project alike; the
-            # species' proportions can. Weighted as SIZE_SPREAD against the fit's misfit.
-            r = ratios ** power
-            misfit = max(float(np.sqrt(np.mean((m @ x - t) ** 2) / np.mean(t ** 2))), 0.02)
-            w = np.sqrt(len(t)) * misfit / (power * SIZE_SPREAD)
-            prior = w * np.array([[-r[1], 1.0, 0.0], [-r[2], 0.0, 1.0]])
-            x = np.clip(np.linalg.lstsq(np.vstack([m, prior]), np.concatenate([t, [0, 0]]),
-                                        rcond=None)[0], 1e-9, None)
-        if x[1] > x[0]:
-            x[[0, 1]] = x[[1, 0]]
-            chosen = (chosen + YAW_BINS // 2) % YAW_BINS
-        return x, chosen
-
-    chosen, unary = choose(pca_unary)
-    x, chosen = solve(chosen)
+    chosen = choose(elongation[:, None] * np.sin(yaws[None, :] - major[:, None]) ** 2)
     if settings.yaw_from == "silhouette":
-        for _ in range(3):
-            misfit = np.sum((np.einsum("fgjk,k->fgj", models, x) - target[:, None, :]) ** 2,
-                            axis=2) / np.sum(target ** 2, axis=1, keepdims=True)
-            chosen, unary = choose(misfit)
-            x, chosen = solve(chosen)
-    R = rotations[index, chosen]  # (F, 3, 3)
+        chosen = _outline_yaws(views, rotations, chosen, choose, ratios)
+    R = rotations[np.arange(len(rows)), chosen]  # (F, 3, 3)
+
+    # 2. Size: the extents along the chosen axes, one per track.
     rays = np.array([v.ray for v in views])
-    along = np.einsum("fk,fkj->fj", rays, R)  # ray . each box axis, (F, 3)
-    if settings.dims_from == "outline":
-        frame_dims = np.array([
-            np.clip(np.linalg.lstsq(models[i, c], target[i], rcond=None)[0], 1e-9, None)
-            for i, c in enumerate(chosen)]) ** (1 / power)
-        dims = x ** (1 / power)
+    along = np.einsum("fk,fkj->fj", rays, R)  # the ray's cosine with each box axis
+    local = [p @ r for p, r in zip(points, R, strict=True)]
+    lo = np.array([np.quantile(q, settings.trim, axis=0) for q in local])
+    hi = np.array([np.quantile(q, 1 - settings.trim, axis=0) for q in local])
+    frame_dims = np.maximum(hi - lo, 1e-9)
+    if settings.track_dims:
+        box_dims = np.broadcast_to(_track_dims(frame_dims, along, ratios), frame_dims.shape)
     else:
-        # The points' extents along each axis: exact across the view (the outline shows
-        # the axis whole), short and noisy along it (the far half hidden, depth error).
-        local = [p @ r for p, r in zip(points, R, strict=True)]
-        lo = np.array([np.quantile(q, settings.trim, axis=0) for q in local])
-        hi = np.array([np.quantile(q, 1 - settings.trim, axis=0) for q in local])
-        frame_dims = np.maximum(hi - lo, 1e-9)
-        weight = (1 - along ** 2) ** 2
-        dims = np.array([weighted_median(frame_dims[:, k], weight[:, k]) for k in range(3)])
-        if ratios is not None:
-            # Each axis' estimate pulled to the others' by the species' proportions, in
-            # proportion to how little the track's views show it (log space).
-            shown = weight.sum(axis=0) / max(len(rows), 1)
-            implied = np.exp(np.mean(np.log(dims / ratios)))  # the length they agree on
-            trust = shown / (shown + SIZE_SPREAD)
-            dims = np.exp(trust * np.log(dims) + (1 - trust) * np.log(implied * ratios))
-    box_dims = np.broadcast_to(dims, (len(rows), 3)) if settings.track_dims else frame_dims
-    half_depth = 0.5 * np.sqrt(np.sum((box_dims * along) ** 2, axis=1))
+        box_dims = frame_dims
+
+    # 3. Centre: across the view the outline's centre (exact), along it the near surface
+    # plus the body's half-depth there.
     q = settings.range_quantile
-    distance = np.array([np.quantile(np.linalg.norm(p - np.asarray(f.eye, float), axis=1), q)
-                         for p, f in zip(points, rows, strict=True)])
+    distance = np.array([np.quantile(np.linalg.norm(p - e, axis=1), q)
+                         for p, e in zip(points, eyes, strict=True)])
     if settings.amodal:
-        # An ellipsoid's nearest share q of the visible surface lies within
-        # sqrt(1 - q) of its half-depth in front of the centre (docs/fitting.md).
+        # An ellipsoid's nearest share q of the visible surface lies within sqrt(1 - q)
+        # of its half-depth in front of its centre (docs/fitting.md §3).
+        half_depth = 0.5 * np.sqrt(np.sum((box_dims * along) ** 2, axis=1))
         distance = distance + np.sqrt(1 - q) * half_depth
-    eyes = np.array([np.asarray(f.eye, float) for f in rows])
     offsets = np.einsum("fi,fij->fj", np.array([v.center for v in views]),
                         np.array([v.across for v in views]))
     sight = rays + offsets / np.array([v.distance for v in views])[:, None]
     sight /= np.linalg.norm(sight, axis=1, keepdims=True)
     centers = eyes + sight * distance[:, None]
-    raw_centers = centers.copy()
-    if settings.smooth_center and len(rows) >= 3:
-        sigma = max(_jitter(centers), 1e-9)
-        smoothed = rts_smooth(frames, centers, np.full(len(rows), sigma ** 2),
-                              settings.smoothing * sigma ** 2)
-        direction = smoothed - eyes
-        centers = eyes + direction / np.linalg.norm(direction, axis=1,
-                                                    keepdims=True) * distance[:, None]
-    signs, confidence = propose_heading(raw_centers, R[:, :, 0], ups, frames=frames)
+
+    # 4. Heading: the motion across the rays, where positions are exact; each frame's
+    # distance jitters with the reconstruction's per-frame scale, so the motion sees the
+    # distances smoothed over the track.
+    moving = centers
+    if len(rows) >= 3:
+        jitter = max(_jitter(distance[:, None]), 1e-9)
+        steady = rts_smooth(frames, distance[:, None], np.full(len(rows), jitter ** 2),
+                            settings.smoothing * jitter ** 2)[:, 0]
+        moving = eyes + sight * steady[:, None]
+    signs, heading = propose_heading(moving, R[:, :, 0], ups, frames=frames,
+                                     half_window=settings.motion_window)
     R = apply_heading(R, signs)
-    fitted = unary[index, chosen]
     out = []
     for i, f in enumerate(rows):
         box = Box(centers[i], box_dims[i], R[i])
-        local = (points[i] - box.center) @ box.rotation
-        inside = np.all(np.abs(local) <= box.dims / 2 + 1e-9, axis=1)
-        out.append(TrackBox(int(f.frame), box, float(confidence[i]),
-                            float(np.exp(-fitted[i])), float(inside.mean()),
+        inside = np.all(np.abs((points[i] - box.center) @ box.rotation) <= box.dims / 2
+                        + 1e-9, axis=1)
+        out.append(TrackBox(int(f.frame), box, float(heading[i]), float(inside.mean()),
                             len(points[i])))
     return out
 

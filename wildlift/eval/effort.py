@@ -7,10 +7,20 @@ by a face label) within ``ACCEPT_YAW_DEG``. The paper's acceptance was a person'
 judgement; these thresholds are ours, stated so that anyone can move them.
 
 `simulate_annotator` stands in for that person on a simulated flight: through the real
-edit service it sets, at the track's worst unacceptable frame, the true box and a full
-keyframe (so the frames between keyframes are LERP/SLERP-filled by the store's own view),
-and repeats until every frame of the track is acceptable. The keyframe ratio is the
-paper's Figure 2b figure (2.3 %).
+edit service it sets the true box and a full keyframe at a frame whose box is not
+acceptable (so the frames between keyframes are LERP/SLERP-filled by the store's own
+view), and repeats until every frame of the track is acceptable. Which frame, by
+``rule``:
+
+- ``"confidence"``: what a person can do. It looks at the frames in the order of the
+  fit's own ``boxes.confidence``, lowest first, and sets a keyframe at each one it finds
+  unacceptable; when it has looked at every frame and some are still wrong (a keyframe's
+  interpolation moved them), it starts over in the same order. ``looked`` counts the
+  frames it looked at.
+- ``"worst"``: an oracle that knows the truth everywhere and fixes the worst frame first
+  (the least keyframes any order needs, about).
+
+The keyframe ratio is the paper's Figure 2b figure (2.3 %).
 """
 
 from __future__ import annotations
@@ -52,6 +62,10 @@ class TrackEffort:
     keyframes: int
     edits: int
     accepted_after: int
+    rule: str = "worst"
+    looked: int = 0
+    """Frames the annotator looked at (each keyframe's among them); the oracle's
+    keyframes only."""
 
     @property
     def keyframe_ratio(self) -> float:
@@ -82,16 +96,33 @@ def _current(session: Session, video_id: str, track_id: int, frames: Sequence[in
                          np.array([[r["qw"], r["qx"], r["qy"], r["qz"]] for r in rows]))
 
 
+RULES = ("confidence", "worst")
+
+
+def _confidence_order(session: Session, video_id: str, track_id: int, frames: Sequence[int]
+                      ) -> list[int]:
+    """Indices of ``frames`` by the boxes' confidence, lowest first (a box without one,
+    not fitted or fitted before confidences, first of all), ties by frame."""
+    known = {r["frame"]: r["confidence"] for r in session.rows(
+        "SELECT frame, confidence FROM boxes WHERE video_id = ? AND track_id = ?",
+        [video_id, track_id])}
+    return sorted(range(len(frames)), key=lambda i: (
+        -1.0 if known.get(frames[i]) is None else known[frames[i]], frames[i]))
+
+
 def simulate_annotator(store: SessionLike, video_id: str, flight_dir: Path, *,
                        truth: ReconstructionTruth, species: dict[int, str],
-                       max_keyframes: int | None = None) -> list[TrackEffort]:
-    """Annotate every fitted track of the video from the flight's truth (see the module);
-    ``species`` maps a true animal to its species (a track takes its first frame's).
-    The store keeps the edits, as a person's would be kept."""
+                       max_keyframes: int | None = None, rule: str = "confidence"
+                       ) -> list[TrackEffort]:
+    """Annotate every fitted track of the video from the flight's truth, choosing frames
+    by ``rule`` (see the module); ``species`` maps a true animal to its species (a track
+    takes its first frame's). The store keeps the edits, as a person's would be kept."""
     from wildlift.annotate import service as annotate
     from wildlift.geometry.iou import iou_3d
     from wildlift.session import Session
 
+    if rule not in RULES:
+        raise InputError(f"unknown annotator rule {rule!r}; the rules are {', '.join(RULES)}")
     given = as_session(store)
     tracks = _track_frames(given, video_id, flight_dir)
     if not tracks:
@@ -107,8 +138,11 @@ def simulate_annotator(store: SessionLike, video_id: str, flight_dir: Path, *,
                                        np.concatenate([t.dims for t in true]),
                                        np.concatenate([t.quat_wxyz for t in true]))
             limit = len(frames) if max_keyframes is None else max_keyframes
+            order = _confidence_order(session, video_id, track_id, frames)
             keyframes: set[int] = set()
             before = None
+            looked = 0
+            at = 0  # the next place in `order`
             while True:
                 now = _current(session, video_id, track_id, frames)
                 iou = iou_3d(now, true_boxes)
@@ -117,8 +151,25 @@ def simulate_annotator(store: SessionLike, video_id: str, flight_dir: Path, *,
                     before = int(ok.sum())
                 if ok.all() or len(keyframes) >= limit:
                     break
-                bad = np.nonzero(~ok)[0]
-                worst = int(bad[np.argmin(iou[bad])])
+                if rule == "worst":
+                    bad = np.nonzero(~ok)[0]
+                    worst = int(bad[np.argmin(iou[bad])])
+                    looked += 1
+                else:
+                    if all(frames[i] in keyframes for i in np.nonzero(~ok)[0]):
+                        raise InputError(f"track {track_id}: a keyframe set to the true box "
+                                         "is still not acceptable")
+                    # Look on in confidence order until a frame is wrong (starting over at
+                    # the end); `ok` is already what the person would see at each.
+                    while True:
+                        i = order[at % len(order)]
+                        at += 1
+                        if frames[i] in keyframes:
+                            continue
+                        looked += 1
+                        if not ok[i]:
+                            break
+                    worst = i
                 if frames[worst] in keyframes:
                     raise InputError(f"track {track_id} frame {frames[worst]}: a keyframe "
                                      "set to the true box is still not acceptable")
@@ -130,6 +181,6 @@ def simulate_annotator(store: SessionLike, video_id: str, flight_dir: Path, *,
                 keyframes.add(frames[worst])
             results.append(TrackEffort(int(track_id), species.get(pairs[0][1], "?"),
                                        len(frames), before, len(keyframes),
-                                       2 * len(keyframes), int(ok.sum())))
+                                       2 * len(keyframes), int(ok.sum()), rule, looked))
     return results
 

@@ -236,12 +236,14 @@ def _effort(store_path: Path, video_id: str, flight_dir: Path, truth: Any,
             species_of: Mapping[int, str]) -> list[dict[str, Any]]:
     from dataclasses import asdict
 
-    from wildlift.eval.effort import simulate_annotator
+    from wildlift.eval.effort import RULES, simulate_annotator
 
-    with tempfile.TemporaryDirectory(prefix="wildlift-annotator-") as tmp:
-        copy = scratch_copy(store_path, Path(tmp))
-        efforts = simulate_annotator(copy, video_id, flight_dir, truth=truth,
-                                     species=dict(species_of))
+    efforts = []
+    for rule in RULES:
+        with tempfile.TemporaryDirectory(prefix="wildlift-annotator-") as tmp:
+            copy = scratch_copy(store_path, Path(tmp))
+            efforts += simulate_annotator(copy, video_id, flight_dir, truth=truth,
+                                          species=dict(species_of), rule=rule)
     return [asdict(e) for e in efforts]
 
 
@@ -375,10 +377,15 @@ def _mae(a: Sequence[float], b: Sequence[float]) -> float | None:
     return float(np.mean(np.abs(np.array(a) - np.array(b)))) if len(a) else None
 
 
-def _effort_summary(raws: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:
+def _effort_summary(raws: Sequence[Mapping[str, Any]], rule: str = "worst"
+                    ) -> dict[str, dict[str, float]]:
+    """The annotator's figures per group under ``rule`` (results from before the rules
+    were two are the oracle's, "worst")."""
     by: dict[str, list[Mapping[str, Any]]] = {}
     for raw in raws:
         for e in raw.get("effort", []):
+            if e.get("rule", "worst") != rule:
+                continue
             by.setdefault(e["species"], []).append(e)
             by.setdefault(ALL, []).append(e)
     out = {}
@@ -387,6 +394,7 @@ def _effort_summary(raws: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, fl
         keyframes = sum(e["keyframes"] for e in es)
         out[group] = {"tracks": len(es), "frames": frames, "keyframes": keyframes,
                       "edits": sum(e["edits"] for e in es),
+                      "looked": sum(e.get("looked", e["keyframes"]) for e in es),
                       "keyframe_ratio": keyframes / frames if frames else 0.0,
                       "accepted_before": sum(e["accepted_before"] for e in es) / frames
                       if frames else 0.0,
@@ -407,6 +415,7 @@ def summarise(raws: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         "boxes": _boxes(raws),
         "viewpoints": _viewpoints(raws),
         "effort": _effort_summary(raws),
+        "effort_confidence": _effort_summary(raws, "confidence"),
         "thresholds": {"accept_iou": ACCEPT_IOU, "accept_yaw_deg": ACCEPT_YAW_DEG,
                        "visibility": 0.1, "tracking_iou": 0.5},
         "notes": sorted({n for r in raws for n in r["notes"]}),

@@ -241,11 +241,13 @@ def headline_table(runs: Sequence[tuple[Mapping[str, Any], Sequence[Mapping[str,
     """The headline figures of several runs (summary, raws) side by side, one row each."""
     lines = ["| reconstruction | flights | IDF1 | predicted / true identities | acceptable "
              "against the truth | against the reconstruction | heading flips | keyframe "
-             "ratio | viewpoint accuracy |", "|---|---|---|---|---|---|---|---|---|"]
+             "ratio (confidence rule) | viewpoint accuracy |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for summary, raws in runs:
         ours = summary["tracking"]["detections"].get(ALL, {}).get(OURS)
         boxes = summary["boxes"].get(ALL, {})
-        effort = summary["effort"].get(ALL, {})
+        effort = (summary.get("effort_confidence", {}).get(ALL)
+                  or summary["effort"].get(ALL, {}))
         views = summary["viewpoints"].get(ALL, {})
         ids = f"{ours['IDs']:.0f} / {ours['GT_IDs']:.0f}" if ours else "n/a"
         lines.append(
@@ -257,16 +259,18 @@ def headline_table(runs: Sequence[tuple[Mapping[str, Any], Sequence[Mapping[str,
 
 
 def effort_table(summary: Mapping[str, Any]) -> str:
-    effort = summary["effort"]
-    lines = ["| species | tracks | frames | acceptable as fitted | keyframes (ratio) | edit "
-             "events | every frame acceptable | paper keyframe ratio |",
-             "|---|---|---|---|---|---|---|---|"]
-    for group in _groups(effort):
-        e = effort[group]
-        p = PAPER_KEYFRAMES.get(group)
-        lines.append(f"| {group} | {e['tracks']} | {e['frames']} | {_pct(e['accepted_before'])} "
-                     f"| {e['keyframes']} ({_pct(e['keyframe_ratio'])}) | {e['edits']} | "
-                     f"{'yes' if e['finished'] else 'no'} | {_pct(p) if p else '-'} |")
+    lines = ["| species | rule | tracks | frames | acceptable as fitted | frames looked at | "
+             "keyframes (ratio) | edit events | every frame acceptable | paper keyframe "
+             "ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for key, rule in (("effort_confidence", "confidence"), ("effort", "oracle")):
+        effort = summary.get(key, {})
+        for group in _groups(effort):
+            e = effort[group]
+            p = PAPER_KEYFRAMES.get(group)
+            lines.append(f"| {group} | {rule} | {e['tracks']} | {e['frames']} | "
+                         f"{_pct(e['accepted_before'])} | {e.get('looked', '-')} | "
+                         f"{e['keyframes']} ({_pct(e['keyframe_ratio'])}) | {e['edits']} | "
+                         f"{'yes' if e['finished'] else 'no'} | {_pct(p) if p else '-'} |")
     return "\n".join(lines)
 
 
@@ -365,8 +369,11 @@ def markdown(summary: Mapping[str, Any], *, about: str = "",
         "frame-wide distortion (the paper's 93 % was such a judgement; "
         "docs/emulation.md).", "", boxes_table(summary), "",
         "### (b') Annotation effort: the simulated annotator", "",
-        "At the worst unacceptable frame it sets the true box and a full keyframe through the "
-        "edit service, until every frame of the track is acceptable.", "",
+        "It sets the true box and a full keyframe through the edit service at a frame whose "
+        "box is not acceptable, until every frame of the track is acceptable. Rule "
+        "*confidence*: it looks at the frames in the order of the fit's `boxes.confidence`, "
+        "lowest first, as a person using the box tool's \"next frame to check\" would; "
+        "rule *oracle*: it knows the truth everywhere and fixes the worst frame first.", "",
         effort_table(summary), "",
         "### (c) Viewpoints: visibility per face against the true boxes (threshold 0.1 on "
         "n . v for both)", "", viewpoint_tables(summary), "",

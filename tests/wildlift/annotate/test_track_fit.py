@@ -36,28 +36,30 @@ def yaw_rotation(yaw: float) -> np.ndarray:
 
 
 def visible_surface(center: np.ndarray, dims: np.ndarray, rotation: np.ndarray,
-                    eye: np.ndarray, rng: np.random.Generator, n: int = 4000) -> np.ndarray:
-    """Points on the faces of the box that face ``eye``, as a camera would see them
-    (denser where a face turns towards it)."""
-    out = []
-    for k in range(3):
-        for side in (-1.0, 1.0):
-            normal = side * rotation[:, k]
-            facing = float(normal @ (eye - center)) / np.linalg.norm(eye - center)
-            if facing <= 0:
-                continue
-            local = rng.uniform(-0.5, 0.5, (int(n * facing), 3)) * dims
-            local[:, k] = side * dims[k] / 2
-            out.append(center + local @ rotation.T)
-    return np.concatenate(out)
+                    eye: np.ndarray, rng: np.random.Generator, n: int = 3000) -> np.ndarray:
+    """Points on the near side of the ellipsoid inscribed in the box, uniform over its
+    outline as a camera at ``eye`` sees it (one per pixel): the unit sphere's disk across
+    A^-1 d is mapped by A = R diag(dims / 2), which keeps uniform uniform."""
+    A = rotation @ np.diag(dims / 2)
+    d = (center - eye) / np.linalg.norm(center - eye)
+    normal = np.linalg.solve(A, d)
+    normal /= np.linalg.norm(normal)
+    e1 = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    r, phi = np.sqrt(rng.uniform(0, 1, n)), rng.uniform(0, 2 * np.pi, n)
+    u, v = r * np.cos(phi), r * np.sin(phi)
+    sphere = u[:, None] * e1 + v[:, None] * e2 - np.sqrt(1 - r ** 2)[:, None] * normal
+    return center + sphere @ A.T
 
 
 def box_track(rng: np.random.Generator, *, frames: int = 30, dims=(2.4, 0.6, 1.6),
               yaw0: float = 0.4, turn: float = 0.01, speed: float = 0.05,
               depth_noise: float = 0.0, bearing_step: float = 0.05
               ) -> tuple[list[ClusterFit], list[tuple]]:
-    """A box walking along its length, seen from a drone circling it at ~40 m, 45
-    degrees down; ``depth_noise`` moves each point along its ray (std, world units)."""
+    """An ellipsoidal body (its box ``dims``) walking along its length, seen from a drone
+    circling it at ~40 m, 45 degrees down; ``depth_noise`` moves each point along its
+    ray (std, world units)."""
     dims = np.asarray(dims, float)
     fits, truth = [], []
     position = np.zeros(3)
@@ -87,12 +89,15 @@ def scores(boxes, truth) -> tuple[np.ndarray, np.ndarray]:
     return iou_3d(fitted, true), yaw_error_deg(fitted.rotation, true.rotation)
 
 
-def test_a_known_box_is_recovered_from_its_visible_half():
+def test_a_known_body_is_recovered_from_its_visible_half():
     fits, truth = box_track(np.random.default_rng(1))
     boxes = fit_track(fits, species="zebra")
     iou, yaw = scores(boxes, truth)
     assert len(boxes) == len(fits)
-    assert np.median(iou) > 0.8 and iou.min() > 0.6
+    # A rounded body reaches its extents only at its rim, which the trimmed extents cut:
+    # the dims come out 10-20 % short (docs/fitting.md §2), so IoU stays near 0.6.
+    assert np.median(iou) > 0.5 and iou.min() > 0.45
+    assert np.allclose(boxes[0].box.dims, truth[0][1], rtol=0.25)
     assert yaw.max() < 5
     # The heading follows the motion: the length axis points the way the box walks.
     fronts = np.array([b.box.rotation[:, 0] for b in boxes])
@@ -132,11 +137,16 @@ def test_fit_track_refuses_frames_out_of_order_and_skips_tiny_clusters():
 
 
 def test_settings_are_checked():
-    for bad in ({"yaw_from": "mask"}, {"dims_from": "x"}, {"turn_deg": 0},
-                {"range_quantile": 1.0}, {"trim": 0.5}, {"outline": "sphere"}):
+    for bad in ({"yaw_from": "mask"}, {"turn_deg": 0}, {"motion_window": 0},
+                {"range_quantile": 1.0}, {"trim": 0.5}, {"smoothing": 0}):
         with pytest.raises(InputError):
             FitSettings(**bad)
     assert FitSettings().to_dict()["yaw_from"] == "points"
+    parsed = FitSettings.parse(["amodal=false", "turn-deg=5", "yaw_from=silhouette"])
+    assert (parsed.amodal, parsed.turn_deg, parsed.yaw_from) == (False, 5.0, "silhouette")
+    for bad in (["amodal"], ["colour=red"], ["turn_deg=fast"], ["amodal=maybe"]):
+        with pytest.raises(InputError, match="fit option"):
+            FitSettings.parse(bad)
 
 
 @PROPERTY
