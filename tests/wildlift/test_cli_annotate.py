@@ -173,3 +173,13 @@ def test_undo_compensates_the_tracks_last_edit_and_refuses_what_it_cannot(store)
     history = run("history", "--store", store, "--track", "1", "--frame", "2").stdout
     assert [json.loads(line)["event_type"] for line in history.strip().splitlines()] == [
         "BoxSet", "BoxSet", "BoxSet", "BoxSet", "BoxSet"]
+
+
+def test_a_wrong_fit_option_is_one_line_and_writes_nothing(store):
+    before = run("query", "--store", store, "SELECT count(*) AS n FROM events").stdout
+    result = run("fit", "--store", store, "v", "--option", "colour=red", code=1)
+    assert result.stderr.strip().startswith("Error: fit option 'colour=red': expected "
+                                            "NAME=VALUE with NAME one of ")
+    result = run("fit", "--store", store, "v", "--option", "turn_deg=fast", code=1)
+    assert result.stderr.strip() == "Error: fit option turn_deg: 'fast' is not a float"
+    assert run("query", "--store", store, "SELECT count(*) AS n FROM events").stdout == before

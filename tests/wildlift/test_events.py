@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from store import MemoryRecorder, NewEvent
+from store import MemoryRecorder, NewEvent, SchemaError
 from wildlift import events as ev
 from wildlift.events import EVENT_CLASSES, NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_dir, schema_registry
@@ -120,6 +120,23 @@ def test_a_v1_merge_reads_as_v2_keeping_the_first_tracks_boxes():
     stored = recorder.read()[0]
     assert ev.TracksMerged.from_recorded(stored) == ev.TracksMerged(
         video_id="v1", track_id=1, merged_track_id=4, prefer="kept")
+
+
+def test_a_v1_fit_reads_as_v2_with_no_confidence():
+    box = {"frame": 0, "center": [0.0, 0.0, 1.0], "dims": [2.0, 1.0, 1.0],
+           "quat": [1.0, 0.0, 0.0, 0.0], "heading_confidence": 0.5, "n_points": 40}
+    recorder = MemoryRecorder(schema_registry())
+    recorder.append(video_stream("v1"), [NewEvent(
+        event_type="BoxesFitted", schema_version=1, payload={
+            "video_id": "v1", "run_id": RUN, "track_run_id": RUN, "track_id": 1,
+            "up": "gimbal", "boxes": [box]})])
+    fitted = ev.BoxesFitted.from_recorded(recorder.read()[0])
+    assert fitted.boxes == [{**box, "confidence": None, "inliers": None}]
+    # v2 takes the fit's figures, and nothing outside [0, 1].
+    with pytest.raises(SchemaError, match="confidence"):
+        recorder.append(video_stream("v1"), [ev.BoxesFitted(
+            video_id="v1", run_id=RUN, track_run_id=RUN, track_id=1, up="gimbal",
+            boxes=[{**box, "confidence": 1.5}]).to_new_event()])
 
 
 def test_schema_files_are_strict_documents():

@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from wildlift import pipeline, service
+from wildlift.annotate.track_fit import FitSettings
 from wildlift.cli.run_commands import STAGE_NAMES, run
 from wildlift.errors import InputError
 from wildlift.pipeline import STAGES, PipelineSettings, RunReport, StageReport, run_video
@@ -127,6 +128,8 @@ def test_a_changed_segment_option_reruns_segment_and_everything_after(first, fli
     ({"settings": PipelineSettings(tracker=TrackerConfig(scale_mode="normalised"))},
      STAGES[3:], "tracker settings changed"),
     ({"settings": PipelineSettings(depth_median=0)}, STAGES[4:], "fit settings changed"),
+    ({"settings": PipelineSettings(fit=FitSettings(amodal=False))}, STAGES[4:],
+     "fit settings changed"),
     ({"settings": PipelineSettings(viewpoints=ViewpointSettings(grid=4))}, STAGES[5:],
      "viewpoint settings changed"),
 ])

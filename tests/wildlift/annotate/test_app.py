@@ -123,6 +123,21 @@ def test_frame_and_track_from_handles(app, session):
     assert session.track == track and session.notices[-1][0] == "No such track"
 
 
+def test_next_box_to_check_is_the_least_confident_unreviewed_one(app, session):
+    waiting = [r for r in app.view.rows if r.source == "auto" and r.reviewed is None]
+    assert waiting and all(r.confidence is not None and 0 <= r.confidence <= 1
+                           for r in waiting)
+    lowest = min(waiting, key=lambda r: (r.confidence, r.track_id, r.frame))
+    session.handles["Next box to check"].value = True
+    assert (session.track, session.frame) == (lowest.track_id, lowest.frame)
+    assert f"fit confidence: {lowest.confidence:.2f}" in session.markdown["Selected"].content
+    # The same order as the view's own column: the next box to check is a query away.
+    first = _query(app, "SELECT track_id, frame FROM boxes WHERE video_id = ? AND source = "
+                   "'auto' AND reviewed IS NULL ORDER BY confidence, track_id, frame LIMIT 1",
+                   [VIDEO])[0]
+    assert (first["track_id"], first["frame"]) == (lowest.track_id, lowest.frame)
+
+
 @pytest.mark.slow
 def test_play_steps_through_frames(app, session):
     session.set_frame(app.frames[0])

@@ -31,7 +31,8 @@ def _fitted(track: int = TRACK) -> BoxesFitted:
     return BoxesFitted(video_id=VIDEO, run_id="fit-1", track_run_id="track-1", track_id=track,
                        up="gimbal", boxes=[{
                            "frame": f, "center": [0.1 * f, 0.0, 1.0], "dims": [2.5, 0.7, 1.4],
-                           "quat": _fit_quat(f), "heading_confidence": 0.9, "n_points": 100}
+                           "quat": _fit_quat(f), "heading_confidence": 0.9, "n_points": 100,
+                           "confidence": 0.5 + 0.01 * f, "inliers": 0.9}
                            for f in range(N)])
 
 
@@ -65,6 +66,19 @@ def test_fitted_boxes_are_the_boxes_with_automatic_labels(store):
     labels = _faces(store)
     assert {(r["front"], r["top"], r["left"], r["source"]) for r in labels} == {
         ("+x", "+z", "+y", "auto")}
+
+
+def test_only_a_box_shown_as_fitted_carries_the_fits_confidence(store):
+    assert [b["confidence"] for b in _rows(store, "boxes")] == pytest.approx(
+        [0.5 + 0.01 * f for f in range(N)])
+    service.set_box(store, VIDEO, TRACK, 3, center=[0.3, 0.0, 1.1], dims=[2.0, 0.7, 1.4],
+                     quat=_fit_quat(3))
+    service.keyframe(store, VIDEO, TRACK, 1, "full")
+    service.keyframe(store, VIDEO, TRACK, 5, "full")
+    rows = {b["frame"]: b for b in _rows(store, "boxes")}
+    assert rows[3]["source"] == "edited" and rows[3]["confidence"] is None
+    assert rows[2]["source"] == "interpolated" and rows[2]["confidence"] is None
+    assert rows[7]["source"] == "auto" and rows[7]["confidence"] == pytest.approx(0.57)
 
 
 def test_frames_between_full_keyframes_follow_lerp_and_slerp(store):

@@ -80,19 +80,26 @@ def test_our_figures_agree_with_the_store(store, raw):
     for group in ("zebra", "all"):
         assert summary["boxes"][group]["boxes"] > 0
         assert 0.0 <= summary["viewpoints"][group]["accuracy"] <= 1.0
-    effort = summary["effort"]["all"]
-    assert effort["finished"] and 0 < effort["keyframes"] <= effort["frames"]
-    assert effort["edits"] == 2 * effort["keyframes"]
+    for key in ("effort", "effort_confidence"):
+        effort = summary[key]["all"]
+        assert effort["finished"] and 0 < effort["keyframes"] <= effort["frames"]
+        assert effort["edits"] == 2 * effort["keyframes"]
+        assert effort["looked"] >= effort["keyframes"]
 
 
-def test_the_annotator_leaves_every_frame_acceptable(tmp_path, flight, store):
+@pytest.mark.parametrize("rule", ["confidence", "worst"])
+def test_the_annotator_leaves_every_frame_acceptable(tmp_path, flight, store, rule):
     import shutil
 
     copy = tmp_path / "s"
     shutil.copytree(store, copy)
     truth = synthetic_reconstruction_truth(flight)
-    efforts = simulate_annotator(copy, "v", flight, truth=truth, species={})
-    assert all(e.accepted_after == e.frames for e in efforts)
+    efforts = simulate_annotator(copy, "v", flight, truth=truth, species={}, rule=rule)
+    assert all(e.accepted_after == e.frames and e.rule == rule for e in efforts)
+    # A person looks at a frame before fixing it; the oracle only at those it fixes.
+    assert all(e.looked >= e.keyframes for e in efforts)
+    if rule == "worst":
+        assert all(e.looked == e.keyframes for e in efforts)
     # checked afresh from the store's boxes view
     from wildlift.eval.effort import _track_frames
 

@@ -154,6 +154,7 @@ class ClientSession:
             h["Play"] = gui.add_checkbox("Play", False)
             h["Previous frame"] = gui.add_button("Previous frame")
             h["Next frame"] = gui.add_button("Next frame")
+            h["Next box to check"] = gui.add_button("Next box to check")
         with self._folder("Track"):
             h["Track"] = gui.add_dropdown("Track", tracks,
                                           initial_value=str(self.track) if self.track
@@ -194,6 +195,7 @@ class ClientSession:
         self._wire(h["Play"], lambda e: self.set_playing(bool(e.target.value)))
         self._wire(h["Previous frame"], lambda e: self.previous_frame(), click=True)
         self._wire(h["Next frame"], lambda e: self.next_frame(), click=True)
+        self._wire(h["Next box to check"], lambda e: self.next_to_check(), click=True)
         self._wire(h["Track"], lambda e: self.select_track(int(e.target.value)))
         buttons: dict[str, Callable[[], Any]] = {
             "Set dimensions": self.set_dimensions,
@@ -273,6 +275,8 @@ class ClientSession:
                       f"- reviewed: {box.reviewed or 'no'}",
                       f"- faces: front {box.front}, top {box.top}, left {box.left}",
                       "- dims: " + ", ".join(f"{v:.3f}" for v in box.dims)]
+            if box.confidence is not None:
+                lines.append(f"- fit confidence: {box.confidence:.2f}")
         lines.append(f"- version: {version}")
         return "\n".join(lines)
 
@@ -430,6 +434,22 @@ class ClientSession:
         i = frames.index(self.frame)
         if i > 0:
             self.set_frame(frames[i - 1])
+
+    def next_to_check(self) -> tuple[int, int] | None:
+        """Select the automatic, unreviewed box with the lowest fit confidence (ties: track,
+        then frame) and show its frame; (track, frame), or None (with a notice) when no
+        box is left to check."""
+        with self.app.lock:
+            waiting = [r for r in self.view.rows if r.source == "auto" and r.reviewed is None
+                       and r.confidence is not None]
+            if not waiting:
+                self.notify("Nothing to check", "every automatic box with a confidence has "
+                            "been reviewed")
+                return None
+            box = min(waiting, key=lambda r: (r.confidence, r.track_id, r.frame))
+            self.track = box.track_id
+        self.set_frame(box.frame)
+        return box.track_id, box.frame
 
     def set_playing(self, playing: bool) -> None:
         """Step through the frames (looping) until stopped."""

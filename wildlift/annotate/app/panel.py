@@ -26,6 +26,7 @@ HOTKEYS: tuple[tuple[str, str, str, str], ...] = (
     ("Go to the next frame", "N", "next_frame", "Next frame"),
     ("Go to the previous frame", "B", "previous_frame", "Previous frame"),
     ("Play or pause", "P", "toggle_play", "Play"),
+    ("Go to the next box to check", "C", "next_to_check", "Next box to check"),
     ("Make this frame a full keyframe", "K", "keyframe_full", "Keyframe (full)"),
     ("Interpolate back to the previous full keyframe", "I", "interpolate", "Interpolate"),
     ("Accept the selected box", "Y", "accept", "Accept"),
@@ -61,7 +62,8 @@ Every action is an event in the store with the track version you saw; if someone
 changed the track first the edit is refused ("Edit refused") and the view refreshes.
 
 - **Frame**: slider *Frame* picks a sampled frame; *Play* steps through them;
-  *Previous frame* / *Next frame*.
+  *Previous frame* / *Next frame*; *Next box to check* goes to the automatic box the fit
+  trusts least (`boxes.confidence`) that nobody has reviewed yet, in any track.
 - **Track**: dropdown *Track* selects a track (or click a box); *Selected* shows its box
   here (source, keyframe, review, stream version).
 - **Gizmo** on the selected box: drag to move or turn it; one *BoxSet* is written when
@@ -84,9 +86,9 @@ changed the track first the edit is refused ("Edit refused") and the view refres
 - *Note* + *Add note* writes a note about this track and frame.
 
 **Keyboard** (viser commands; Ctrl/Cmd+K opens the command palette): N next frame,
-B previous frame, P play/pause, K keyframe (full), I interpolate, Y accept, X reject,
-G snap to ground, U undo my last edit, H history. W A S D Q E, space and the arrows move
-the camera (viser).
+B previous frame, P play/pause, C next box to check, K keyframe (full), I interpolate,
+Y accept, X reject, G snap to ground, U undo my last edit, H history. W A S D Q E, space
+and the arrows move the camera (viser).
 """
 
 

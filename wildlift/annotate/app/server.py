@@ -134,7 +134,8 @@ class AnnotationApp:
             head = opened.head_position()  # first: a later append triggers another read
             table = opened.query("""
                 SELECT b.frame, b.track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h, b.qw, b.qx, b.qy,
-                       b.qz, b.source, b.keyframe, b.reviewed, f.front, f.top, f."left"
+                       b.qz, b.source, b.keyframe, b.reviewed, f.front, f.top, f."left",
+                       b.confidence
                 FROM boxes b LEFT JOIN face_labels f USING (video_id, track_id, frame)
                 WHERE b.video_id = ? ORDER BY b.track_id, b.frame""", [self.video_id])
             streams = opened.query("SELECT stream_id, version FROM streams WHERE "
@@ -149,7 +150,8 @@ class AnnotationApp:
         rows = tuple(BoxRow(int(col["frame"][i]), int(col["track_id"][i]), center[i], dims[i],
                             quat[i], str(col["source"][i]), str(col["keyframe"][i] or "none"),
                             col["reviewed"][i], col["front"][i] or "+x", col["top"][i] or "+z",
-                            col["left"][i] or "+y") for i in range(n))
+                            col["left"][i] or "+y", _number(col["confidence"][i]))
+                     for i in range(n))
         by_frame: dict[int, list[BoxRow]] = {}
         by_track: dict[int, dict[int, BoxRow]] = {}
         for r in rows:
@@ -340,3 +342,8 @@ class AnnotationApp:
         """A note about the video (`wildlift.annotate.service.add_note`)."""
         edits.add_note(self.session, self.video_id, text, track_id=track, frame=frame,
                        actor=actor)
+
+
+def _number(value: Any) -> float | None:
+    """A nullable DOUBLE column's value (None, NaN or a number) as a float or None."""
+    return None if value is None or value != value else float(value)

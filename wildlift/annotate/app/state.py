@@ -27,6 +27,8 @@ class BoxRow:
     front: str
     top: str
     left: str
+    confidence: float | None = None
+    """The fit's confidence in an automatic box (``boxes.confidence``); None otherwise."""
 
 
 @dataclasses.dataclass(frozen=True)
