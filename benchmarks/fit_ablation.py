@@ -1,16 +1,17 @@
 """The box fit's ablation on held-out simulator flights: every fit option on, each off in
-turn, scored against the truth and against the reconstruction; writes its section of
-EVALUATION.md (or prints it with --print).
+turn, scored against the truth and against the reconstruction; ``write`` puts the tables
+in EVALUATION.md between its markers.
 
     .venv/bin/python benchmarks/fit_ablation.py prepare WORK --seeds 61,62 --preset realistic
-    .venv/bin/python benchmarks/fit_ablation.py score WORK [--print]
+    .venv/bin/python benchmarks/fit_ablation.py score WORK
+    .venv/bin/python benchmarks/fit_ablation.py write WORK [--out EVALUATION.md]
 
 ``prepare`` simulates every scenario of the suite at the given seeds (never the suite's 0
 and 1: these are held-out flights), runs each through tracking with the commands'
 defaults and keeps the stores in WORK. ``score`` fits every prepared store with each
 configuration in memory (the fit's own core, `wildlift.annotate.track_fit`), never
-writing to the stores, and scores the boxes with the evaluation's own truth
-(`wildlift.eval.boxes`).
+writing to the stores, scores the boxes with the evaluation's own truth
+(`wildlift.eval.boxes`) and keeps the figures in WORK/ablation.json.
 """
 
 from __future__ import annotations
@@ -253,7 +254,51 @@ def run_scores(work: Path, only: list[str] | None = None) -> dict[str, Any]:
                                                for f in flights])
             print(f"{preset} / {name}: {time.perf_counter() - began:.0f} s "
                   f"{results[preset][name]['all']}", flush=True)
+        # JSON keys must be str: numpy's str_ species names are not.
+        results[preset] = {n: {str(g): v for g, v in r.items()}
+                           for n, r in results[preset].items()}
     return results
+
+
+BEGIN = "<!-- fit_ablation: generated from here -->"
+END = "<!-- fit_ablation: generated to here -->"
+
+
+def markdown(results: dict[str, Any], seeds: str, flights: int) -> str:
+    """The ablation tables, one per preset."""
+    from wildlift.machine import describe
+
+    lines = [f"Measured by `benchmarks/fit_ablation.py` on held-out flights (every scenario, "
+             f"seeds {seeds}, 100 frames each, {flights} flights per preset; never the "
+             f"suite's seeds 0 and 1) on {describe()}. Each row switches one option of the "
+             "fit (docs/fitting.md §6) against the defaults; the last row is the fit before "
+             "this one (per-frame PCA, the motion heading), on the same clusters.", ""]
+    for preset, rows in results.items():
+        species = [g for g in next(iter(rows.values())) if g != "all"]
+        lines += [f"**{preset}**", "",
+                  "| fit | acceptable against the reconstruction | "
+                  + " | ".join(species) + " | against the truth | heading flips | "
+                  "median IoU (reconstruction) | confidence ROC AUC |",
+                  "|---|---|" + "---|" * len(species) + "---|---|---|---|"]
+        for name, groups in rows.items():
+            a = groups["all"]
+            auc = "-" if a["confidence_auc"] is None else f"{a['confidence_auc']:.2f}"
+            lines.append(f"| {name} | **{100 * a['recon']:.1f} %** | "
+                         + " | ".join(f"{100 * groups[g]['recon']:.1f} %" for g in species)
+                         + f" | {100 * a['truth']:.1f} % | {100 * a['flips']:.1f} % | "
+                         f"{a['iou_recon']:.3f} | {auc} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write(path: Path, text: str) -> None:
+    """Replace the part of ``path`` between `BEGIN` and `END` by ``text``."""
+    old = path.read_text()
+    if BEGIN not in old or END not in old:
+        raise SystemExit(f"{path}: no {BEGIN} ... {END} markers to write between")
+    head, rest = old.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    path.write_text(f"{head}{BEGIN}\n\n{text}\n{END}{tail}")
 
 
 def main() -> None:
@@ -268,10 +313,19 @@ def main() -> None:
     p = sub.add_parser("score")
     p.add_argument("work", type=Path)
     p.add_argument("--only", action="append")
+    p = sub.add_parser("write")
+    p.add_argument("work", type=Path)
+    p.add_argument("--out", type=Path, default=ROOT / "EVALUATION.md")
     args = parser.parse_args()
     if args.command == "score":
         results = run_scores(args.work, args.only)
         (args.work / "ablation.json").write_text(json.dumps(results, indent=1))
+    elif args.command == "write":
+        results = json.loads((args.work / "ablation.json").read_text())
+        stores = sorted(p for p in (args.work / "stores").iterdir() if (p / "done").is_file())
+        seeds = sorted({json.loads((p / "done").read_text())["seed"] for p in stores})
+        per_preset = len(stores) // max(len(results), 1)
+        write(args.out, markdown(results, ", ".join(map(str, seeds)), per_preset))
     elif args.command == "prepare":
         prepare(args.work, [int(s) for s in args.seeds.split(",")], args.preset, args.frames,
                 args.workers)

@@ -99,7 +99,7 @@ INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews",
 
 EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)
 """notes, videos, frames, detections, tracklets, rt_runs, boxes, face_labels, history,
-track_lineage, face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
+track_lineage, video_scale, face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
 viewpoint_suggestions, viewpoint_runs."""
 
 SELECTION_VIEW = "catalog_selection"
@@ -112,7 +112,7 @@ SELECTION_RULES: dict[str, str] = {
                     "track"),
     "tracklets": "tracker track",
     **dict.fromkeys(("frames", "detections"), "frame"),
-    **dict.fromkeys(("videos", "rt_runs", "viewpoint_runs", "notes"), "video"),
+    **dict.fromkeys(("videos", "rt_runs", "viewpoint_runs", "notes", "video_scale"), "video"),
 }
 """Which rows of each view a filtered catalog keeps (see `RULES`)."""
 

@@ -310,7 +310,7 @@ class FittingRan(DomainEvent):
     """A fitting run finished; tracks it did not fit are no longer shown."""
 
     EVENT_TYPE: ClassVar[str] = "FittingRan"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     video_id: str
     run_id: str
@@ -318,6 +318,16 @@ class FittingRan(DomainEvent):
     settings: dict[str, Any]
     n_tracks: int
     n_boxes: int
+    scale: dict[str, Any] | None = None
+    """``{metres_per_unit, spread, n_frames}`` from the telemetry's altitude
+    (`wildlift.annotate.scale`); None when it gives none."""
+
+
+def _fitting_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
+    return {**payload, "scale": None}  # v1 runs measured no scale
+
+
+UPCASTERS["FittingRan", 1] = _fitting_v1_v2
 
 
 @register

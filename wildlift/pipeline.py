@@ -569,7 +569,8 @@ def _run_fit(plan: _Plan, session: Session) -> StageRun:
 
     f = fit_video(session, plan.video_id, fit=plan.settings.fit,
                   depth_median=plan.settings.depth_median)
-    return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks", f.warnings
+    scale = "" if f.scale is None else f", {f.scale.metres_per_unit:.3g} m per unit"
+    return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks{scale}", f.warnings
 
 
 def _run_viewpoints(plan: _Plan, session: Session) -> StageRun:

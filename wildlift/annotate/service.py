@@ -22,6 +22,7 @@ from wildlift.annotate.faces import complete_labels
 from wildlift.annotate.fit import Box, ClusterFit, fit_clusters
 from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
 from wildlift.annotate.proportions import apply_proportions, species_ratios
+from wildlift.annotate.scale import MetricScale, camera_height, metric_scale
 from wildlift.annotate.track_fit import FitSettings, fit_track
 from wildlift.errors import InputError, number_ranges
 from wildlift.events import (
@@ -61,6 +62,8 @@ class FitResult:
     up: str
     warnings: tuple[str, ...] = ()
     """What the user should know (one line each)."""
+    scale: MetricScale | None = None
+    """Metres per reconstruction unit from the telemetry (None without)."""
 
 
 def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = None,
@@ -80,10 +83,21 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
     track_run = given.track_run
     lift_config = dataclasses.replace(LiftConfig(**track_run.settings["lift"]),
                                       depth_median=depth_median)
+    size = [given.record.height, given.record.width]
+    heights: dict[int, float | None] = {}
+
+    def measured() -> Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]:
+        # The camera's height above the ground, from the depth the lift reads anyway.
+        for recon, up, dets in given.frames:
+            if up is not None:
+                heights[recon.frame] = camera_height(
+                    recon, [{"size": size, "counts": d["rle"]} for d in dets], up)
+            yield recon, up, dets
+
     clusters: dict[int, list[ClusterFit]] = {}
-    for cluster in fit_clusters(given.frames, lift_config,
-                                size=[given.record.height, given.record.width]):
+    for cluster in fit_clusters(measured(), lift_config, size=size):
         clusters.setdefault(cluster.track_id, []).append(cluster)
+    scale = metric_scale(heights, given.altitude)
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     n_boxes = 0
@@ -105,10 +119,11 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
     events.append(FittingRan(video_id=video_id, run_id=run_id,
                              track_run_id=track_run.run_id,
                              settings=fit_settings(lift_config, settings),
-                             n_tracks=n_tracks, n_boxes=n_boxes))
+                             n_tracks=n_tracks, n_boxes=n_boxes,
+                             scale=None if scale is None else scale.to_dict()))
     append_run(session, video_id, events, "fit", run_id)
     return FitResult(video_id, run_id, n_tracks, n_boxes, given.n_detections - n_boxes,
-                     "gimbal" if given.gravity else "none", warnings)
+                     "gimbal" if given.gravity else "none", warnings, scale)
 
 
 def fit_settings(lift_config: LiftConfig, fit: FitSettings) -> dict[str, Any]:
@@ -129,6 +144,8 @@ class FitInput:
     """Whether every frame has the gimbal's up (the fit's vertical)."""
     frames: Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]
     """`fit_clusters`' input; each frame's depth is read only when the fit reaches it."""
+    altitude: dict[int, float | None]
+    """Each frame's ``rel_alt`` (metres above the take-off point) from the telemetry."""
 
 
 def fit_input(session: Session, video_id: str) -> FitInput:
@@ -140,6 +157,8 @@ def fit_input(session: Session, video_id: str) -> FitInput:
         if track_run is None:
             raise InputError(f"video {video_id!r} has no tracks; run `wildlift track` first")
         detections = reads.tracked_detections(session, video_id)
+        altitude = {r["frame"]: r["rel_alt"] for r in session.rows(
+            "SELECT frame, rel_alt FROM frames WHERE video_id = ?", [video_id])}
     by_frame: dict[int, list[dict[str, Any]]] = {}
     for d in detections:
         by_frame.setdefault(d["frame"], []).append(d)
@@ -149,7 +168,7 @@ def fit_input(session: Session, video_id: str) -> FitInput:
             yield recon.load(frame), recon.cameras[frame].up_world, dets
 
     gravity = all(c.up_world is not None for c in recon.cameras.values())
-    return FitInput(record, track_run, len(detections), gravity, frames())
+    return FitInput(record, track_run, len(detections), gravity, frames(), altitude)
 
 
 def _edited_on_another_run(session: Session, video_id: str, track_run: str

@@ -73,6 +73,12 @@ def fit(store_path: Path, video_id: str, depth_median: int, options: tuple[str, 
     r = service.fit_video(store_path, video_id, fit=fit, depth_median=depth_median)
     click.echo(f"{r.video_id}: fit run {r.run_id}: {r.n_boxes} boxes on {r.n_tracks} tracks, "
                f"{r.n_skipped} clusters skipped, vertical from {r.up}")
+    if r.scale is None:
+        click.echo("scale: unknown (no telemetry altitude to measure it against)")
+    else:
+        click.echo(f"scale: {r.scale.metres_per_unit:.4g} m per reconstruction unit "
+                   f"(frames agree to {100 * r.scale.spread:.1f} %, {r.scale.n_frames} frames; "
+                   "from the telemetry's altitude)")
     for warning in r.warnings:
         click.echo(f"warning: {warning}", err=True)
 

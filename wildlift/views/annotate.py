@@ -49,7 +49,7 @@ class AnnotateProjector(Projector):
     name = "annotate"
     version = 4
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
-              "face_labels", "history", "track_lineage")
+              "face_labels", "history", "track_lineage", "video_scale")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
                    "BoxReviewed", "TracksMerged", "TrackSplit")
 
@@ -75,6 +75,9 @@ class AnnotateProjector(Projector):
         con.execute("""CREATE TABLE track_lineage (video_id VARCHAR NOT NULL,
             track_id BIGINT NOT NULL, origin_track_id BIGINT NOT NULL, parent_track_id BIGINT,
             split_frame BIGINT, PRIMARY KEY (video_id, track_id))""")
+        # The latest fitting run's metres per reconstruction unit (docs/fitting.md §7).
+        con.execute("""CREATE TABLE video_scale (video_id VARCHAR PRIMARY KEY,
+            fit_run_id VARCHAR, metres_per_unit DOUBLE, spread DOUBLE, n_frames BIGINT)""")
         con.execute("""CREATE TABLE history (video_id VARCHAR NOT NULL, track_id BIGINT,
             frame BIGINT, global_position BIGINT, actor VARCHAR, event_type VARCHAR,
             before VARCHAR, after VARCHAR, recorded_at TIMESTAMPTZ)""")
@@ -298,6 +301,11 @@ def _fitting_ran(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple)
     # The fits of tracker tracks this run did not fit are gone; a track left without any
     # fit is gone from the views, the others are recomputed without them.
     video = p["video_id"]
+    con.execute("DELETE FROM video_scale WHERE video_id = ?", [video])
+    if p.get("scale"):
+        s = p["scale"]
+        con.execute("INSERT INTO video_scale VALUES (?, ?, ?, ?, ?)", [
+            video, p["run_id"], s["metres_per_unit"], s["spread"], s["n_frames"]])
     stale = [t for (t,) in con.execute(
         "SELECT DISTINCT track_id FROM box_fits WHERE video_id = ? AND fit_run_id <> ?",
         [video, p["run_id"]]).fetchall()]

@@ -215,3 +215,19 @@ def test_size_priors_are_plausible_and_unknown_species_have_none():
         assert length > width > 0 and height > 0, species
     assert proportions("Zebra")[0] == 1.0
     assert size_prior("okapi") is None and proportions(None) is None
+
+
+def test_metric_scale_is_the_median_ratio_of_altitude_to_camera_height():
+    from wildlift.annotate.scale import MIN_FRAMES, metric_scale
+
+    heights = {f: 40.0 * (1 + 0.01 * (-1) ** f) for f in range(20)}
+    altitude = {f: 32.0 for f in range(20)}
+    scale = metric_scale(heights, altitude)
+    assert scale.metres_per_unit == pytest.approx(0.8, rel=0.011) and scale.n_frames == 20
+    assert 0 < scale.spread < 0.02
+    # Frames on the ground, without altitude or with the camera under the ground say nothing.
+    altitude.update({0: 0.5, 1: None, 2: float("nan")})
+    heights[3] = -1.0
+    assert metric_scale(heights, altitude).n_frames == 16
+    few = {f: 40.0 for f in range(MIN_FRAMES - 1)}
+    assert metric_scale(few, {f: 30.0 for f in few}) is None
