@@ -87,6 +87,7 @@ def configurations() -> dict[str, Any]:
                "amodal centre": {"amodal": False}}
     for name, change in toggles.items():
         rows[f"without {name}"] = dataclasses.replace(base, **change)
+    rows["with the size prior in metres"] = dataclasses.replace(base, size_prior=True)
     rows["near surface at the median distance"] = dataclasses.replace(base, range_quantile=0.5)
     rows["yaw from the outline"] = dataclasses.replace(base, yaw_from="silhouette")
     rows["all off"] = dataclasses.replace(base, smooth_yaw=False, track_dims=False,
@@ -120,24 +121,25 @@ class _Flight:
         self.true_id = {(d["frame"], d["det_id"]): m.track_id
                         for d, m in zip(dets, matches, strict=True)}
         self.classes = reads.track_classes(self.session, "v")
-        self._clusters: dict[int, list[Any]] = {}
+        self._clusters: list[Any] | None = None
+        self.scale: Any = None
         self._recon_boxes: dict[tuple[int, int], Any] = {}
 
-    def clusters(self, erode_px: int) -> list[Any]:
+    def clusters(self) -> list[Any]:
+        """The lifted clusters of every track (as the fit lifts them), in frame order;
+        the video's metric scale is measured on the way (`scale`)."""
         import dataclasses as dc
 
-        from wildlift.annotate.fit import fit_clusters
-        from wildlift.annotate.service import DEPTH_MEDIAN, fit_input
+        from wildlift.annotate.service import DEPTH_MEDIAN, fit_input, lift_tracks
         from wildlift.rt.lift import LiftConfig
 
-        if erode_px not in self._clusters:
+        if self._clusters is None:
             given = fit_input(self.session, "v")
             config = dc.replace(LiftConfig(**given.track_run.settings["lift"]),
                                 depth_median=DEPTH_MEDIAN)
-            self._clusters[erode_px] = fit_clusters(
-                given.frames, config, size=[given.record.height, given.record.width],
-                erode_px=erode_px)
-        return self._clusters[erode_px]
+            by_track, self.scale = lift_tracks(given, config)
+            self._clusters = [c for rows in by_track.values() for c in rows]
+        return self._clusters
 
     def recon_boxes(self, keys: list[tuple[int, int]]) -> Any:
         from wildlift.eval.boxes import reconstruction_boxes
@@ -157,7 +159,7 @@ def fitted_boxes(flight: _Flight, settings: Any) -> list[tuple[int, int, Any]]:
     from wildlift.annotate.fit import Box, apply_heading, propose_heading
     from wildlift.annotate.track_fit import fit_track
 
-    clusters = flight.clusters(0)
+    clusters = flight.clusters()
     by_track: dict[int, list[Any]] = {}
     for c in clusters:
         if settings is not None or c.box is not None:
@@ -176,8 +178,9 @@ def fitted_boxes(flight: _Flight, settings: Any) -> list[tuple[int, int, Any]]:
         else:
             det = {c.frame: c.det_id for c in rows}
             species = flight.classes.get(rows[0].track_id)
-            out += [(b.frame, det[b.frame], b)
-                    for b in fit_track(rows, settings, species=species)]
+            scale = None if flight.scale is None else flight.scale.metres_per_unit
+            out += [(b.frame, det[b.frame], b) for b in fit_track(
+                rows, settings, species=species, metres_per_unit=scale)]
     return out
 
 
@@ -319,7 +322,15 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "score":
         results = run_scores(args.work, args.only)
-        (args.work / "ablation.json").write_text(json.dumps(results, indent=1))
+        kept = args.work / "ablation.json"
+        if args.only and kept.is_file():  # rows scored before keep their figures
+            old = json.loads(kept.read_text())
+            results = {p: {**old.get(p, {}), **rows} for p, rows in results.items()}
+            order = list(configurations())
+            results = {p: dict(sorted(rows.items(), key=lambda r: order.index(r[0])
+                                      if r[0] in order else len(order)))
+                       for p, rows in results.items()}
+        kept.write_text(json.dumps(results, indent=1))
     elif args.command == "write":
         results = json.loads((args.work / "ablation.json").read_text())
         stores = sorted(p for p in (args.work / "stores").iterdir() if (p / "done").is_file())

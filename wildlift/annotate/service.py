@@ -83,26 +83,13 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
     track_run = given.track_run
     lift_config = dataclasses.replace(LiftConfig(**track_run.settings["lift"]),
                                       depth_median=depth_median)
-    size = [given.record.height, given.record.width]
-    heights: dict[int, float | None] = {}
-
-    def measured() -> Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]:
-        # The camera's height above the ground, from the depth the lift reads anyway.
-        for recon, up, dets in given.frames:
-            if up is not None:
-                heights[recon.frame] = camera_height(
-                    recon, [{"size": size, "counts": d["rle"]} for d in dets], up)
-            yield recon, up, dets
-
-    clusters: dict[int, list[ClusterFit]] = {}
-    for cluster in fit_clusters(measured(), lift_config, size=size):
-        clusters.setdefault(cluster.track_id, []).append(cluster)
-    scale = metric_scale(heights, given.altitude)
+    clusters, scale = lift_tracks(given, lift_config)
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     n_boxes = 0
     for track_id, rows in sorted(clusters.items()):
-        fitted = fit_track(rows, settings, species=classes.get(track_id))
+        fitted = fit_track(rows, settings, species=classes.get(track_id),
+                           metres_per_unit=None if scale is None else scale.metres_per_unit)
         if not fitted:
             continue
         boxes = [{"frame": b.frame, "center": [float(v) for v in b.box.center],
@@ -124,6 +111,26 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
     append_run(session, video_id, events, "fit", run_id)
     return FitResult(video_id, run_id, n_tracks, n_boxes, given.n_detections - n_boxes,
                      "gimbal" if given.gravity else "none", warnings, scale)
+
+
+def lift_tracks(given: FitInput, lift_config: LiftConfig
+                ) -> tuple[dict[int, list[ClusterFit]], MetricScale | None]:
+    """Every tracked detection of ``given`` lifted (`fit_clusters`), by track in frame
+    order, and the video's metric scale measured on the same depth maps as they pass."""
+    size = [given.record.height, given.record.width]
+    heights: dict[int, float | None] = {}
+
+    def measured() -> Iterator[tuple[Reconstruction, np.ndarray | None, list[dict[str, Any]]]]:
+        for recon, up, dets in given.frames:
+            if up is not None:
+                heights[recon.frame] = camera_height(
+                    recon, [{"size": size, "counts": d["rle"]} for d in dets], up)
+            yield recon, up, dets
+
+    clusters: dict[int, list[ClusterFit]] = {}
+    for cluster in fit_clusters(measured(), lift_config, size=size):
+        clusters.setdefault(cluster.track_id, []).append(cluster)
+    return clusters, metric_scale(heights, given.altitude)
 
 
 def fit_settings(lift_config: LiftConfig, fit: FitSettings) -> dict[str, Any]:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from wildlift.annotate.fit import Box, ClusterFit, apply_heading, propose_heading
-from wildlift.annotate.priors import SIZE_SPREAD, proportions
+from wildlift.annotate.priors import SIZE_SPREAD, proportions, size_prior
 from wildlift.errors import InputError
 from wildlift.geometry.checks import as_array, unit
 
@@ -145,9 +145,12 @@ class FitSettings:
     shape_prior: bool = True
     """Pull the track's size towards its species' proportions (`priors`) where its views
     show an axis little; needs the track's class."""
+    size_prior: bool = False
+    """Also pull the track's overall size towards its species' size in metres, where the
+    video's scale is known (docs/fitting.md §2)."""
     amodal: bool = True
-    """Place the centre behind the visible surface by the body's half-depth along the
-    view; off: at the visible surface."""
+    """Place the centre behind the near surface by the body's half-depth along the view;
+    off: in the middle of the visible points' distances, as a box fitted to them has it."""
     range_quantile: float = 0.1
     """The quantile of a cluster's distances from the camera taken as its near surface:
     the smear at a mask's edges only adds points behind the animal."""
@@ -339,8 +342,8 @@ def _outline_yaws(views: Sequence[FrameView], rotations: np.ndarray, start: np.n
     return chosen
 
 
-def _track_dims(frame_dims: np.ndarray, along: np.ndarray, ratios: np.ndarray | None
-                ) -> np.ndarray:
+def _track_dims(frame_dims: np.ndarray, along: np.ndarray, ratios: np.ndarray | None,
+                size: np.ndarray | None = None) -> np.ndarray:
     """One (length, width, height) (3,) from the frames' extents ``frame_dims (F, 3)``,
     each axis weighted by how far it lies across the view (``along (F, 3)``: the ray's
     cosine with each axis), pulled towards the species' proportions ``ratios`` where the
@@ -351,16 +354,21 @@ def _track_dims(frame_dims: np.ndarray, along: np.ndarray, ratios: np.ndarray | 
         return dims
     shown = weight.mean(axis=0)
     implied = np.exp(np.mean(np.log(dims / ratios)))  # the length the three agree on
+    if size is not None:
+        # The species' length in units: as much weight as one well-seen axis has.
+        implied = np.exp((np.log(implied) * shown.sum() + np.log(size[0]))
+                         / (shown.sum() + 1.0))
     trust = shown / (shown + SIZE_SPREAD)
     return np.exp(trust * np.log(dims) + (1 - trust) * np.log(implied * ratios))
 
 
 def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(), *,
-              species: str | None = None) -> list[TrackBox]:
+              species: str | None = None, metres_per_unit: float | None = None
+              ) -> list[TrackBox]:
     """The boxes of one track's clusters ``fits`` (in frame order, one per frame, each with
     its frame's ``up`` and ``eye``), under ``settings``; ``species`` (the track's class)
-    names its proportions prior (`wildlift.annotate.priors`). docs/fitting.md gives the
-    steps."""
+    names its size prior (`wildlift.annotate.priors`), which ``metres_per_unit`` (the
+    video's `wildlift.annotate.scale`) puts in units. docs/fitting.md gives the steps."""
     rows = [f for f in fits if len(f.points_world) >= 4]
     if not rows:
         return []
@@ -402,20 +410,26 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
     hi = np.array([np.quantile(q, 1 - settings.trim, axis=0) for q in local])
     frame_dims = np.maximum(hi - lo, 1e-9)
     if settings.track_dims:
-        box_dims = np.broadcast_to(_track_dims(frame_dims, along, ratios), frame_dims.shape)
+        size = None
+        if settings.size_prior and metres_per_unit and ratios is not None:
+            size = size_prior(species) / metres_per_unit
+        box_dims = np.broadcast_to(_track_dims(frame_dims, along, ratios, size),
+                                   frame_dims.shape)
     else:
         box_dims = frame_dims
 
     # 3. Centre: across the view the outline's centre (exact), along it the near surface
     # plus the body's half-depth there.
     q = settings.range_quantile
-    distance = np.array([np.quantile(np.linalg.norm(p - e, axis=1), q)
-                         for p, e in zip(points, eyes, strict=True)])
+    ranges = [np.linalg.norm(p - e, axis=1) for p, e in zip(points, eyes, strict=True)]
     if settings.amodal:
         # An ellipsoid's nearest share q of the visible surface lies within sqrt(1 - q)
         # of its half-depth in front of its centre (docs/fitting.md §3).
         half_depth = 0.5 * np.sqrt(np.sum((box_dims * along) ** 2, axis=1))
-        distance = distance + np.sqrt(1 - q) * half_depth
+        distance = np.array([np.quantile(r, q) for r in ranges]) + np.sqrt(1 - q) * half_depth
+    else:  # the middle of the visible points, as a box fitted to them has it
+        distance = np.array([np.mean(np.quantile(r, [settings.trim, 1 - settings.trim]))
+                             for r in ranges])
     offsets = np.einsum("fi,fij->fj", np.array([v.center for v in views]),
                         np.array([v.across for v in views]))
     sight = rays + offsets / np.array([v.distance for v in views])[:, None]

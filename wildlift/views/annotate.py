@@ -47,7 +47,7 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(Projector):
     name = "annotate"
-    version = 4
+    version = 5
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
               "face_labels", "history", "track_lineage", "video_scale")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
