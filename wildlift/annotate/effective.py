@@ -30,6 +30,8 @@ class TrackState:
 
     fits: dict[int, BoxValue] = field(default_factory=dict)
     detected: dict[int, int] = field(default_factory=dict)
+    confidence: dict[int, float | None] = field(default_factory=dict)
+    """The fit's confidence per fitted frame (None: a fit from before it was measured)."""
     edits: dict[int, tuple[BoxValue, str]] = field(default_factory=dict)
     keyframes: dict[int, str] = field(default_factory=dict)
     labels: dict[int, dict[str, str]] = field(default_factory=dict)

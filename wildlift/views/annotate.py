@@ -123,8 +123,8 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
     else:
         where = "(frame IN (SELECT unnest(?::BIGINT[])) OR frame BETWEEN ? AND ?)"
         params = [*args, anchors, *fit_frames]
-    fits = table(f"SELECT frame, center, dims, quat, det_track_id FROM box_fits WHERE "
-                 f"video_id = ? AND track_id = ? AND {where}", params)
+    fits = table(f"SELECT frame, center, dims, quat, det_track_id, confidence FROM box_fits "
+                 f"WHERE video_id = ? AND track_id = ? AND {where}", params)
     # Whole columns at once: a keyframe span holds about a thousand fits.
     frames = fits.column("frame").to_pylist()
     arrays = [np.asarray(fits.column(name).combine_chunks().flatten()).reshape(len(frames), n)
@@ -132,6 +132,7 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
     for i, frame in enumerate(frames):
         state.fits[frame] = (arrays[0][i], arrays[1][i], arrays[2][i])
     state.detected.update(zip(frames, fits.column("det_track_id").to_pylist(), strict=True))
+    state.confidence.update(zip(frames, fits.column("confidence").to_pylist(), strict=True))
     return state
 
 
@@ -186,7 +187,7 @@ def _rewrite(con: duckdb.DuckDBPyConnection, video: str, track: int, state: Trac
     in_boxes = [b for b in boxes if boxes_range is None
                 or boxes_range[0] <= b.frame <= boxes_range[1]]
     _replace(con, "boxes", video, track, boxes_range,
-             _box_rows(con, video, track, in_boxes, state.detected, position))
+             _box_rows(con, video, track, in_boxes, state, position))
     labels = effective_labels(state, [b for b in boxes if labels_range is None
                                       or labels_range[0] <= b.frame <= labels_range[1]])
     _replace(con, "face_labels", video, track, labels_range, pa.table({
@@ -197,14 +198,10 @@ def _rewrite(con: duckdb.DuckDBPyConnection, video: str, track: int, state: Trac
 
 
 def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
-              boxes: list[EffectiveBox], detected: dict[int, int], position: int) -> pa.Table:
+              boxes: list[EffectiveBox], state: TrackState, position: int) -> pa.Table:
     reviews = dict(con.execute("SELECT frame, verdict FROM reviews WHERE video_id = ? AND "
                                "track_id = ?", [video, track]).fetchall())
-    # Only a box shown as fitted carries the fit's confidence.
-    span = [min((b.frame for b in boxes), default=0), max((b.frame for b in boxes), default=-1)]
-    confidence = dict(con.execute("SELECT frame, confidence FROM box_fits WHERE video_id = ? "
-                                  "AND track_id = ? AND frame BETWEEN ? AND ?",
-                                  [video, track, *span]).fetchall())
+    detected, confidence = state.detected, state.confidence
     c = np.array([b.center for b in boxes]).reshape(-1, 3)
     d = np.array([b.dims for b in boxes]).reshape(-1, 3)
     q = np.array([b.quat_wxyz for b in boxes]).reshape(-1, 4)
@@ -217,6 +214,7 @@ def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
         "reviewed": pa.array([reviews.get(b.frame) for b in boxes], pa.string()),
         "last_position": [position] * n,
         "det_track_id": pa.array([detected.get(b.frame) for b in boxes], pa.int64()),
+        # Only a box shown as fitted carries the fit's confidence.
         "confidence": pa.array([confidence.get(b.frame) if b.source == "auto" else None
                                 for b in boxes], pa.float64())})
 

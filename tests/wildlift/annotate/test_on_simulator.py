@@ -30,8 +30,8 @@ from wildlift.eval.boxes import flip_rate, score_video, synthetic_reconstruction
 from wildlift.sim import PRESETS, SimOptions, simulate
 
 SCENARIO, FRAMES, SIZE = "zebra-herd", 40, (320, 180)
-MAX_FLIPS = 0.15  # measured 0.077
-MIN_MEDIAN_IOU = 0.33  # measured 0.40; 0.31 without the depth median
+MAX_FLIPS = 0.15  # measured 0.015 (0.077 with the per-frame fit)
+MIN_MEDIAN_IOU = 0.33  # measured 0.42 (0.40 with the per-frame fit; 0.31 without the depth median)
 
 
 @pytest.fixture(scope="module")
