@@ -271,16 +271,6 @@ def outline_model(view: FrameView, rotations: np.ndarray) -> np.ndarray:
     return np.abs(np.einsum("dj,gjk->gdk", directions(), projected))
 
 
-def _solve_dims(model: np.ndarray, extents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares dims (G, 3) >= 0 of ``model (G, J, 3) @ dims = extents (J,)``, and the
-    relative squared misfit (G,)."""
-    mtm = np.einsum("gjk,gjl->gkl", model, model) + 1e-6 * np.eye(3)
-    rhs = np.einsum("gjk,j->gk", model, extents)[..., None]
-    dims = np.clip(np.linalg.solve(mtm, rhs)[..., 0], 1e-6, None)
-    misfit = np.sum((np.einsum("gjk,gk->gj", model, dims) - extents) ** 2, axis=1)
-    return dims, misfit / max(float(extents @ extents), 1e-12)
-
-
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
     """The weighted median of ``values (N,)`` under ``weights (N,)`` >= 0 (the plain median
     when every weight is 0)."""
