@@ -84,7 +84,8 @@ def configurations() -> dict[str, Any]:
     toggles = {"yaw chosen over the track": {"smooth_yaw": False},
                "track dimensions": {"track_dims": False},
                "species proportions": {"shape_prior": False},
-               "amodal centre": {"amodal": False}}
+               "amodal centre": {"amodal": False},
+               "steadied motion for the heading": {"steady_motion": False}}
     for name, change in toggles.items():
         rows[f"without {name}"] = dataclasses.replace(base, **change)
     rows["with the size prior in metres"] = dataclasses.replace(base, size_prior=True)

@@ -154,6 +154,9 @@ class FitSettings:
     range_quantile: float = 0.1
     """The quantile of a cluster's distances from the camera taken as its near surface:
     the smear at a mask's edges only adds points behind the animal."""
+    steady_motion: bool = True
+    """The heading reads the centres with their distances smoothed over the track (§4);
+    off: the centres as fitted."""
     motion_window: int = 3
     """Half-window (frames) of the velocity the heading reads (`propose_heading`)."""
     smoothing: float = 0.01
@@ -430,7 +433,7 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
     # distance jitters with the reconstruction's per-frame scale, so the motion sees the
     # distances smoothed over the track.
     moving = centers
-    if len(rows) >= 3:
+    if settings.steady_motion and len(rows) >= 3:
         jitter = max(_jitter(distance[:, None]), 1e-9)
         steady = rts_smooth(frames, distance[:, None], np.full(len(rows), jitter ** 2),
                             settings.smoothing * jitter ** 2)[:, 0]
