@@ -16,7 +16,6 @@ import numpy as np
 from wildlift.errors import InputError
 from wildlift.geometry.checks import as_array, unit
 from wildlift.geometry.rotations import is_rotation, matrix_to_quat, quat_to_matrix
-from wildlift.io import rle as rle_io
 from wildlift.rt.lift import LiftConfig, lift
 from wildlift.rt.types import Reconstruction
 
@@ -270,21 +269,18 @@ class ClusterFit:
 
 def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
                                         Sequence[Mapping[str, Any]]]],
-                 lift_config: LiftConfig, *, size: Sequence[int], trim: float = 0.02,
-                 erode_px: int = 0) -> list[ClusterFit]:
+                 lift_config: LiftConfig, *, size: Sequence[int], trim: float = 0.02
+                 ) -> list[ClusterFit]:
     """The fit's core, shared by `wildlift.annotate.service.fit_video` and the evaluation:
     for each frame's ``(reconstruction, up_world (3,) or None, detections)`` (each
     detection ``{frame, det_id, track_id, rle}`` with its mask at the video's ``size``
     (height, width)), lift every detection with ``lift_config`` and box its cluster with
-    `fit_obb`. ``erode_px`` > 0 erodes each mask by that many pixels first (the depth
-    smear's band at its edge). Clusters the lift drops, or with fewer than 4 points, are
-    left out; a cluster `fit_obb` refuses comes back with ``box`` None."""
+    `fit_obb`. Clusters the lift drops, or with fewer than 4 points, are left out; a
+    cluster `fit_obb` refuses comes back with ``box`` None."""
     out = []
     for recon, up, dets in frames:
-        masks: list[Any] = [{"size": list(size), "counts": d["rle"]} for d in dets]
-        if erode_px > 0:
-            masks = [erode(rle_io.decode(m), erode_px) for m in masks]
-        clusters = lift(recon, masks, lift_config)
+        clusters = lift(recon, [{"size": list(size), "counts": d["rle"]} for d in dets],
+                        lift_config)
         for d, cluster in zip(dets, clusters, strict=True):
             if cluster.dropped is not None or cluster.n_points < 4:
                 continue
@@ -296,11 +292,3 @@ def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
                                   cluster.points_world, int(cluster.n_points), up, box,
                                   np.asarray(recon.cam2world[:3, 3], dtype=float)))
     return out
-
-
-def erode(mask: np.ndarray, px: int) -> np.ndarray:
-    """``mask (H, W)`` bool eroded by ``px`` pixels (a (2 px + 1) square)."""
-    import cv2
-
-    kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
-    return cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
