@@ -138,7 +138,7 @@ class _Flight:
             given = fit_input(self.session, "v")
             config = dc.replace(LiftConfig(**given.track_run.settings["lift"]),
                                 depth_median=DEPTH_MEDIAN)
-            by_track, self.scale = lift_tracks(given, config)
+            by_track, self.scale = lift_tracks(given, config, boxes=True)
             self._clusters = [c for rows in by_track.values() for c in rows]
         return self._clusters
 

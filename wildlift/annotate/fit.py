@@ -269,13 +269,14 @@ class ClusterFit:
 
 def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
                                         Sequence[Mapping[str, Any]]]],
-                 lift_config: LiftConfig, *, size: Sequence[int], trim: float = 0.02
-                 ) -> list[ClusterFit]:
+                 lift_config: LiftConfig, *, size: Sequence[int], trim: float = 0.02,
+                 boxes: bool = True) -> list[ClusterFit]:
     """The fit's core, shared by `wildlift.annotate.service.fit_video` and the evaluation:
     for each frame's ``(reconstruction, up_world (3,) or None, detections)`` (each
     detection ``{frame, det_id, track_id, rle}`` with its mask at the video's ``size``
     (height, width)), lift every detection with ``lift_config`` and box its cluster with
-    `fit_obb`. Clusters the lift drops, or with fewer than 4 points, are left out; a
+    `fit_obb` (skipped, ``box`` None, with ``boxes=False``: the track fit does not read
+    it). Clusters the lift drops, or with fewer than 4 points, are left out; a
     cluster `fit_obb` refuses comes back with ``box`` None."""
     out = []
     for recon, up, dets in frames:
@@ -284,10 +285,12 @@ def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
         for d, cluster in zip(dets, clusters, strict=True):
             if cluster.dropped is not None or cluster.n_points < 4:
                 continue
-            try:
-                box: Box | None = fit_obb(cluster.points_world, up, trim=trim)
-            except InputError:
-                box = None
+            box: Box | None = None
+            if boxes:
+                try:
+                    box = fit_obb(cluster.points_world, up, trim=trim)
+                except InputError:
+                    pass
             out.append(ClusterFit(int(d["frame"]), int(d["det_id"]), int(d["track_id"]),
                                   cluster.points_world, int(cluster.n_points), up, box,
                                   np.asarray(recon.cam2world[:3, 3], dtype=float)))

@@ -113,10 +113,11 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
                      "gimbal" if given.gravity else "none", warnings, scale)
 
 
-def lift_tracks(given: FitInput, lift_config: LiftConfig
+def lift_tracks(given: FitInput, lift_config: LiftConfig, *, boxes: bool = False
                 ) -> tuple[dict[int, list[ClusterFit]], MetricScale | None]:
-    """Every tracked detection of ``given`` lifted (`fit_clusters`), by track in frame
-    order, and the video's metric scale measured on the same depth maps as they pass."""
+    """Every tracked detection of ``given`` lifted (`fit_clusters`; ``boxes`` also fits
+    each cluster's per-frame PCA box), by track in frame order, and the video's metric
+    scale measured on the same depth maps as they pass."""
     size = [given.record.height, given.record.width]
     heights: dict[int, float | None] = {}
 
@@ -128,7 +129,7 @@ def lift_tracks(given: FitInput, lift_config: LiftConfig
             yield recon, up, dets
 
     clusters: dict[int, list[ClusterFit]] = {}
-    for cluster in fit_clusters(measured(), lift_config, size=size):
+    for cluster in fit_clusters(measured(), lift_config, size=size, boxes=boxes):
         clusters.setdefault(cluster.track_id, []).append(cluster)
     return clusters, metric_scale(heights, given.altitude)
 
