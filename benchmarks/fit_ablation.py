@@ -85,14 +85,17 @@ def configurations() -> dict[str, Any]:
                "track dimensions": {"track_dims": False},
                "species proportions": {"shape_prior": False},
                "amodal centre": {"amodal": False},
-               "steadied motion for the heading": {"steady_motion": False}}
+               "steadied motion for the heading": {"steady_motion": False},
+               "the head cue": {"head_weight": 0.0}}
     for name, change in toggles.items():
         rows[f"without {name}"] = dataclasses.replace(base, **change)
+    rows["head cue at full weight end-on too"] = dataclasses.replace(base, head_across=0.0)
     rows["with the size prior in metres"] = dataclasses.replace(base, size_prior=True)
     rows["near surface at the median distance"] = dataclasses.replace(base, range_quantile=0.5)
     rows["yaw from the outline"] = dataclasses.replace(base, yaw_from="silhouette")
     rows["all off"] = dataclasses.replace(base, smooth_yaw=False, track_dims=False,
-                                          shape_prior=False, amodal=False)
+                                          shape_prior=False, amodal=False,
+                                          steady_motion=False, head_weight=0.0)
     rows["per-frame PCA (before)"] = None
     return rows
 

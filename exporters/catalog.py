@@ -94,7 +94,8 @@ STORAGE_VERSION = "v1.0.0"
 """DuckDB storage format of ``catalog.duckdb``: the oldest DuckDB 2 can write, so any
 DuckDB from 1.0 on can open the catalog."""
 
-INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "box_changes")
+INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "box_changes",
+                   "track_dims")
 """Projector tables that only feed other views; not exported."""
 
 EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)

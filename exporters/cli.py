@@ -29,6 +29,14 @@ _unlabelled = click.option(
          "false and iscrowd 1), or leave such frames out.")
 
 
+_units = click.option(
+    "--units", default="auto", show_default=True, metavar="UNITS",
+    help="metres, reconstruction or auto: lengths in metres from each video's telemetry "
+         "scale (`wildlift fit` measures it from the SRT's altitude), or in the "
+         "reconstruction's own units; auto is metres when every exported video has a "
+         "scale, else reconstruction units.")
+
+
 def _select(store_path: Path, videos, where, only_reviewed):
     """The boxes to export; none is refused (an empty training set looks like a finished
     one), saying which option left nothing."""
@@ -88,10 +96,11 @@ def export() -> None:
 @_where
 @_reviewed
 @_unlabelled
+@_units
 @click.option("--velodyne", is_flag=True,
               help="Also write each frame's reconstructed points (velodyne/*.bin, camera "
                    "frame) for point-cloud detectors.")
-def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabelled,
+def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabelled, units,
           velodyne) -> None:
     """KITTI 3D object layout: training/{image_2,label_2,calib}, one sample per frame.
 
@@ -104,13 +113,14 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabel
         wildlift export kitti --store ./survey ./kitti --where "b.source <> 'auto'"
     """
     from exporters.kitti import export_kitti
-    from exporters.source import unlabelled_policy
+    from exporters.source import in_metres, unlabelled_policy
 
     unlabelled_policy(unlabelled)
-    data = _select(store_path, videos, where, only_reviewed)
+    data, unit = in_metres(_select(store_path, videos, where, only_reviewed), units)
     result = export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne,
                           unlabelled=unlabelled)
-    _report(result, _unlabelled_note(result, unlabelled, "DontCare regions"), notes=data.notes)
+    _report(result, _unlabelled_note(result, unlabelled, "DontCare regions") + f"; in {unit}",
+            notes=data.notes)
     click.echo(f"skipped {result.n_behind} boxes behind the camera and {result.n_outside} "
                f"outside the image; largest box tilt KITTI cannot hold: "
                f"{result.max_tilt_deg:.2f} degrees")
@@ -123,8 +133,9 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabel
 @_where
 @_reviewed
 @_unlabelled
+@_units
 @click.option("--split", default="train", show_default=True, help="Split name in the file.")
-def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabelled,
+def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabelled, units,
            split) -> None:
     """Omni3D ("COCO-3D") JSON with the full 3D rotation, and the frames as images.
 
@@ -134,12 +145,13 @@ def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabe
         wildlift export omni3d --store ./survey ./omni3d --only-reviewed --split val
     """
     from exporters.omni3d import export_omni3d
-    from exporters.source import unlabelled_policy
+    from exporters.source import in_metres, unlabelled_policy
 
     unlabelled_policy(unlabelled)
-    data = _select(store_path, videos, where, only_reviewed)
-    result = export_omni3d(data, out_dir, split=split, unlabelled=unlabelled)
-    _report(result, _unlabelled_note(result, unlabelled, "ignore regions"), notes=data.notes)
+    data, unit = in_metres(_select(store_path, videos, where, only_reviewed), units)
+    result = export_omni3d(data, out_dir, split=split, unlabelled=unlabelled, units=unit)
+    _report(result, _unlabelled_note(result, unlabelled, "ignore regions") + f"; in {unit}",
+            notes=data.notes)
 
 
 @export.command()
@@ -181,7 +193,8 @@ def catalog(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> No
 @_reviewed
 @click.option("--reference", metavar="SPECIES=METRES",
               help="Scale each video to metres by a species' body length (the median box "
-                   "length of that class), e.g. zebra=2.5.")
+                   "length of that class), e.g. zebra=2.5, instead of the scale its "
+                   "telemetry gave (the default, where there is one).")
 def csv_(store_path: Path, out_dir: Path, videos, where, only_reviewed, reference) -> None:
     """Trajectories per frame and track (centre, box, heading, speed) and a coverage
     summary per track, as plain CSV.

@@ -178,7 +178,7 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
     from exporters.kitti import export_kitti
     from exporters.omni3d import export_omni3d
     from exporters.replay import replay
-    from exporters.source import load_export
+    from exporters.source import in_metres, load_export
     from wildlift.pipeline import run_video
     from wildlift.sim import simulate
     from wildlift.viewpoint.report import write_report
@@ -223,11 +223,12 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
                       f"({len(result.files)} files, {result.n_bytes:,} bytes)", markup=False)
 
     console.rule("[bold]4/8 KITTI[/]", align="left")
-    data = step("read boxes", None, lambda: load_export(store))
+    data, unit = step("read boxes", None, lambda: in_metres(load_export(store), "auto"))
     kitti = step("kitti", None, lambda: export_kitti(data, out_dir / "kitti", store_path=store))
-    exported("KITTI", kitti)
-    omni3d = step("omni3d", "5/8 Omni3D", lambda: export_omni3d(data, out_dir / "omni3d"))
-    exported("Omni3D", omni3d)
+    exported(f"KITTI (in {unit})", kitti)
+    omni3d = step("omni3d", "5/8 Omni3D",
+                  lambda: export_omni3d(data, out_dir / "omni3d", units=unit))
+    exported(f"Omni3D (in {unit})", omni3d)
     catalog = step("catalog", "6/8 catalog (Parquet + DuckDB)",
                    lambda: export_catalog(store, out_dir / "catalog"))
     exported("catalog", catalog)

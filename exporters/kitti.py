@@ -58,8 +58,9 @@ Conventions
   region misses the image gets none. With ``unlabelled="skip-frame"`` such frames get no
   sample instead. `KittiResult` counts the lines (``n_ignored``) and the frames left out
   (``n_skipped_frames``); DontCare lines are never counted as boxes.
-- **Units** are reconstruction units, not the metres KITTI assumes: scale the
-  reconstruction first (e.g. by a reference body length) if metres matter.
+- **Units** are metres when the export was scaled by the telemetry
+  (``exporters.source.in_metres``; the CLI's ``--units``, by default metres where every
+  video has a scale), else reconstruction units, not the metres KITTI assumes.
 - ``velodyne=True``: ``velodyne/NNNNNN.bin``, float32 ``x y z intensity`` rows, the frame's
   reconstruction pointmap (from its depth artifact) at every 4th model pixel in each
   direction, finite and with confidence >= 1, in the camera frame; intensity 1.0.
@@ -314,22 +315,26 @@ def tilt_deg(box: OrientedBoxes, world2cam: np.ndarray, R0_rect: np.ndarray) -> 
     return math.degrees(math.acos(min(max(-float(top[1]), -1.0), 1.0)))
 
 
-def velodyne_points(camera: FrameCamera, layout: Cut3rLayout, artifacts: ArtifactStore
-                    ) -> np.ndarray:
-    """The frame's reconstruction points in its camera frame, (M, 4) float32 x y z 1."""
+def velodyne_points(camera: FrameCamera, layout: Cut3rLayout, artifacts: ArtifactStore,
+                    scale: float = 1.0) -> np.ndarray:
+    """The frame's reconstruction points in its camera frame, (M, 4) float32 x y z 1, in
+    the export's lengths: ``scale`` is what the camera's position was multiplied by
+    (`VideoExport.scale`), which the depth artifact, in reconstruction units, is not."""
     if camera.depth_artifact is None:
         raise ExportError(f"frame {camera.frame} has no depth artifact: export without "
                           "velodyne points")
     arrays = artifacts.get_arrays(ArtifactRef(sha256=camera.depth_artifact, kind="npz",
                                               nbytes=0))
-    recon = Reconstruction(camera.frame, arrays["depth"], arrays["conf"], camera.cam2world,
+    cam2world = np.array(camera.cam2world, dtype=float)
+    cam2world[:3, 3] /= scale
+    recon = Reconstruction(camera.frame, arrays["depth"], arrays["conf"], cam2world,
                            camera.model_K, layout)
     s = VELODYNE_STRIDE
     world = recon.points_world()[::s, ::s].reshape(-1, 3)
     depth = np.asarray(arrays["depth"], dtype=float)[::s, ::s].ravel()
     conf = np.asarray(arrays["conf"], dtype=float)[::s, ::s].ravel()
     keep = np.isfinite(world).all(axis=1) & np.isfinite(depth) & (depth > 0) & (conf >= 1)
-    cam = transform_points(invert_pose(camera.cam2world), world[keep])
+    cam = scale * transform_points(invert_pose(cam2world), world[keep])
     out = np.ones((len(cam), 4), dtype=np.float32)
     out[:, :3] = cam
     return out
@@ -433,7 +438,7 @@ def export_kitti(data: ExportSet, out_dir: Path, *, store_path: Path,
             (dirs["calib"] / f"{name}.txt").write_text(
                 calib_text(sample.camera.K, sample.R0_rect), encoding="utf-8")
             if artifacts is not None:
-                points = velodyne_points(sample.camera, video.layout, artifacts)
+                points = velodyne_points(sample.camera, video.layout, artifacts, video.scale)
                 (dirs["velodyne"] / f"{name}.bin").write_bytes(points.tobytes())
         wanted = [SampledFrame(s.camera.frame, s.camera.source_frame, s.camera.t)
                   for s in samples]

@@ -14,9 +14,11 @@ The JSON is Omni3D's (``facebookresearch/omni3d`` DATA.md): ``info``, ``images``
 keys sorted, floats rounded to 6 decimals, images and annotations numbered from 1 in
 (video, frame, track) order, categories sorted by name and numbered from 1.
 
-Units: lengths (``bbox3D_cam``, ``center_cam``, ``dimensions``) are in the reconstruction's
-units, not metres (Omni3D's own datasets are metric); each video's reconstruction has its
-own scale. ``info["source"]`` says so too, since Omni3D's ``info`` has no units field.
+Units: lengths (``bbox3D_cam``, ``center_cam``, ``dimensions``) are in metres when the
+export was scaled by the telemetry (``exporters.source.in_metres``; the CLI's ``--units``),
+else in the reconstruction's units (each video's reconstruction has its own scale; Omni3D's
+own datasets are metric). ``info["source"]`` says which, since Omni3D's ``info`` has no
+units field.
 
 Conventions
 -----------
@@ -136,8 +138,7 @@ DATASET_ID = 1000
 for byte (Omni3D's ``info`` types ``id`` as a string; its loaders never read it)."""
 
 VERSION = "1"
-SOURCE = ("WildLIFT (drone wildlife video lifted to 3D boxes); lengths in reconstruction "
-          "units, not metres")
+SOURCE = "WildLIFT (drone wildlife video lifted to 3D boxes); lengths in {units}"
 URL = ""
 JPEG_QUALITY = 95
 DIGITS = 6
@@ -147,10 +148,12 @@ _NONE4 = [-1, -1, -1, -1]
 
 
 def export_omni3d(data: ExportSet, out_dir: Path, *, split: str = "train",
-                  name: str = "WildLIFT", unlabelled: str = "ignore") -> ExportResult:
+                  name: str = "WildLIFT", unlabelled: str = "ignore",
+                  units: str = "reconstruction units") -> ExportResult:
     """Write ``data`` as Omni3D under ``out_dir`` (created; a non-empty folder is refused):
     ``Omni3D_{name}_{split}.json`` and ``images/{video_id}/{frame:06d}.jpg`` for every frame
-    with a box. Lengths stay in reconstruction units. The animals of an exported frame that
+    with a box. Lengths are as ``data`` has them, named by ``units`` in ``info["source"]``
+    (``exporters.source.in_metres``). The animals of an exported frame that
     are not exported become ignore annotations (``unlabelled="ignore"``), or the frame is
     left out (``"skip-frame"``)."""
     for label, value in (("split", split), ("name", name)):
@@ -192,9 +195,10 @@ def export_omni3d(data: ExportSet, out_dir: Path, *, split: str = "train",
         written.setdefault(video.video_id, (video, []))[1].append(frame)
     for video, frames in written.values():
         _write_images(video, frames, out_dir)
+    unit_text = "metres" if units == "metres" else "reconstruction units, not metres"
     dataset = {
-        "info": {"id": DATASET_ID, "source": SOURCE, "name": name, "split": split,
-                 "version": VERSION, "url": URL},
+        "info": {"id": DATASET_ID, "source": SOURCE.format(units=unit_text), "name": name,
+                 "split": split, "version": VERSION, "url": URL},
         "images": images,
         "categories": [{"id": category_ids[c], "name": c, "supercategory": "animal"}
                        for c in names],

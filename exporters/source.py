@@ -16,7 +16,7 @@ person said so.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +115,12 @@ class VideoExport:
     viewpoint run covers the box."""
     unlabelled: Unlabelled = field(default_factory=Unlabelled.empty)
     """The animals of the exported frames that are not exported."""
+    metres_per_unit: float | None = None
+    """The video's metres per reconstruction unit from its telemetry (`reads.video_scale`);
+    None where it is not known."""
+    scale: float = 1.0
+    """What the boxes and camera positions were multiplied by (`in_metres`): 1 in
+    reconstruction units, else metres per unit."""
 
     def rows_at(self, frame: int) -> np.ndarray:
         return np.nonzero(self.frames == frame)[0]
@@ -220,7 +226,8 @@ def _video(session: Session, video_id: str, selected: str) -> VideoExport | None
         classes=[species.get(int(t), "animal") for t in chosen.track_ids],
         boxes=chosen.semantic(), sources=chosen.sources, reviewed=chosen.reviewed,
         rles=chosen.rles, bbox2d=chosen.bbox2d, scores=chosen.scores,
-        occlusion_pct=chosen.occlusion_pct, unlabelled=_unlabelled(left_out, unboxed, species))
+        occlusion_pct=chosen.occlusion_pct, unlabelled=_unlabelled(left_out, unboxed, species),
+        metres_per_unit=reads.video_scale(session, video_id))
 
 
 def _unlabelled(left_out: BoxTable, unboxed: list[dict[str, Any]],
@@ -242,12 +249,14 @@ def _unlabelled(left_out: BoxTable, unboxed: list[dict[str, Any]],
 
 
 def metres_per_unit(export: ExportSet, reference: str | None) -> dict[str, float]:
-    """Metres per reconstruction unit of each video, from ``reference`` "SPECIES=METRES"
-    (the species' typical body length): the median length of that class's boxes in the
-    video maps to it. Each reconstruction has its own scale, so a video without a box of
-    that class gets none. Empty without a reference."""
+    """Metres per reconstruction unit of each video: from ``reference`` "SPECIES=METRES"
+    (the species' typical body length), the median length of that class's boxes in the
+    video maps to it, and each reconstruction having its own scale, a video without a box
+    of that class gets none; without a reference, the scale its telemetry gave
+    (`VideoExport.metres_per_unit`), for the videos that have one."""
     if reference is None:
-        return {}
+        return {v.video_id: v.metres_per_unit for v in export.videos
+                if v.metres_per_unit is not None}
     name, _, value = reference.partition("=")
     try:
         metres = float(value)
@@ -264,6 +273,43 @@ def metres_per_unit(export: ExportSet, reference: str | None) -> dict[str, float
     if not scales:
         raise InputError(f"--reference {reference!r}: no exported box of class {name!r}")
     return scales
+
+
+UNITS = ("auto", "metres", "reconstruction")
+"""A training export's lengths: ``auto`` is metres when every exported video has a scale
+from its telemetry, else reconstruction units for all (one dataset, one unit)."""
+
+
+def _scaled_boxes(boxes: OrientedBoxes, factor: float) -> OrientedBoxes:
+    return OrientedBoxes(boxes.center * factor, boxes.dims * factor, boxes.quat_wxyz)
+
+
+def in_metres(export: ExportSet, units: str) -> tuple[ExportSet, str]:
+    """``export`` in the lengths ``units`` asks for (`UNITS`), and the unit it is in:
+    "metres" (every box and camera position times its video's telemetry scale) or
+    "reconstruction units". ``metres`` for a video without a scale is an `InputError`
+    naming it."""
+    if units not in UNITS:
+        raise InputError(f"--units {units!r}: expected one of {', '.join(UNITS)}")
+    missing = [v.video_id for v in export.videos if v.metres_per_unit is None]
+    if units == "metres" and missing:
+        raise InputError(f"--units metres: no scale from the telemetry for "
+                         f"{', '.join(missing)} (ingest with the SRT and fit again, or use "
+                         "--units reconstruction); nothing was written")
+    if units == "reconstruction" or missing:
+        return export, "reconstruction units"
+    videos = []
+    for v in export.videos:
+        f = float(v.metres_per_unit)  # type: ignore[arg-type]  # none is missing
+        cameras = {}
+        for frame, cam in v.cameras.items():
+            cam2world = np.array(cam.cam2world, dtype=float)
+            cam2world[:3, 3] *= f
+            cameras[frame] = replace(cam, cam2world=cam2world)
+        videos.append(replace(v, boxes=_scaled_boxes(v.boxes, f), cameras=cameras,
+                              unlabelled=replace(v.unlabelled, boxes=_scaled_boxes(
+                                  v.unlabelled.boxes, f)), scale=f))
+    return replace(export, videos=videos), "metres"
 
 
 # Corner i's sign on local axis k is bit k of i (as in OrientedBoxes.corners); an edge

@@ -281,7 +281,7 @@ class BoxesFitted(DomainEvent):
     """The automatic oriented boxes of one track, from one fitting run."""
 
     EVENT_TYPE: ClassVar[str] = "BoxesFitted"
-    SCHEMA_VERSION: ClassVar[int] = 2
+    SCHEMA_VERSION: ClassVar[int] = 3
 
     video_id: str
     run_id: str
@@ -291,7 +291,8 @@ class BoxesFitted(DomainEvent):
     """"gimbal" (vertical from telemetry) or "none" (unconstrained PCA)."""
     boxes: list[dict[str, Any]]
     """``[{frame, center [3], dims [3], quat [4] wxyz, heading_confidence, n_points,
-    confidence?, inliers?}]`` (the last two optional; None on v1 fits)."""
+    confidence?, inliers?, silhouette?}]`` (the last three optional; None where an
+    older fit did not measure them)."""
 
 
 def _fitted_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
@@ -301,7 +302,13 @@ def _fitted_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
     return {**payload, "boxes": boxes}
 
 
+def _fitted_v2_v3(payload: dict[str, Any]) -> dict[str, Any]:
+    # v2 fits did not measure the silhouette's agreement.
+    return {**payload, "boxes": [{"silhouette": None, **b} for b in payload["boxes"]]}
+
+
 UPCASTERS["BoxesFitted", 1] = _fitted_v1_v2
+UPCASTERS["BoxesFitted", 2] = _fitted_v2_v3
 
 
 @register
@@ -393,6 +400,24 @@ class BoxReviewed(DomainEvent):
     frame: int
     verdict: str
     """accepted or rejected."""
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrackDimsSet(DomainEvent):
+    """A person set one size for the whole track (docs/architecture.md §5): every
+    automatic box of the track takes ``dims``; None takes the size back to the fit's."""
+
+    EVENT_TYPE: ClassVar[str] = "TrackDimsSet"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    track_id: int
+    frame: int
+    """The frame whose box the person resized."""
+    dims: list[float] | None = None
+    """(length, width, height) along the box's x, y, z; None (left out of the payload):
+    the fit's own."""
 
 
 @register

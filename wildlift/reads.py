@@ -399,6 +399,14 @@ def box_table(store: SessionLike, video_id: str, *, rejected: bool = False,
                                 for x in col.get("occlusion_pct", [])], dtype=float).reshape(n))
 
 
+def video_scale(store: SessionLike, video_id: str) -> float | None:
+    """The video's metres per reconstruction unit from its telemetry (the ``video_scale``
+    view, measured by the latest fit); None where it is not known."""
+    rows = as_session(store).rows(
+        "SELECT metres_per_unit FROM video_scale WHERE video_id = ?", [video_id])
+    return float(rows[0]["metres_per_unit"]) if rows else None
+
+
 def track_classes(store: SessionLike, video_id: str) -> dict[int, str]:
     """``{track_id: class}`` of the video's tracks as people left them: a split's new
     track has the class of the tracker's track it descends from (``track_lineage``)."""

@@ -57,12 +57,14 @@ def test_bad_requests_fail_in_one_line(survey, tmp_path):
           "b.frame < 0"], "nothing to export: no box matches the selection"),
         (["export", "mot", "--store", str(survey.store), str(tmp_path / "e"), "--where",
           "b.frame < 0"], "nothing was written"),
+        (["export", "omni3d", "--store", str(survey.store), str(tmp_path / "f"), "--units",
+          "furlongs"], "expected one of auto, metres, reconstruction"),
     ]
     for args, message in cases:
         result = run(*args)
         assert result.exit_code == 1, (args, result.output)
         assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
-    for folder in "ade":
+    for folder in "adef":
         assert not (tmp_path / folder).exists() or not any((tmp_path / folder).iterdir())
 
 
@@ -141,3 +143,21 @@ def test_an_export_says_when_its_viewpoint_views_are_older_than_the_boxes(survey
                                        "before its boxes changed"), (fmt, stale.stderr)
     mot = run("export", "mot", "--store", str(store), str(tmp_path / "c"))
     assert mot.exit_code == 0 and mot.stderr == ""  # MOT reads no viewpoint view
+
+
+@pytest.mark.slow
+def test_lengths_are_metres_where_the_telemetry_gave_a_scale(survey, tmp_path):
+    scale = load_export(survey.store).videos[0].metres_per_unit
+    assert scale is not None  # the survey was ingested with its SRT
+    result = run("export", "kitti", "--store", str(survey.store), str(tmp_path / "k"))
+    assert result.exit_code == 0 and "in metres" in result.stdout, result.output
+    result = run("export", "omni3d", "--store", str(survey.store), str(tmp_path / "o"),
+                 "--units", "reconstruction")
+    assert result.exit_code == 0 and "in reconstruction units" in result.stdout
+    (dataset,) = (tmp_path / "o").glob("*.json")
+    assert "reconstruction units" in json.loads(dataset.read_text())["info"]["source"]
+    # The CSV's metre columns come from the telemetry unless --reference says otherwise.
+    result = run("export", "csv", "--store", str(survey.store), str(tmp_path / "c"))
+    header, first = (tmp_path / "c" / "trajectories.csv").read_text().splitlines()[:2]
+    row = dict(zip(header.split(","), first.split(","), strict=True))
+    assert float(row["l_m"]) == pytest.approx(float(row["l"]) * scale, rel=1e-5)

@@ -512,6 +512,32 @@ def test_velodyne_points_project_into_the_image(survey_kitti):
 
 
 @pytest.mark.slow
+def test_in_metres_every_length_scales_and_no_pixel_moves(survey, survey_kitti, tmp_path):
+    from exporters.source import in_metres
+
+    data, out, _ = survey_kitti
+    metric, unit = in_metres(data, "metres")
+    f = metric.videos[0].scale
+    export_kitti(metric, tmp_path / "m", store_path=survey.store, velodyne=True)
+    for name, _, _ in _samples(out):
+        ours = [line.split() for line in (out / "training" / "label_2" / f"{name}.txt"
+                                          ).read_text().splitlines()]
+        theirs = [line.split() for line in (tmp_path / "m" / "training" / "label_2" /
+                                            f"{name}.txt").read_text().splitlines()]
+        for a, b in zip(ours, theirs, strict=True):
+            assert a[:8] == b[:8]  # class, truncation, occlusion, alpha, 2D box
+            if a[0] != "DontCare":
+                assert np.allclose(np.array(b[8:14], float), np.array(a[8:14], float) * f,
+                                   atol=2e-6 * f + 1e-6)  # dims, location
+            assert a[14] == b[14]  # rotation_y
+        points = [np.fromfile(d / "training" / "velodyne" / f"{name}.bin", np.float32
+                              ).reshape(-1, 4) for d in (out, tmp_path / "m")]
+        assert np.allclose(points[1][:, :3], points[0][:, :3] * f, rtol=1e-5, atol=1e-5)
+        assert (tmp_path / "m" / "training" / "calib" / f"{name}.txt").read_text() == (
+            out / "training" / "calib" / f"{name}.txt").read_text()
+
+
+@pytest.mark.slow
 def test_the_export_is_deterministic(survey, survey_kitti, tmp_path):
     data, out, _ = survey_kitti
     again = export_kitti(load_export(survey.store), tmp_path / "again", store_path=survey.store,

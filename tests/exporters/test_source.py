@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from support.reliability import record
 
-from exporters.source import inside, load_export
+from exporters.source import in_metres, inside, load_export
 from wildlift.annotate import service as annotate
-from wildlift.errors import ExportError
+from wildlift.errors import ExportError, InputError
+from wildlift.geometry import transform_points
 from wildlift.service import open_for_reading
 
 
@@ -93,3 +94,35 @@ def test_detections_without_a_box_are_unlabelled(strays):
     # Only in exported frames: a selection without frame 3 keeps frame 4's.
     (video,) = load_export(strays.store, where="b.frame <> 3").videos
     assert list(video.unlabelled.frames) == [strays.dropped[0]]
+
+
+def test_in_metres_scales_lengths_and_keeps_every_pixel(survey):
+    data = load_export(survey.store)
+    (video,) = data.videos
+    f = video.metres_per_unit
+    scaled, unit = in_metres(data, "auto")
+    (metric,) = scaled.videos
+    assert unit == "metres" and metric.scale == f
+    assert np.allclose(metric.boxes.center, video.boxes.center * f)
+    assert np.allclose(metric.boxes.dims, video.boxes.dims * f)
+    assert np.allclose(metric.boxes.quat_wxyz, video.boxes.quat_wxyz)
+    # A uniform scale of the world moves no pixel: every box corner projects where it did.
+    def pixels(v, i: int):
+        cam = v.cameras[int(v.frames[i])]
+        local = transform_points(np.linalg.inv(cam.cam2world), v.boxes[i].corners()[0])
+        uv = local @ cam.K.T
+        return uv[:, :2] / uv[:, 2:]
+
+    for i in range(min(20, len(video.frames))):
+        assert np.allclose(pixels(metric, i), pixels(video, i), atol=1e-6)
+    assert in_metres(data, "reconstruction") == (data, "reconstruction units")
+    # A video without a scale: all in reconstruction units, or refused when metres are asked.
+    import dataclasses
+
+    unscaled = dataclasses.replace(data, videos=[dataclasses.replace(video,
+                                                                     metres_per_unit=None)])
+    assert in_metres(unscaled, "auto")[1] == "reconstruction units"
+    with pytest.raises(InputError, match="no scale from the telemetry for herd"):
+        in_metres(unscaled, "metres")
+    with pytest.raises(InputError, match="--units"):
+        in_metres(data, "feet")

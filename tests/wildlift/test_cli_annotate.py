@@ -64,7 +64,8 @@ def test_edits_through_the_cli(store):
 
 
 def test_refused_edits_are_one_line_and_write_nothing(store):
-    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1")
+    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1",
+        "--this-frame-only")
     result = run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "4,1,1",
                  "--expected-version", "0", code=1)
     assert "version" in result.stderr and len(result.stderr.strip().splitlines()) == 1
@@ -154,9 +155,26 @@ def test_a_split_past_the_tracks_last_box_is_refused(store):
                                              "9").stdout
 
 
+def test_new_dims_apply_to_the_whole_track_unless_this_frame_only(store):
+    out = run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1").stdout
+    assert out.strip() == "track:v:1: now at version 2"  # the box and the track's size
+    assert {_box(store, f)["l"] for f in range(10)} == {3.0}
+    assert _box(store, 7)["source"] == "auto"
+    run("edit", "undo", "--store", store, "v", "1")  # the box and the size, together
+    assert {_box(store, f)["l"] for f in range(10)} == {2.0}
+    run("edit", "set-box", "--store", store, "v", "1", "4", "--dims", "1,1,1",
+        "--this-frame-only")
+    assert (_box(store, 4)["l"], _box(store, 5)["l"]) == (1.0, 2.0)
+    lines = run("history", "--store", store, "--track", "1").stdout.strip().splitlines()
+    assert [json.loads(line)["event_type"] for line in lines] == [
+        "BoxSet", "TrackDimsSet", "BoxSet", "TrackDimsSet", "BoxSet"]
+
+
 def test_undo_compensates_the_tracks_last_edit_and_refuses_what_it_cannot(store):
-    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1")
-    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "5,1,1")
+    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "3,1,1",
+        "--this-frame-only")
+    run("edit", "set-box", "--store", store, "v", "1", "2", "--dims", "5,1,1",
+        "--this-frame-only")
     assert run("edit", "undo", "--store", store, "v", "1").stdout.strip() == \
         "track:v:1: now at version 3"
     assert _box(store, 2)["l"] == 3.0  # back to the first edit's box, not the fit's

@@ -59,6 +59,7 @@ EXAMPLES = {
     "FacesLabelled": ev.FacesLabelled(video_id="v1", track_id=1, frame=3, front="-x",
                                       top="+z", left="-y"),
     "BoxReviewed": ev.BoxReviewed(video_id="v1", track_id=1, frame=3, verdict="accepted"),
+    "TrackDimsSet": ev.TrackDimsSet(video_id="v1", track_id=1, frame=3, dims=[2.4, 0.6, 1.6]),
     "TracksMerged": ev.TracksMerged(video_id="v1", track_id=1, merged_track_id=4,
                                     prefer="merged"),
     "TrackSplit": ev.TrackSplit(video_id="v1", track_id=1, frame=30, new_track_id=9),
@@ -122,6 +123,25 @@ def test_a_v1_merge_reads_as_v2_keeping_the_first_tracks_boxes():
         video_id="v1", track_id=1, merged_track_id=4, prefer="kept")
 
 
+def test_a_v2_fit_reads_as_v3_without_a_silhouette_and_a_size_may_be_cleared():
+    box = {"frame": 0, "center": [0.0, 0.0, 1.0], "dims": [2.0, 1.0, 1.0],
+           "quat": [1.0, 0.0, 0.0, 0.0], "heading_confidence": 0.5, "n_points": 40,
+           "confidence": 0.4, "inliers": 0.8}
+    recorder = MemoryRecorder(schema_registry())
+    recorder.append(video_stream("v1"), [NewEvent(
+        event_type="BoxesFitted", schema_version=2, payload={
+            "video_id": "v1", "run_id": RUN, "track_run_id": RUN, "track_id": 1,
+            "up": "gimbal", "boxes": [box]})])
+    fitted = ev.BoxesFitted.from_recorded(recorder.read()[0])
+    assert fitted.boxes == [{**box, "silhouette": None}]
+    cleared = ev.TrackDimsSet(video_id="v1", track_id=1, frame=0)
+    recorder.append(video_stream("v1"), [cleared.to_new_event()])
+    assert ev.TrackDimsSet.from_recorded(recorder.read()[1]) == cleared
+    with pytest.raises(SchemaError, match="dims"):
+        recorder.append(video_stream("v1"), [ev.TrackDimsSet(
+            video_id="v1", track_id=1, frame=0, dims=[1.0, 0.0, 1.0]).to_new_event()])
+
+
 def test_a_v1_fit_reads_as_v2_with_no_confidence():
     box = {"frame": 0, "center": [0.0, 0.0, 1.0], "dims": [2.0, 1.0, 1.0],
            "quat": [1.0, 0.0, 0.0, 0.0], "heading_confidence": 0.5, "n_points": 40}
@@ -131,7 +151,7 @@ def test_a_v1_fit_reads_as_v2_with_no_confidence():
             "video_id": "v1", "run_id": RUN, "track_run_id": RUN, "track_id": 1,
             "up": "gimbal", "boxes": [box]})])
     fitted = ev.BoxesFitted.from_recorded(recorder.read()[0])
-    assert fitted.boxes == [{**box, "confidence": None, "inliers": None}]
+    assert fitted.boxes == [{**box, "confidence": None, "inliers": None, "silhouette": None}]
     # v2 takes the fit's figures, and nothing outside [0, 1].
     with pytest.raises(SchemaError, match="confidence"):
         recorder.append(video_stream("v1"), [ev.BoxesFitted(

@@ -1,7 +1,8 @@
 """The one rule for a track's effective boxes and face labels (docs/architecture.md §5),
 as pure code.
 
-A frame's base box is its latest explicit edit, else the automatic fit. Frames strictly
+A frame's base box is its latest explicit edit, else the automatic fit, with the track's
+size where a person set one for the whole track (`TrackDimsSet`). Frames strictly
 between two consecutive full keyframes that carry no explicit edit of their own take the
 LERP/SLERP of the two keyframes' base boxes. Face labels at a frame come from the nearest
 labelled frame, carried through the box axes (so a PCA axis swap or flip between the two
@@ -32,15 +33,21 @@ class TrackState:
     detected: dict[int, int] = field(default_factory=dict)
     confidence: dict[int, float | None] = field(default_factory=dict)
     """The fit's confidence per fitted frame (None: a fit from before it was measured)."""
+    silhouette: dict[int, float | None] = field(default_factory=dict)
+    """The fit's silhouette agreement per fitted frame (None: not measured)."""
     edits: dict[int, tuple[BoxValue, str]] = field(default_factory=dict)
     keyframes: dict[int, str] = field(default_factory=dict)
     labels: dict[int, dict[str, str]] = field(default_factory=dict)
+    dims: np.ndarray | None = None
+    """(3,) the size a person set for the whole track, which its automatic boxes take;
+    None: each keeps the fit's."""
 
     def base(self, frame: int) -> tuple[BoxValue, str] | None:
         if frame in self.edits:
             return self.edits[frame]
         if frame in self.fits:
-            return self.fits[frame], "auto"
+            center, dims, quat = self.fits[frame]
+            return (center, dims if self.dims is None else self.dims, quat), "auto"
         return None
 
     def full_keyframes(self) -> list[int]:
@@ -226,11 +233,14 @@ def split_inputs(kept: dict[int, object], merged: dict[int, object], plan: Merge
 
 def merged_states(kept: TrackState, merged: TrackState, plan: MergePlan
                   ) -> tuple[TrackState, TrackState]:
-    """Both tracks' inputs after the merge (see `split_inputs`)."""
+    """Both tracks' inputs after the merge (see `split_inputs`); the kept track keeps its
+    track-wide size, else takes the other's, and the other keeps its own."""
     parts = {name: split_inputs(getattr(kept, name), getattr(merged, name), plan)
              for name in ("fits", "detected", "edits", "keyframes", "labels")}
-    return (TrackState(**{name: a for name, (a, _) in parts.items()}),  # type: ignore[arg-type]
-            TrackState(**{name: b for name, (_, b) in parts.items()}))  # type: ignore[arg-type]
+    return (TrackState(**{name: a for name, (a, _) in parts.items()},  # type: ignore[arg-type]
+                       dims=kept.dims if kept.dims is not None else merged.dims),
+            TrackState(**{name: b for name, (_, b) in parts.items()},  # type: ignore[arg-type]
+                       dims=merged.dims))
 
 
 def merge_changes(kept: TrackState, merged: TrackState, plan: MergePlan) -> tuple[int, ...]:

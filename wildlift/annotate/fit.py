@@ -148,7 +148,8 @@ def apply_heading(rotation: np.ndarray, sign: int | np.ndarray) -> np.ndarray:
 def propose_heading(centers_world: np.ndarray, length_axes_world: np.ndarray,
                     up_world: np.ndarray, *, frames: np.ndarray | None = None,
                     half_window: int = 3, snr: float = 4.0, min_speed: float = 0.0,
-                    link_weight: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+                    link_weight: float = 3.0, prior: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Resolve PCA's 180-degree heading ambiguity along one track.
 
     ``centers_world (F, 3)`` and ``length_axes_world (F, 3)`` (each frame's box x axis)
@@ -175,6 +176,9 @@ def propose_heading(centers_world: np.ndarray, length_axes_world: np.ndarray,
       through slow or stationary ones along the minimal rotation between frames, and a
       link across a PCA length/width swap (near-perpendicular axes) costs almost nothing
       to break.
+    - ``prior (F,)``, optional: other evidence per frame, in units of one fully weighted
+      motion frame, > 0 where the axis already points forwards (the body's shape,
+      `wildlift.annotate.priors.head_evidence`); it adds to the motion's.
 
     Confidence is 1 - exp(-margin), where the margin is how much more the best labelling
     with the frame's sign flipped costs (its min-marginal gap, in units of one fully
@@ -215,7 +219,10 @@ def propose_heading(centers_world: np.ndarray, length_axes_world: np.ndarray,
         ratio = np.where(speed > 0, speed / speed_noise, 0.0)
     moving = np.clip(ratio / snr - 1, 0, 1) * (speed > min_speed)
     along = np.sum(h * velocity, axis=1) / np.where(speed > 0, speed, 1)
-    evidence = (moving * along).tolist()  # > 0: PCA's sign already points forwards
+    evidence = moving * along  # > 0: PCA's sign already points forwards
+    if prior is not None:
+        evidence = evidence + as_array(prior, "prior", (n,))
+    evidence = evidence.tolist()
     links = (link_weight * np.sum(h[:-1] * h[1:], axis=1)).tolist()  # < 0: PCA flipped
 
     # Min-sum over states (+1, -1) on the chain; plain floats: 2 states need no arrays.

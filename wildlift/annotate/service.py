@@ -34,6 +34,7 @@ from wildlift.events import (
     FittingRan,
     KeyframeSet,
     NoteAdded,
+    TrackDimsSet,
     TracksMerged,
     TrackSplit,
     track_stream,
@@ -96,7 +97,8 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
                   "dims": [float(v) for v in b.box.dims],
                   "quat": [float(v) for v in b.box.quat_wxyz],
                   "heading_confidence": b.heading_confidence, "n_points": b.n_points,
-                  "confidence": b.confidence, "inliers": b.inliers}
+                  "confidence": b.confidence, "inliers": b.inliers,
+                  "silhouette": b.silhouette}
                  for b in fitted]
         n_boxes += len(boxes)
         events.append(BoxesFitted(video_id=video_id, run_id=run_id,
@@ -281,9 +283,14 @@ def _edit(session: Session, video_id: str, track_id: int, event: DomainEvent,
 def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
             center: Sequence[float] | None = None, dims: Sequence[float] | None = None,
             quat: Sequence[float] | None = None, expected_version: int | None = None,
-            source: str = "edited") -> EditResult:
+            source: str = "edited", track_wide: bool = True) -> EditResult:
     """Set any of the box's centre, dims and rotation (wxyz) at a frame (6-DOF); in a gap
-    of the track, what is not given comes from the nearest box."""
+    of the track, what is not given comes from the nearest box.
+
+    New ``dims`` are the animal's size: with ``track_wide`` (the default) every box of the
+    track takes them in the same commit (its automatic boxes by a `TrackDimsSet`, its
+    other edited boxes each by a `BoxSet` that keeps their centre and rotation); without,
+    only this frame's box changes."""
     session = as_session(store)
     with session.reading() as opened:
         box = _box(opened, video_id, track_id, frame, nearest=True)
@@ -292,6 +299,11 @@ def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                 [video_id, frame]).to_pylist()[0]["n"]:
             raise InputError(f"video {video_id!r} has no frame {frame}")
         version = opened.stream_version(track_stream(video_id, track_id))
+        resized = dims is not None and track_wide and list(dims) != [box["l"], box["w"], box["h"]]
+        others = opened.query(
+            "SELECT frame, center, quat, source FROM box_edits WHERE video_id = ? AND "
+            "track_id = ? AND frame <> ? ORDER BY frame",
+            [video_id, track_id, frame]).to_pylist() if resized else []
     c = list(center) if center is not None else [box["cx"], box["cy"], box["cz"]]
     d = list(dims) if dims is not None else [box["l"], box["w"], box["h"]]
     if quat is not None:
@@ -302,9 +314,16 @@ def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
         raise InputError("--center and --dims take 3 numbers, --quat 4 (w,x,y,z)")
     if min(d) <= 0:
         raise InputError(f"box dims must be positive, got {d}")
-    return _edit(session, video_id, track_id,
-                 BoxSet(video_id=video_id, track_id=track_id, frame=frame, center=c, dims=d,
-                        quat=q, source=source), expected_version, version)
+    d = [float(v) for v in d]
+    events: list[DomainEvent] = [BoxSet(video_id=video_id, track_id=track_id, frame=frame,
+                                        center=c, dims=d, quat=q, source=source)]
+    if resized:
+        events += [BoxSet(video_id=video_id, track_id=track_id, frame=r["frame"],
+                          center=r["center"], dims=d, quat=r["quat"], source=r["source"])
+                   for r in others]
+        events.append(TrackDimsSet(video_id=video_id, track_id=track_id, frame=frame, dims=d))
+    return _commit(session, track_stream(video_id, track_id), events, expected_version,
+                   version)
 
 
 def set_boxes(store: SessionLike, video_id: str, track_id: int, boxes: Sequence[dict[str, Any]],
@@ -499,7 +518,7 @@ def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direc
     r = rows[0]
     return set_box(session, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
                    dims=[r["l"], r["w"], r["h"]], quat=[r["qw"], r["qx"], r["qy"], r["qz"]],
-                   expected_version=expected, source="copied")
+                   expected_version=expected, source="copied", track_wide=False)
 
 
 def propagate(store: SessionLike, video_id: str, track_id: int, from_frame: int, *,
@@ -562,7 +581,9 @@ def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int,
                 f"track {other_track_id}), or reject the wrong boxes first")
         states = [track_state(rows, table, video_id, t) for t in (track_id, other_track_id)]
         versions = opened.stream_version(stream), opened.stream_version(other)
-    changed = merge_changes(*states, plan)
+    # The merged track is one animal with one size (the kept track's, else the other's):
+    # boxes that take it change by the merge's intent, not by interpolation.
+    changed = merge_changes(*(dataclasses.replace(st, dims=None) for st in states), plan)
     if changed:
         raise InputError(
             f"merging tracks {track_id} and {other_track_id} would change or add boxes at "
@@ -644,13 +665,19 @@ def plan_undo(store: SessionLike, video_id: str, track_id: int, version_before: 
         raise InputError("merges and splits cannot be compensated; split or merge again")
     olds = [json.loads(r["before"]) if r["before"] else None for r in rows]
     t = track_id
-    if kinds == {"BoxSet"}:
-        if any(o is None for o in olds):
+    if kinds <= {"BoxSet", "TrackDimsSet"} and "BoxSet" in kinds:
+        boxes = [(r, o) for r, o in zip(rows, olds, strict=True) if r["event_type"] == "BoxSet"]
+        if any(o is None for _, o in boxes):
             raise InputError("it made a box where there was none; no event removes a box "
                              "(reject it instead)")
-        return [BoxSet(video_id=video_id, track_id=t, frame=r["frame"], center=o["center"],
-                       dims=o["dims"], quat=o["quat"], source="edited")
-                for r, o in zip(rows, olds, strict=True) if o is not None]
+        undone: list[DomainEvent] = [
+            BoxSet(video_id=video_id, track_id=t, frame=r["frame"], center=o["center"],
+                   dims=o["dims"], quat=o["quat"], source="edited") for r, o in boxes]
+        # A track-wide size goes back to the one before (None: the fit's own).
+        undone += [TrackDimsSet(video_id=video_id, track_id=t, frame=r["frame"],
+                                dims=o["dims"] if o else None)
+                   for r, o in zip(rows, olds, strict=True) if r["event_type"] == "TrackDimsSet"]
+        return undone
     if len(rows) != 1:
         raise InputError("it wrote several kinds of events")
     row, old = rows[0], olds[0]

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from wildlift.annotate.fit import Box, ClusterFit, apply_heading, propose_heading
-from wildlift.annotate.priors import SIZE_SPREAD, proportions, size_prior
+from wildlift.annotate.priors import SIZE_SPREAD, head_evidence, proportions, size_prior
 from wildlift.errors import InputError
 from wildlift.geometry.checks import as_array, unit
 
@@ -36,14 +36,17 @@ class TrackBox:
     inliers: float
     """Share of the frame's points inside the box."""
     n_points: int
+    silhouette: float = 1.0
+    """In [0, 1]: how well the box's outline seen from the frame's camera agrees with the
+    mask's (`silhouette_agreement`)."""
 
     @property
     def confidence(self) -> float:
         """In [0, 1]: how far the box can be trusted as it is (docs/fitting.md §5): the
-        share of the frame's points the box holds, halved where the heading has no
-        evidence. The browser tool's "next frame to check" and the simulated annotator
-        visit the lowest first."""
-        return float(self.inliers * (0.5 + 0.5 * self.heading_confidence))
+        share of the frame's points the box holds, times its silhouette agreement, halved
+        where the heading has no evidence. The browser tool's "next frame to check" and
+        the simulated annotator visit the lowest first."""
+        return float(self.inliers * self.silhouette * (0.5 + 0.5 * self.heading_confidence))
 
 
 def _horizontal_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,6 +160,14 @@ class FitSettings:
     steady_motion: bool = True
     """The heading reads the centres with their distances smoothed over the track (§4);
     off: the centres as fitted."""
+    head_weight: float = 1.0
+    """Weight per frame, in moving frames, of the body's shape as evidence of which end
+    is the head (`priors.HEAD_CUES`: the giraffe's raised neck, the head reaching beyond
+    the torso); 0: the motion and continuity alone (§4)."""
+    head_across: float = 0.25
+    """Each frame's head cue is weighted by (1 - (ray . length)^2) to this power: measured
+    along a length that points at the camera, it reads the depth's error, not the body;
+    0: every frame at full weight."""
     motion_window: int = 3
     """Half-window (frames) of the velocity the heading reads (`propose_heading`)."""
     smoothing: float = 0.01
@@ -173,6 +184,10 @@ class FitSettings:
             raise InputError(f"yaw_from must be 'silhouette' or 'points', got {self.yaw_from!r}")
         if not self.turn_deg > 0:
             raise InputError(f"turn_deg must be > 0, got {self.turn_deg}")
+        if not self.head_weight >= 0:
+            raise InputError(f"head_weight must be >= 0, got {self.head_weight}")
+        if not self.head_across >= 0:
+            raise InputError(f"head_across must be >= 0, got {self.head_across}")
         if self.motion_window < 1:
             raise InputError(f"motion_window must be >= 1, got {self.motion_window}")
         if not self.smoothing > 0:
@@ -272,6 +287,15 @@ def outline_model(view: FrameView, rotations: np.ndarray) -> np.ndarray:
     along u is sum_k dims_k |u . P a_k|."""
     projected = np.einsum("ij,gjk->gik", view.across, rotations)  # (G, 2, 3)
     return np.abs(np.einsum("dj,gjk->gdk", directions(), projected))
+
+
+def silhouette_agreement(view: FrameView, rotation: np.ndarray, dims: np.ndarray) -> float:
+    """In [0, 1]: the mean over `directions` of min / max of the box's outline extent
+    (``rotation (3, 3)``, ``dims (3,)``) and the mask's (``view``): 1 where the box's
+    outline spans the mask's along every direction across the view."""
+    box = outline_model(view, np.asarray(rotation, float)[None])[0] @ np.asarray(dims, float)
+    mask = view.extents
+    return float(np.mean(np.minimum(box, mask) / np.maximum(np.maximum(box, mask), 1e-12)))
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
@@ -399,8 +423,8 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
     rays = np.array([v.ray for v in views])
     along = np.einsum("fk,fkj->fj", rays, R)  # the ray's cosine with each box axis
     local = [p @ r for p, r in zip(points, R, strict=True)]
-    lo = np.array([np.quantile(q, settings.trim, axis=0) for q in local])
-    hi = np.array([np.quantile(q, 1 - settings.trim, axis=0) for q in local])
+    lo, hi = np.array([np.quantile(q, [settings.trim, 1 - settings.trim], axis=0)
+                       for q in local]).transpose(1, 0, 2)
     frame_dims = np.maximum(hi - lo, 1e-9)
     if settings.track_dims:
         size = None
@@ -438,8 +462,14 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
         steady = rts_smooth(frames, distance[:, None], np.full(len(rows), jitter ** 2),
                             settings.smoothing * jitter ** 2)[:, 0]
         moving = eyes + sight * steady[:, None]
+    prior = None
+    if settings.head_weight > 0:
+        across = (1 - along[:, 0] ** 2) ** settings.head_across
+        prior = settings.head_weight * across * np.array([
+            head_evidence((p - c) @ r, d, species)
+            for p, c, r, d in zip(points, centers, R, box_dims, strict=True)])
     signs, heading = propose_heading(moving, R[:, :, 0], ups, frames=frames,
-                                     half_window=settings.motion_window)
+                                     half_window=settings.motion_window, prior=prior)
     R = apply_heading(R, signs)
     out = []
     for i, f in enumerate(rows):
@@ -447,7 +477,7 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
         inside = np.all(np.abs((points[i] - box.center) @ box.rotation) <= box.dims / 2
                         + 1e-9, axis=1)
         out.append(TrackBox(int(f.frame), box, float(heading[i]), float(inside.mean()),
-                            len(points[i])))
+                            len(points[i]), silhouette_agreement(views[i], R[i], box_dims[i])))
     return out
 
 

@@ -103,10 +103,14 @@ def edit() -> None:
 @click.option("--center", callback=_numbers(3), help="x,y,z in reconstruction units.")
 @click.option("--dims", callback=_numbers(3), help="l,w,h along the box's x, y, z.")
 @click.option("--quat", callback=_numbers(4), help="w,x,y,z rotation, box to world.")
+@click.option("--this-frame-only", is_flag=True,
+              help="New --dims for this frame's box alone (default: one animal, one size: "
+                   "every box of the track takes them).")
 @_version
 def set_box(store_path: Path, video_id: str, track_id: int, frame: int, center, dims, quat,
-            expected_version: int | None) -> None:
-    """Set the box of TRACK_ID at FRAME (any of centre, dims, rotation).
+            this_frame_only: bool, expected_version: int | None) -> None:
+    """Set the box of TRACK_ID at FRAME (any of centre, dims, rotation). New dims apply to
+    the whole track unless --this-frame-only.
 
     Example:
 
@@ -116,7 +120,8 @@ def set_box(store_path: Path, video_id: str, track_id: int, frame: int, center, 
     from wildlift.annotate import service
 
     _done(service.set_box(store_path, video_id, track_id, frame, center=center, dims=dims,
-                          quat=quat, expected_version=expected_version))
+                          quat=quat, expected_version=expected_version,
+                          track_wide=not this_frame_only))
 
 
 @edit.command()

@@ -14,7 +14,6 @@ is proportional to the mask's box, not to the frame.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -149,13 +148,19 @@ def _filter(points: np.ndarray, iqr_factor: float) -> np.ndarray:
 
 def masked_median(depth: np.ndarray, inside: np.ndarray, window: int) -> np.ndarray:
     """``depth (H, W)`` where ``inside (H, W)``, each value replaced by the median of the
-    inside values in the ``window`` x ``window`` square around it (itself included)."""
+    inside values in the ``window`` x ``window`` square around it (itself included); NaN
+    outside."""
     half = window // 2
     values = np.pad(np.where(inside, depth, np.nan), half, constant_values=np.nan)
     stack = np.lib.stride_tricks.sliding_window_view(values, (window, window))
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows lie outside
-        return np.nanmedian(stack.reshape(*depth.shape, -1), axis=-1)
+    # Only the inside windows, sorted (NaN last): the median is the middle of each row's
+    # n finite values, n >= 1 (the pixel itself).
+    rows = np.sort(stack[inside].reshape(-1, window * window), axis=1)
+    n = np.count_nonzero(~np.isnan(rows), axis=1)
+    index = np.arange(len(rows))
+    out = np.full(depth.shape, np.nan)
+    out[inside] = 0.5 * (rows[index, (n - 1) // 2] + rows[index, n // 2])
+    return out
 
 
 def _cluster(det_index: int, points: np.ndarray, config: LiftConfig) -> Cluster:

@@ -47,11 +47,11 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(Projector):
     name = "annotate"
-    version = 5
+    version = 7
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
-              "face_labels", "history", "track_lineage", "video_scale")
+              "face_labels", "history", "track_lineage", "video_scale", "track_dims")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
-                   "BoxReviewed", "TracksMerged", "TrackSplit")
+                   "BoxReviewed", "TracksMerged", "TrackSplit", "TrackDimsSet")
 
     def create(self, con: duckdb.DuckDBPyConnection) -> None:
         key = "video_id VARCHAR NOT NULL, track_id BIGINT NOT NULL, frame BIGINT NOT NULL"
@@ -59,7 +59,7 @@ class AnnotateProjector(Projector):
         con.execute(f"CREATE TABLE box_fits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], heading_confidence DOUBLE, n_points BIGINT, "
                     "fit_run_id VARCHAR, det_track_id BIGINT, track_run_id VARCHAR, "
-                    "confidence DOUBLE)")
+                    "confidence DOUBLE, silhouette DOUBLE)")
         con.execute(f"CREATE TABLE box_edits ({key}, center DOUBLE[], dims DOUBLE[], "
                     "quat DOUBLE[], source VARCHAR, global_position BIGINT)")
         con.execute(f"CREATE TABLE keyframes ({key}, mode VARCHAR)")
@@ -68,7 +68,7 @@ class AnnotateProjector(Projector):
         con.execute(f"""CREATE TABLE boxes ({key}, cx DOUBLE, cy DOUBLE, cz DOUBLE,
             l DOUBLE, w DOUBLE, h DOUBLE, qw DOUBLE, qx DOUBLE, qy DOUBLE, qz DOUBLE,
             source VARCHAR, keyframe VARCHAR, reviewed VARCHAR, last_position BIGINT,
-            det_track_id BIGINT, confidence DOUBLE)""")
+            det_track_id BIGINT, confidence DOUBLE, silhouette DOUBLE)""")
         con.execute(f"CREATE TABLE face_labels ({key}, {faces}, source VARCHAR)")
         # Every id a track of the video ever had (so a split never hands out an old one),
         # the tracker's track it descends from, and the split that made it.
@@ -78,6 +78,10 @@ class AnnotateProjector(Projector):
         # The latest fitting run's metres per reconstruction unit (docs/fitting.md §7).
         con.execute("""CREATE TABLE video_scale (video_id VARCHAR PRIMARY KEY,
             fit_run_id VARCHAR, metres_per_unit DOUBLE, spread DOUBLE, n_frames BIGINT)""")
+        # The size a person set for a whole track (`TrackDimsSet`).
+        con.execute("""CREATE TABLE track_dims (video_id VARCHAR NOT NULL,
+            track_id BIGINT NOT NULL, dims DOUBLE[], global_position BIGINT,
+            PRIMARY KEY (video_id, track_id))""")
         con.execute("""CREATE TABLE history (video_id VARCHAR NOT NULL, track_id BIGINT,
             frame BIGINT, global_position BIGINT, actor VARCHAR, event_type VARCHAR,
             before VARCHAR, after VARCHAR, recorded_at TIMESTAMPTZ)""")
@@ -114,6 +118,9 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
     for row in rows(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE video_id = ? AND "
                     "track_id = ?", args):
         state.labels[row[0]] = dict(zip(_FACE_COLUMNS, row[1:], strict=True))
+    for (dims,) in rows("SELECT dims FROM track_dims WHERE video_id = ? AND track_id = ?",
+                        args):
+        state.dims = np.array(dims, dtype=float)
     for frame, c, d, q, source in rows("SELECT frame, center, dims, quat, source FROM "
                                        "box_edits WHERE video_id = ? AND track_id = ?", args):
         state.edits[frame] = ((np.array(c), np.array(d), np.array(q)), source)
@@ -123,7 +130,8 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
     else:
         where = "(frame IN (SELECT unnest(?::BIGINT[])) OR frame BETWEEN ? AND ?)"
         params = [*args, anchors, *fit_frames]
-    fits = table(f"SELECT frame, center, dims, quat, det_track_id, confidence FROM box_fits "
+    fits = table(f"SELECT frame, center, dims, quat, det_track_id, confidence, silhouette "
+                 f"FROM box_fits "
                  f"WHERE video_id = ? AND track_id = ? AND {where}", params)
     # Whole columns at once: a keyframe span holds about a thousand fits.
     frames = fits.column("frame").to_pylist()
@@ -133,6 +141,7 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
         state.fits[frame] = (arrays[0][i], arrays[1][i], arrays[2][i])
     state.detected.update(zip(frames, fits.column("det_track_id").to_pylist(), strict=True))
     state.confidence.update(zip(frames, fits.column("confidence").to_pylist(), strict=True))
+    state.silhouette.update(zip(frames, fits.column("silhouette").to_pylist(), strict=True))
     return state
 
 
@@ -214,8 +223,10 @@ def _box_rows(con: duckdb.DuckDBPyConnection, video: str, track: int,
         "reviewed": pa.array([reviews.get(b.frame) for b in boxes], pa.string()),
         "last_position": [position] * n,
         "det_track_id": pa.array([detected.get(b.frame) for b in boxes], pa.int64()),
-        # Only a box shown as fitted carries the fit's confidence.
+        # Only a box shown as fitted carries the fit's confidence and agreement.
         "confidence": pa.array([confidence.get(b.frame) if b.source == "auto" else None
+                                for b in boxes], pa.float64()),
+        "silhouette": pa.array([state.silhouette.get(b.frame) if b.source == "auto" else None
                                 for b in boxes], pa.float64())})
 
 
@@ -286,7 +297,8 @@ def _fitted(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> N
         "heading_confidence": [float(b["heading_confidence"]) for b in boxes],
         "n_points": [b["n_points"] for b in boxes], "fit_run_id": [p["run_id"]] * n,
         "det_track_id": [tracker] * n, "track_run_id": [p["track_run_id"]] * n,
-        "confidence": pa.array([b.get("confidence") for b in boxes], pa.float64())})
+        "confidence": pa.array([b.get("confidence") for b in boxes], pa.float64()),
+        "silhouette": pa.array([b.get("silhouette") for b in boxes], pa.float64())})
     with registered(con, "_annotate_batch", rows):
         con.execute("INSERT INTO box_fits SELECT * FROM _annotate_batch")
     con.execute("INSERT INTO track_lineage VALUES (?, ?, ?, NULL, NULL) ON CONFLICT DO NOTHING",
@@ -342,6 +354,19 @@ def _box_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> 
         state = _state(con, video, track, labels)
     _rewrite(con, video, track, state, span, labels, meta[0])
     _history(con, p, meta, "BoxSet", before_box, _box_json(con, video, track, frame))
+
+
+def _track_dims_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
+    video, track = p["video_id"], p["track_id"]
+    old = con.execute("SELECT dims FROM track_dims WHERE video_id = ? AND track_id = ?",
+                      [video, track]).fetchall()
+    con.execute("DELETE FROM track_dims WHERE video_id = ? AND track_id = ?", [video, track])
+    if p.get("dims") is not None:
+        con.execute("INSERT INTO track_dims VALUES (?, ?, ?, ?)",
+                    [video, track, p["dims"], meta[0]])
+    _rewrite(con, video, track, _state(con, video, track, None), None, None, meta[0])
+    _history(con, p, meta, "TrackDimsSet", {"dims": old[0][0] if old else None},
+             {"dims": p.get("dims")})
 
 
 def _keyframe_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
@@ -407,6 +432,10 @@ def _merged(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> N
                     [kept, video, gone, list(plan.kept_wins), video, kept])
         con.execute(f"UPDATE {table} SET track_id = ? WHERE video_id = ? AND track_id = -1",
                     [gone, video])
+    # One animal, one size: the kept track's, else the merged one's (`merged_states`).
+    con.execute("""INSERT INTO track_dims SELECT video_id, ?, dims, ? FROM track_dims
+        WHERE video_id = ? AND track_id = ? ON CONFLICT DO NOTHING""",
+                [kept, meta[0], video, gone])
     for t in (kept, gone):
         _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
     # Where both had a box, the other one stays on ``gone``: the history says which frames.
@@ -422,6 +451,10 @@ def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> No
     con.execute("""INSERT INTO track_lineage SELECT video_id, ?, origin_track_id, track_id, ?
         FROM track_lineage WHERE video_id = ? AND track_id = ? ON CONFLICT DO NOTHING""",
                 [new, frame, video, track])
+    # Both parts are the animal that was given the size.
+    con.execute("""INSERT INTO track_dims SELECT video_id, ?, dims, ? FROM track_dims
+        WHERE video_id = ? AND track_id = ? ON CONFLICT DO NOTHING""",
+                [new, meta[0], video, track])
     for t in (track, new):
         _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
     _history(con, p, meta, "TrackSplit", {"track": track}, {"tracks": [track, new]})
@@ -429,4 +462,4 @@ def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> No
 
 _HANDLERS = {"BoxesFitted": _fitted, "FittingRan": _fitting_ran, "BoxSet": _box_set,
              "KeyframeSet": _keyframe_set, "FacesLabelled": _faces, "BoxReviewed": _reviewed,
-             "TracksMerged": _merged, "TrackSplit": _split}
+             "TracksMerged": _merged, "TrackSplit": _split, "TrackDimsSet": _track_dims_set}

@@ -257,6 +257,21 @@ def test_accept_and_reject(app, session):
 
 
 @pytest.mark.slow
+def test_new_dimensions_are_the_whole_tracks_by_default(app, session):
+    track = 5
+    frames = _frames_of(app, track)
+    session.select_track(track)
+    session.set_frame(frames[1])
+    olds = {f: app.view.box(track, f) for f in frames}
+    assert session.handles["Whole track"].value is True
+    session.set_dimensions(3.0, 1.0, 1.5)
+    assert all(np.allclose(app.view.box(track, f).dims, [3.0, 1.0, 1.5]) for f in frames)
+    assert np.allclose(app.view.box(track, frames[-1]).center, olds[frames[-1]].center)
+    session.undo()
+    assert all(np.allclose(app.view.box(track, f).dims, olds[f].dims) for f in frames)
+
+
+@pytest.mark.slow
 def test_undo_compensates_and_deletes_nothing(app, session):
     track, frame = 4, _frames_of(app, 4)[2]
     session.select_track(track)
@@ -267,6 +282,7 @@ def test_undo_compensates_and_deletes_nothing(app, session):
     session.handles["Length"].value = 3.0
     session.handles["Width"].value = 1.0
     session.handles["Height"].value = 1.5
+    session.handles["Whole track"].value = False
     session.handles["Set dimensions"].value = True
     assert np.allclose(app.view.box(track, frame).dims, [3.0, 1.0, 1.5])
     head = app.head_now()
@@ -335,7 +351,8 @@ def test_stale_version_is_refused_and_refreshed(app, session):
     try:
         seen = session.versions.get(track, 0)
         # Another writer edits the track first (no refresh reaches this client: no poller).
-        annotate.set_box(app.session, VIDEO, track, frame, dims=[2.0, 1.0, 1.0])
+        annotate.set_box(app.session, VIDEO, track, frame, dims=[2.0, 1.0, 1.0],
+                         track_wide=False)
         head = app.head_now()
         assert session.keyframe("full") is None
         title, body = session.notices[-1]

@@ -240,6 +240,24 @@ def test_min_speed_gates_slow_motion_and_frames_set_the_velocity_scale():
     assert sparse.max() == 0.0
 
 
+@given(seed=seeds, gauge=rotations)
+@settings(max_examples=20, deadline=None)
+def test_a_prior_decides_the_heading_where_nothing_moves(seed, gauge):
+    rng = np.random.default_rng(seed)
+    centers, axes, flips, _ = _track(rng, np.zeros(100), gauge)
+    # Weak evidence on a few frames, in the frames' own axes, says where the front is.
+    prior = np.zeros(100)
+    prior[::10] = 0.3 * flips[::10]
+    signs, confidence = propose_heading(centers, axes, gauge[:, 2], prior=prior)
+    assert np.array_equal(signs, flips)
+    assert np.median(confidence) > 0.5
+    # Moving frames still outweigh a prior that disagrees on one frame.
+    centers, axes, flips, _ = _track(rng, np.full(100, 0.08), gauge)
+    wrong = np.zeros(100)
+    wrong[50] = -5.0 * flips[50]
+    assert np.array_equal(propose_heading(centers, axes, gauge[:, 2], prior=wrong)[0], flips)
+
+
 def test_heading_degenerate_tracks():
     signs, confidence = propose_heading(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), [0, 0, 1.0])
     assert signs.tolist() == [1] and confidence.tolist() == [0.0]

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wildlift.annotate.fit import ClusterFit
-from wildlift.annotate.priors import SPECIES_SIZE_M, proportions, size_prior
+from wildlift.annotate.priors import SPECIES_SIZE_M, head_evidence, proportions, size_prior
 from wildlift.annotate.track_fit import (
     FitSettings,
     chain_argmin,
@@ -19,6 +19,7 @@ from wildlift.annotate.track_fit import (
     frame_view,
     horizontal_axis,
     rts_smooth,
+    silhouette_agreement,
     weighted_median,
 )
 from wildlift.errors import InputError
@@ -127,6 +128,63 @@ def test_depth_noise_along_the_rays_leaves_the_yaw_chosen_over_the_track():
     assert np.median(yaw_track) < 15
 
 
+def headed_body(rng: np.random.Generator, *, giraffe: bool = False, n: int = 3000
+                ) -> np.ndarray:
+    """Box-local points (x front, z up) of a torso with a head: held forward beyond the
+    torso (a zebra), or raised on a neck above the front legs (a giraffe)."""
+    torso = rng.uniform(-1, 1, (n, 3)) * np.array([0.8, 0.25, 0.35])
+    if giraffe:
+        head = rng.normal(0, 1, (n // 4, 3)) * 0.12 + np.array([0.7, 0.0, 1.6])
+    else:
+        head = rng.normal(0, 1, (n // 5, 3)) * 0.1 + np.array([1.3, 0.0, 0.2])
+    return np.vstack([torso, head])
+
+
+def test_head_evidence_points_at_the_head_for_the_species_with_a_cue():
+    rng = np.random.default_rng(11)
+    dims = np.array([2.4, 0.6, 1.6])
+    mirror = np.diag([-1.0, -1.0, 1.0])  # the same body turned round
+    for species, giraffe in (("zebra", False), ("Rhino", False), ("giraffe", True)):
+        body = headed_body(rng, giraffe=giraffe)
+        assert head_evidence(body, dims, species) > 0.5, species
+        assert head_evidence(body @ mirror, dims, species) < -0.5, species
+    body = headed_body(rng)
+    # No cue for a class without a prior, none from 7 points.
+    assert head_evidence(body, dims, "okapi") == head_evidence(body, dims, None) == 0.0
+    assert head_evidence(body[:7], dims, "zebra") == 0.0
+    # A symmetric body says little.
+    assert abs(head_evidence(rng.normal(0, 1, (4000, 3)), dims, "zebra")) < 0.2
+
+
+def test_a_standing_animal_faces_its_head_where_motion_says_nothing():
+    rng = np.random.default_rng(12)
+    body = headed_body(rng, n=1500) * 2.0
+    fits, fronts = [], []
+    R, center = yaw_rotation(0.3), np.array([0.0, 0.0, 1.0])
+    eye = center + 28.0 * np.array([1.0, 0.4, 1.0])
+    for i in range(20):  # the drone hovers; each frame sees its own pixels' noise
+        points = center + (body + rng.normal(0, 0.01, body.shape)) @ R.T
+        fits.append(ClusterFit(i, i, 1, points, len(points), UP, None, eye))
+        fronts.append(R[:, 0])
+    on = fit_track(fits, species="zebra")
+    off = fit_track(fits, FitSettings(head_weight=0.0), species="zebra")
+    dots = np.array([b.box.rotation[:, 0] @ f for b, f in zip(on, fronts, strict=True)])
+    assert (dots > 0.9).all()
+    assert min(b.heading_confidence for b in on) > 0.9
+    assert max(b.heading_confidence for b in off) < 0.1
+
+
+def test_silhouette_agreement_is_one_for_the_outline_and_less_for_a_wrong_box():
+    rng = np.random.default_rng(13)
+    dims, R = np.array([2.4, 0.6, 1.6]), yaw_rotation(0.7)
+    eye = np.array([20.0, 5.0, 28.0])
+    corners = (rng.uniform(-0.5, 0.5, (20000, 3)) * dims) @ R.T
+    view = frame_view(corners, eye, trim=0.0)
+    assert silhouette_agreement(view, R, dims) > 0.9
+    assert silhouette_agreement(view, R, dims * [2.0, 1.0, 1.0]) < 0.85
+    assert silhouette_agreement(view, yaw_rotation(0.7 + np.pi / 2), dims) < 0.85
+
+
 def test_fit_track_refuses_frames_out_of_order_and_skips_tiny_clusters():
     fits, _ = box_track(np.random.default_rng(4), frames=5)
     with pytest.raises(InputError, match="frame order"):
@@ -138,7 +196,8 @@ def test_fit_track_refuses_frames_out_of_order_and_skips_tiny_clusters():
 
 def test_settings_are_checked():
     for bad in ({"yaw_from": "mask"}, {"turn_deg": 0}, {"motion_window": 0},
-                {"range_quantile": 1.0}, {"trim": 0.5}, {"smoothing": 0}):
+                {"range_quantile": 1.0}, {"trim": 0.5}, {"smoothing": 0},
+                {"head_weight": -1.0}):
         with pytest.raises(InputError):
             FitSettings(**bad)
     assert FitSettings().to_dict()["yaw_from"] == "points"

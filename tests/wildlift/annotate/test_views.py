@@ -154,8 +154,8 @@ def test_an_incremental_update_equals_a_rebuild(store):
 
 
 def test_history_records_who_changed_what_and_the_state_before(store):
-    service.set_box(store, VIDEO, TRACK, 7, dims=[2.0, 0.6, 1.2])
-    service.set_box(store, VIDEO, TRACK, 7, dims=[2.2, 0.6, 1.2])
+    service.set_box(store, VIDEO, TRACK, 7, dims=[2.0, 0.6, 1.2], track_wide=False)
+    service.set_box(store, VIDEO, TRACK, 7, dims=[2.2, 0.6, 1.2], track_wide=False)
     rows = service.history(store, video_id=VIDEO, track_id=TRACK, frame=7)
     assert [r["event_type"] for r in rows] == ["BoxSet", "BoxSet"]
     assert rows[0]["actor"].startswith("user:")
@@ -165,7 +165,8 @@ def test_history_records_who_changed_what_and_the_state_before(store):
 
 
 def test_refused_edits_write_nothing(store):
-    version = service.set_box(store, VIDEO, TRACK, 1, dims=[2.0, 0.6, 1.2]).version
+    version = service.set_box(store, VIDEO, TRACK, 1, dims=[2.0, 0.6, 1.2],
+                              track_wide=False).version
     with pytest.raises(ConcurrencyError):
         service.set_box(store, VIDEO, TRACK, 1, dims=[9.0, 0.6, 1.2],
                         expected_version=version - 1)
@@ -189,7 +190,8 @@ def test_another_track_is_untouched(store):
 
 
 def test_copy_propagate_and_proportions_set_boxes_with_their_source(store):
-    service.set_box(store, VIDEO, TRACK, 9, center=[7.0, 7.0, 1.0], dims=[3.0, 1.0, 2.0])
+    service.set_box(store, VIDEO, TRACK, 9, center=[7.0, 7.0, 1.0], dims=[3.0, 1.0, 2.0],
+                    track_wide=False)
     service.copy_box(store, VIDEO, TRACK, 10, "prev")
     boxes = {b["frame"]: b for b in _rows(store, "boxes")}
     assert boxes[10]["source"] == "copied" and boxes[10]["cx"] == 7.0
@@ -208,6 +210,71 @@ def test_copy_propagate_and_proportions_set_boxes_with_their_source(store):
     assert [r["cx"] for r in others] == pytest.approx([0.1 * f for f in range(N)])
     with pytest.raises(InputError, match="no box before"):
         service.copy_box(store, VIDEO, TRACK, 0, "prev")
+
+
+def _dims(path, track: int = TRACK) -> dict[int, tuple]:
+    # Rounded: interpolation's LERP adds float noise to equal sizes.
+    return {b["frame"]: tuple(round(b[k], 9) for k in "lwh") for b in _rows(path, "boxes", track)}
+
+
+def test_new_dims_are_the_whole_tracks_unless_said_otherwise(store):
+    service.set_box(store, VIDEO, TRACK, 5, center=[9.0, 9.0, 1.0])  # an edit elsewhere
+    service.keyframe(store, VIDEO, TRACK, 20, "full")
+    service.keyframe(store, VIDEO, TRACK, 30, "full")
+    service.set_box(store, VIDEO, TRACK, 12, dims=[3.0, 1.0, 2.0])
+    boxes = {b["frame"]: b for b in _rows(store, "boxes")}
+    # Every box takes the size: the automatic ones, the edited one at 5 (its centre
+    # kept), and the keyframes' interpolation between them.
+    assert set(_dims(store).values()) == {(3.0, 1.0, 2.0)}
+    assert boxes[5]["cx"] == 9.0 and boxes[5]["source"] == "edited"
+    assert boxes[25]["source"] == "interpolated" and boxes[0]["source"] == "auto"
+    assert _dims(store, track=2)[0] == (2.5, 0.7, 1.4)  # another track is another animal
+    # One frame alone, when asked.
+    service.set_box(store, VIDEO, TRACK, 13, dims=[1.0, 1.0, 1.0], track_wide=False)
+    dims = _dims(store)
+    assert dims[13] == (1.0, 1.0, 1.0) and dims[14] == (3.0, 1.0, 2.0)
+    # The same size again changes nothing track-wide; a centre-only edit keeps the size.
+    kinds = [r["event_type"] for r in service.history(store, track_id=TRACK)]
+    service.set_box(store, VIDEO, TRACK, 14, center=[0.0, 0.0, 0.0])
+    assert [r["event_type"] for r in service.history(store, track_id=TRACK)] == [
+        *kinds, "BoxSet"]
+    assert _dims(store)[14] == (3.0, 1.0, 2.0)
+    # A rebuild gives the same views.
+    before = _rows(store, "boxes")
+    with store_service.open_store(store) as opened:
+        opened.rebuild("annotate")
+    assert _rows(store, "boxes") == before
+
+
+def test_undoing_a_track_wide_size_restores_every_box(store):
+    service.set_box(store, VIDEO, TRACK, 5, center=[9.0, 9.0, 1.0])
+    before = _rows(store, "boxes")
+    service.set_box(store, VIDEO, TRACK, 12, dims=[3.0, 1.0, 2.0])
+    service.undo(store, VIDEO, TRACK)
+    after = _rows(store, "boxes")
+    # The fit's own size is back on the automatic boxes and the edit's on frame 5; the
+    # boxes the undo set are edits now (as every undo of a BoxSet makes them).
+    assert _dims(store) == {b["frame"]: tuple(round(b[k], 9) for k in "lwh") for b in before}
+    assert [b["cx"] for b in after] == [b["cx"] for b in before]
+    assert {b["frame"]: b["source"] for b in after if b["source"] != "auto"} == {
+        5: "edited", 12: "edited"}
+    # A second size, undone, goes back to the first.
+    service.set_box(store, VIDEO, TRACK, 12, dims=[3.0, 1.0, 2.0])
+    service.set_box(store, VIDEO, TRACK, 20, dims=[4.0, 1.0, 2.0])
+    service.undo(store, VIDEO, TRACK)
+    assert set(_dims(store).values()) == {(3.0, 1.0, 2.0)}
+
+
+def test_a_split_keeps_the_size_on_both_parts_and_a_merge_keeps_the_kept_tracks(store):
+    service.set_box(store, VIDEO, 2, 3, dims=[3.0, 1.0, 2.0])
+    service.split(store, VIDEO, 2, 20)
+    assert set(_dims(store, track=3).values()) == {(3.0, 1.0, 2.0)}
+    service.set_box(store, VIDEO, 3, 25, dims=[4.0, 1.0, 2.0])
+    service.merge(store, VIDEO, 2, 3)
+    dims = _dims(store, track=2)
+    # The merged boxes are automatic ones now on track 2, which has its own size; the
+    # edited box at 25 keeps the size it was given.
+    assert dims[30] == (3.0, 1.0, 2.0) and dims[25] == (4.0, 1.0, 2.0)
 
 
 def test_merge_and_split_move_a_tracks_boxes(store):

@@ -164,6 +164,9 @@ class ClientSession:
             h["Length"] = gui.add_number("Length", 1.0, min=1e-6, step=0.01)
             h["Width"] = gui.add_number("Width", 1.0, min=1e-6, step=0.01)
             h["Height"] = gui.add_number("Height", 1.0, min=1e-6, step=0.01)
+            h["Whole track"] = gui.add_checkbox(
+                "Whole track", True, hint="New dimensions for every box of the track "
+                "(one animal, one size); off: this frame's box alone")
             h["Set dimensions"] = gui.add_button("Set dimensions")
             h["Front face"] = gui.add_dropdown("Front face", AXES, initial_value="+x")
             h["Top face"] = gui.add_dropdown("Top face", AXES, initial_value="+z")
@@ -555,8 +558,9 @@ class ClientSession:
                 float(h["Height"].value if height is None else height)]
         store, video = self._service()
         frame = self.frame
+        whole = bool(h["Whole track"].value)
         return self._edit("Set dimensions", lambda t, v: edits.set_box(
-            store, video, t, frame, dims=dims, expected_version=v))
+            store, video, t, frame, dims=dims, expected_version=v, track_wide=whole))
 
     def label_faces(self, front: str | None = None, top: str | None = None,
                     left: str | None = None) -> EditResult | None:

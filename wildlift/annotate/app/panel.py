@@ -68,7 +68,8 @@ changed the track first the edit is refused ("Edit refused") and the view refres
   here (source, keyframe, review, stream version).
 - **Gizmo** on the selected box: drag to move or turn it; one *BoxSet* is written when
   you let go.
-- **Box**: *Length*, *Width*, *Height* + *Set dimensions*; *Front face*, *Top face*,
+- **Box**: *Length*, *Width*, *Height* + *Set dimensions* (with *Whole track* on, the
+  default, every box of the track takes the new size); *Front face*, *Top face*,
   *Left face* + *Label faces* (right-handed: left = top x front); *Keyframe (full)*,
   *Keyframe (semantic)*, *Unset keyframe*; *Interpolate* makes this frame a full
   keyframe so the frames back to the previous full keyframe interpolate; *Copy from

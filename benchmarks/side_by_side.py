@@ -1,13 +1,15 @@
-"""The store-session redesign against the commit before it, side by side: edit latency on
-a 10,000-frame track (a CLI edit, and an edit through the held store as the box tool
-makes it), the pipeline's stages in frames per second, and the demo's wall time; writes
-its section of BENCHMARKS.md.
+"""This checkout against an earlier commit, side by side: edit latency on a 10,000-frame
+track (a CLI edit, and an edit through the held store as the box tool makes it), the
+pipeline's stages in frames per second, and the demo's wall time; writes the section
+``side-by-side-BASE`` of BENCHMARKS.md.
 
-Run: .venv/bin/python benchmarks/redesign_bench.py [BASE_COMMIT]   (about 14 minutes)
+Run: .venv/bin/python benchmarks/side_by_side.py BASE_COMMIT "what changed" [ROUNDS]
+(about 4 minutes a round)
 
-Each measurement (`redesign_probe.py`) runs in its own process with PYTHONPATH on one
-checkout (a git worktree of BASE_COMMIT, default 060f1b8, or this one), alternating
-base, this, base, this, so that both see the same machine.
+Each measurement (`side_by_side_probe.py`) runs in its own process with PYTHONPATH on one
+checkout (a git worktree of BASE_COMMIT, or this one), alternating base, this, base,
+this, so that both see the same machine. The store-session redesign was measured this
+way against 060f1b8 (its section is kept as it was written).
 """
 
 from __future__ import annotations
@@ -27,14 +29,13 @@ sys.path.insert(0, str(ROOT))
 
 from store_bench import cpu_model, write_section  # noqa: E402
 
-ROUNDS = {"edits": 4, "demo": 3}
 FRAMES = 200
 
 
 def _probe(tree: Path, what: str, work: Path) -> dict:
     work.mkdir(parents=True)
     out = work / "out.json"
-    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "redesign_probe.py"), what,
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "side_by_side_probe.py"), what,
                     str(out), str(work)], check=True, cwd=work,
                    env={**os.environ, "PYTHONPATH": str(tree)})
     return json.loads(out.read_text())
@@ -45,8 +46,9 @@ def _ms(values: list[float]) -> str:
     return f"{statistics.median(v) * 1e3:.1f} / {v[int(0.95 * (len(v) - 1))] * 1e3:.1f}"
 
 
-def main(base: str) -> None:
-    work = Path(tempfile.mkdtemp(prefix="wildlift-redesign-bench-"))
+def main(base: str, change: str, rounds: int) -> None:
+    ROUNDS = {"edits": rounds, "demo": rounds}  # noqa: N806 - read like the constant it was
+    work = Path(tempfile.mkdtemp(prefix="wildlift-side-by-side-"))
     trees = {"before": work / "base", "after": ROOT}
     subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach",
                     str(trees["before"]), base], check=True)
@@ -84,13 +86,13 @@ def main(base: str) -> None:
                           capture_output=True, text=True).stdout.strip()
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
     n = len(edits("after", "cli"))
-    text = f"""## The store-session redesign, side by side
+    text = f"""## {change}, side by side
 
-Run with `.venv/bin/python benchmarks/redesign_bench.py` (about 14 minutes); it rewrites
-this section. Machine: {cpu_model()}, {os.cpu_count()} cores. Date: {when}. Before:
-{base} (`holding()`, per-call opens); after: {head} (`Session`, `wildlift.reads`). Each
-measurement is its own process on its checkout, alternating before and after:
-{ROUNDS['edits']} rounds of edits, {ROUNDS['demo']} demos each.
+Run with `.venv/bin/python benchmarks/side_by_side.py {base} "{change}" {rounds}`; it
+rewrites this section. Machine: {cpu_model()}, {os.cpu_count()} cores. Date: {when}.
+Before: {base}; after: {head} with the working tree. Each measurement is its own process
+on its checkout, alternating before and after: {ROUNDS['edits']} rounds of edits,
+{ROUNDS['demo']} demos each.
 
 **Edits on a 10,000-frame track** (two fitted tracks of 10,000 frames; `set_box` at
 {n // ROUNDS['edits']} random frames per round), ms, p50 / p95:
@@ -103,16 +105,18 @@ measurement is its own process on its checkout, alternating before and after:
 **`wildlift demo`** (`mixed`, 512x288, {FRAMES} frames), median of {ROUNDS['demo']}: before
 {median('before', 'wall'):.1f} s, after {median('after', 'wall'):.1f} s wall (paired ratio
 before / after {paired('wall'):.2f}x; above 1 is faster). Its pipeline stages in frames per
-second (reconstruct and segment are the emulators, whose code the redesign did not touch:
-their ratio shows the machine's noise):
+second (reconstruct and segment are the emulators: unless the change touched them, their
+ratio shows the machine's noise):
 
 | stage | before | after | speed ratio (paired) |
 |---|---|---|---|
 {stage_rows}
 """
-    write_section("redesign", text)
+    write_section(f"side-by-side-{base}", text)
     print(text)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "060f1b8")
+    if len(sys.argv) < 3:
+        raise SystemExit(__doc__)
+    main(sys.argv[1], sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 3)

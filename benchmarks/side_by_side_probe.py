@@ -1,7 +1,7 @@
-"""One measurement of `redesign_bench.py`, run with PYTHONPATH set to the checkout being
-measured (the commit before the store-session redesign, or this one); writes JSON.
+"""One measurement of `side_by_side.py`, run with PYTHONPATH set to the checkout being
+measured (an earlier commit, or this one); writes JSON.
 
-Usage: python redesign_probe.py edits|demo OUT.json WORK_DIR
+Usage: python side_by_side_probe.py edits|demo OUT.json WORK_DIR
 """
 
 from __future__ import annotations
