@@ -161,8 +161,8 @@ class FitSettings:
     """The heading reads the centres with their distances smoothed over the track (§4);
     off: the centres as fitted."""
     head_weight: float = 1.0
-    """Weight per frame, in moving frames, of the body's shape as evidence of which end
-    is the head (`priors.HEAD_CUES`: the giraffe's raised neck, the head reaching beyond
+    """Weight per frame, in units of one fully weighted moving frame, of the body's shape
+    as evidence of which end is the head (`priors.HEAD_CUES`: the giraffe's raised neck, the head reaching beyond
     the torso); 0: the motion and continuity alone (§4)."""
     head_across: float = 0.25
     """Each frame's head cue is weighted by (1 - (ray . length)^2) to this power: measured
@@ -464,7 +464,9 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
         moving = eyes + sight * steady[:, None]
     prior = None
     if settings.head_weight > 0:
-        across = (1 - along[:, 0] ** 2) ** settings.head_across
+        # Clipped: a unit ray's cosine can exceed 1 by rounding, and a negative base has
+        # no real power.
+        across = np.clip(1 - along[:, 0] ** 2, 0.0, 1.0) ** settings.head_across
         prior = settings.head_weight * across * np.array([
             head_evidence((p - c) @ r, d, species)
             for p, c, r, d in zip(points, centers, R, box_dims, strict=True)])
