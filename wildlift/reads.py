@@ -254,7 +254,8 @@ class BoxTable:
     track_ids: np.ndarray
     """(N,) int."""
     det_track_ids: np.ndarray
-    """(N,) int the tracker's track the box was fitted to (its detection's)."""
+    """(N,) int the tracker's track the box was fitted to (its detection's); -1 for a box
+    with no detection (one a person set in a gap of the track)."""
     boxes: OrientedBoxes
     """(N) the boxes in their fitted axes, in the reconstruction's world."""
     labels: list[dict[str, str]]
@@ -385,7 +386,8 @@ def box_table(store: SessionLike, video_id: str, *, rejected: bool = False,
         video_id=video_id, position=position,
         frames=np.array(col.get("frame", []), dtype=np.int64),
         track_ids=np.array(col.get("track_id", []), dtype=np.int64),
-        det_track_ids=np.array(col.get("det_track_id", []), dtype=np.int64),
+        det_track_ids=np.array([-1 if t is None else t for t in col.get("det_track_id", [])],
+                               dtype=np.int64),
         boxes=boxes,
         labels=[{"front": r["front"], "left": r["left"], "top": r["top"]} for r in rows],
         sources=col.get("source", []), keyframes=col.get("keyframe", []),

@@ -126,3 +126,21 @@ def test_in_metres_scales_lengths_and_keeps_every_pixel(survey):
         in_metres(unscaled, "metres")
     with pytest.raises(InputError, match="--units"):
         in_metres(data, "feet")
+
+
+def test_a_box_a_person_set_in_a_gap_has_no_detection_and_still_exports(survey, tmp_path):
+    from wildlift import reads
+
+    store = tmp_path / "store"
+    shutil.copytree(survey.store, store)
+    with open_for_reading(store) as opened:
+        frames = {r["frame"] for r in opened.query(
+            "SELECT frame FROM boxes WHERE track_id = 1").to_pylist()}
+    frame = min(set(range(16)) - frames)  # a frame of the video where track 1 has no box
+    annotate.set_box(store, "herd", 1, frame, center=[0.0, 0.0, 50.0])
+    table = reads.box_table(store, "herd")
+    (i,) = np.nonzero((table.track_ids == 1) & (table.frames == frame))[0]
+    assert table.det_track_ids[i] == -1 and table.rles[i] is None
+    assert np.isnan(table.bbox2d[i]).all()
+    assert load_export(store).n_boxes == load_export(survey.store).n_boxes + int(
+        table.has_camera[i])

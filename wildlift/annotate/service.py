@@ -667,9 +667,10 @@ def plan_undo(store: SessionLike, video_id: str, track_id: int, version_before: 
     t = track_id
     if kinds <= {"BoxSet", "TrackDimsSet"} and "BoxSet" in kinds:
         boxes = [(r, o) for r, o in zip(rows, olds, strict=True) if r["event_type"] == "BoxSet"]
-        if any(o is None for _, o in boxes):
-            raise InputError("it made a box where there was none; no event removes a box "
-                             "(reject it instead)")
+        made = [r["frame"] for r, o in boxes if o is None]
+        if made:
+            raise InputError(f"it made a box at frame {number_ranges(made)} where there was "
+                             "none; no event removes a box (reject it instead)")
         undone: list[DomainEvent] = [
             BoxSet(video_id=video_id, track_id=t, frame=r["frame"], center=o["center"],
                    dims=o["dims"], quat=o["quat"], source="edited") for r, o in boxes]

@@ -162,8 +162,8 @@ class FitSettings:
     off: the centres as fitted."""
     head_weight: float = 1.0
     """Weight per frame, in units of one fully weighted moving frame, of the body's shape
-    as evidence of which end is the head (`priors.HEAD_CUES`: the giraffe's raised neck, the head reaching beyond
-    the torso); 0: the motion and continuity alone (§4)."""
+    as evidence of which end is the head (`priors.HEAD_CUES`: the giraffe's raised neck,
+    the head reaching beyond the torso); 0: the motion and continuity alone (§4)."""
     head_across: float = 0.25
     """Each frame's head cue is weighted by (1 - (ray . length)^2) to this power: measured
     along a length that points at the camera, it reads the depth's error, not the body;
