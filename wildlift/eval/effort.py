@@ -7,9 +7,9 @@ by a face label) within ``ACCEPT_YAW_DEG``. The paper's acceptance was a person'
 judgement; these thresholds are ours, stated so that anyone can move them.
 
 `simulate_annotator` stands in for that person on a simulated flight: through the real
-edit service it sets the true box and a full keyframe at a frame whose box is not
-acceptable (so the frames between keyframes are LERP/SLERP-filled by the store's own
-view), and repeats until every frame of the track is acceptable. Which frame, by
+edit service it sets the true box (for that frame only) and a full keyframe at a frame
+whose box is not acceptable (so the frames between keyframes are LERP/SLERP-filled by the
+store's own view), and repeats until every frame of the track is acceptable. Which frame, by
 ``rule``:
 
 - ``"confidence"``: what a person can do. It looks at the frames in the order of the
@@ -173,10 +173,14 @@ def simulate_annotator(store: SessionLike, video_id: str, flight_dir: Path, *,
                 if frames[worst] in keyframes:
                     raise InputError(f"track {track_id} frame {frames[worst]}: a keyframe "
                                      "set to the true box is still not acceptable")
+                # This frame only: in reconstruction units the true size differs from
+                # frame to frame by the reconstruction's own scale, so one size for the
+                # whole track would move the other keyframes off their truth.
                 annotate.set_box(session, video_id, track_id, frames[worst],
                                  center=true_boxes.center[worst].tolist(),
                                  dims=true_boxes.dims[worst].tolist(),
-                                 quat=true_boxes.quat_wxyz[worst].tolist())
+                                 quat=true_boxes.quat_wxyz[worst].tolist(),
+                                 track_wide=False)
                 annotate.keyframe(session, video_id, track_id, frames[worst], "full")
                 keyframes.add(frames[worst])
             results.append(TrackEffort(int(track_id), species.get(pairs[0][1], "?"),
