@@ -110,6 +110,21 @@ def test_forcing_fit_reruns_fit_and_viewpoints_only(first, flight, tmp_path):
     assert _run(store, flight).ran == []
 
 
+def _boxes(store) -> list[dict]:
+    with service.open_for_reading(store) as opened:
+        return opened.query("SELECT track_id, frame, cx, cy, cz, l, w, h, qw, qx, qy, qz "
+                            "FROM boxes ORDER BY track_id, frame").to_pylist()
+
+
+def test_the_first_fit_knows_each_tracks_species_as_a_refit_does(first, flight, tmp_path):
+    # The species' proportions and head cue come from the track's class; a tracker track
+    # has its lineage row only once fitted, so the first fit must read the tracklet's.
+    store = _copy(first, tmp_path)
+    before = _boxes(store)
+    _run(store, flight, force=["fit"])
+    assert _boxes(store) == before
+
+
 @pytest.mark.slow
 def test_a_changed_segment_option_reruns_segment_and_everything_after(first, flight, tmp_path):
     store = _copy(first, tmp_path)
