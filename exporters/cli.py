@@ -113,9 +113,10 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabel
         wildlift export kitti --store ./survey ./kitti --where "b.source <> 'auto'"
     """
     from exporters.kitti import export_kitti
-    from exporters.source import in_metres, unlabelled_policy
+    from exporters.source import in_metres, units_policy, unlabelled_policy
 
     unlabelled_policy(unlabelled)
+    units_policy(units)
     data, unit = in_metres(_select(store_path, videos, where, only_reviewed), units)
     result = export_kitti(data, out_dir, store_path=store_path, velodyne=velodyne,
                           unlabelled=unlabelled)
@@ -145,9 +146,10 @@ def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabe
         wildlift export omni3d --store ./survey ./omni3d --only-reviewed --split val
     """
     from exporters.omni3d import export_omni3d
-    from exporters.source import in_metres, unlabelled_policy
+    from exporters.source import in_metres, units_policy, unlabelled_policy
 
     unlabelled_policy(unlabelled)
+    units_policy(units)
     data, unit = in_metres(_select(store_path, videos, where, only_reviewed), units)
     result = export_omni3d(data, out_dir, split=split, unlabelled=unlabelled, units=unit)
     _report(result, _unlabelled_note(result, unlabelled, "ignore regions") + f"; in {unit}",

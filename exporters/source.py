@@ -280,6 +280,13 @@ UNITS = ("auto", "metres", "reconstruction")
 from its telemetry, else reconstruction units for all (one dataset, one unit)."""
 
 
+def units_policy(units: str) -> str:
+    """``units`` when it is one of `UNITS`, else an `InputError` (checked before any read)."""
+    if units not in UNITS:
+        raise InputError(f"--units {units!r}: expected one of {', '.join(UNITS)}")
+    return units
+
+
 def _scaled_boxes(boxes: OrientedBoxes, factor: float) -> OrientedBoxes:
     return OrientedBoxes(boxes.center * factor, boxes.dims * factor, boxes.quat_wxyz)
 
@@ -289,8 +296,7 @@ def in_metres(export: ExportSet, units: str) -> tuple[ExportSet, str]:
     "metres" (every box and camera position times its video's telemetry scale) or
     "reconstruction units". ``metres`` for a video without a scale is an `InputError`
     naming it."""
-    if units not in UNITS:
-        raise InputError(f"--units {units!r}: expected one of {', '.join(UNITS)}")
+    units_policy(units)
     missing = [v.video_id for v in export.videos if v.metres_per_unit is None]
     if units == "metres" and missing:
         raise InputError(f"--units metres: no scale from the telemetry for "

@@ -410,15 +410,8 @@ def video_scale(store: SessionLike, video_id: str) -> float | None:
 
 
 def track_classes(store: SessionLike, video_id: str) -> dict[int, str]:
-    """``{track_id: class}`` of the video's tracks as people left them: a split's new
-    track has the class of the tracker's track it descends from (``track_lineage``); a
-    tracker track not yet fitted has its own."""
-    session = as_session(store)
-    # A tracker track gets its lineage row with its first fit: before that (the first fit
-    # of a video reads this) its class is its own tracklet's.
-    return {r["track_id"]: r["class"] for r in session.rows(
-        "SELECT l.track_id, t.class FROM track_lineage l JOIN tracklets t ON "
-        "t.video_id = l.video_id AND t.track_id = l.origin_track_id WHERE l.video_id = ? AND "
-        "t.class IS NOT NULL UNION ALL SELECT t.track_id, t.class FROM tracklets t WHERE "
-        "t.video_id = ? AND t.class IS NOT NULL AND NOT EXISTS (SELECT 1 FROM track_lineage "
-        "l WHERE l.video_id = t.video_id AND l.track_id = t.track_id)", [video_id, video_id])}
+    """``{track_id: class}`` of the video's tracks (`wildlift.views.annotate.track_classes`)."""
+    from wildlift.views.annotate import track_classes as by_lineage
+
+    with as_session(store).reading() as opened:
+        return by_lineage(opened, video_id)

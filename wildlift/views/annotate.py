@@ -156,11 +156,17 @@ def store_reads(opened: Any) -> tuple[Rows, Table]:
 
 def track_classes(opened: Any, video_id: str) -> dict[int, str]:
     """``{track_id: class}`` of the video's tracks as people left them: a split's new
-    track has the class of the tracker's track it descends from (``track_lineage``)."""
+    track has the class of the tracker's track it descends from (``track_lineage``); a
+    tracker track not yet fitted has its own."""
+    # A tracker track gets its lineage row with its first fit: before that (the first fit
+    # of a video reads this) its class is its own tracklet's.
     return {r["track_id"]: r["class"] for r in opened.query(
         "SELECT l.track_id, t.class FROM track_lineage l JOIN tracklets t ON "
         "t.video_id = l.video_id AND t.track_id = l.origin_track_id WHERE l.video_id = ? AND "
-        "t.class IS NOT NULL", [video_id]).to_pylist()}
+        "t.class IS NOT NULL UNION ALL SELECT t.track_id, t.class FROM tracklets t WHERE "
+        "t.video_id = ? AND t.class IS NOT NULL AND NOT EXISTS (SELECT 1 FROM track_lineage "
+        "l WHERE l.video_id = t.video_id AND l.track_id = t.track_id)",
+        [video_id, video_id]).to_pylist()}
 
 
 def box_frames(rows: Rows, video: str, track: int) -> dict[int, bool]:
