@@ -93,6 +93,8 @@ def configurations() -> dict[str, Any]:
     rows["with the size prior in metres"] = dataclasses.replace(base, size_prior=True)
     rows["near surface at the median distance"] = dataclasses.replace(base, range_quantile=0.5)
     rows["yaw from the outline"] = dataclasses.replace(base, yaw_from="silhouette")
+    rows["with the ground's range at half weight"] = dataclasses.replace(base,
+                                                                         ground_range=0.5)
     rows["all off"] = dataclasses.replace(base, smooth_yaw=False, track_dims=False,
                                           shape_prior=False, amodal=False,
                                           steady_motion=False, head_weight=0.0)
@@ -141,7 +143,7 @@ class _Flight:
             given = fit_input(self.session, "v")
             config = dc.replace(LiftConfig(**given.track_run.settings["lift"]),
                                 depth_median=DEPTH_MEDIAN)
-            by_track, self.scale = lift_tracks(given, config, boxes=True)
+            by_track, self.scale = lift_tracks(given, config, boxes=True, ground=True)
             self._clusters = [c for rows in by_track.values() for c in rows]
         return self._clusters
 

@@ -16,7 +16,7 @@ import numpy as np
 from wildlift.errors import InputError
 from wildlift.geometry.checks import as_array, unit
 from wildlift.geometry.rotations import is_rotation, matrix_to_quat, quat_to_matrix
-from wildlift.rt.lift import LiftConfig, lift
+from wildlift.rt.lift import LiftConfig, ground_heights, lift
 from wildlift.rt.types import Reconstruction
 
 # Rayleigh median / scale: the median norm of a 2D isotropic Gaussian of unit variance.
@@ -272,24 +272,30 @@ class ClusterFit:
     """PCA's box with its own heading signs; None where `fit_obb` refused the cluster."""
     eye: np.ndarray
     """(3,) the camera centre of the frame, world frame."""
+    ground: float | None = None
+    """The height along ``up`` of the ground around the mask (`ground_heights`); None
+    without ``up`` or ground points."""
 
 
 def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
                                         Sequence[Mapping[str, Any]]]],
                  lift_config: LiftConfig, *, size: Sequence[int], trim: float = 0.02,
-                 boxes: bool = True) -> list[ClusterFit]:
+                 boxes: bool = True, ground: bool = False) -> list[ClusterFit]:
     """The fit's core, shared by `wildlift.annotate.service.fit_video` and the evaluation:
     for each frame's ``(reconstruction, up_world (3,) or None, detections)`` (each
     detection ``{frame, det_id, track_id, rle}`` with its mask at the video's ``size``
     (height, width)), lift every detection with ``lift_config`` and box its cluster with
     `fit_obb` (skipped, ``box`` None, with ``boxes=False``: the track fit does not read
-    it). Clusters the lift drops, or with fewer than 4 points, are left out; a
-    cluster `fit_obb` refuses comes back with ``box`` None."""
+    it). With ``ground`` (and an up), each cluster also carries the ground's height
+    around its mask (`ground_heights`). Clusters the lift drops, or with fewer than 4
+    points, are left out; a cluster `fit_obb` refuses comes back with ``box`` None."""
     out = []
     for recon, up, dets in frames:
-        clusters = lift(recon, [{"size": list(size), "counts": d["rle"]} for d in dets],
-                        lift_config)
-        for d, cluster in zip(dets, clusters, strict=True):
+        masks = [{"size": list(size), "counts": d["rle"]} for d in dets]
+        clusters = lift(recon, masks, lift_config)
+        grounds = (ground_heights(recon, masks, up) if ground and up is not None and dets
+                   else [None] * len(dets))
+        for d, cluster, ground in zip(dets, clusters, grounds, strict=True):
             if cluster.dropped is not None or cluster.n_points < 4:
                 continue
             box: Box | None = None
@@ -300,5 +306,5 @@ def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
                     pass
             out.append(ClusterFit(int(d["frame"]), int(d["det_id"]), int(d["track_id"]),
                                   cluster.points_world, int(cluster.n_points), up, box,
-                                  np.asarray(recon.cam2world[:3, 3], dtype=float)))
+                                  np.asarray(recon.cam2world[:3, 3], dtype=float), ground))
     return out

@@ -84,7 +84,7 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
     track_run = given.track_run
     lift_config = dataclasses.replace(LiftConfig(**track_run.settings["lift"]),
                                       depth_median=depth_median)
-    clusters, scale = lift_tracks(given, lift_config)
+    clusters, scale = lift_tracks(given, lift_config, ground=settings.ground_range > 0)
     run_id = str(uuid7())
     events: list[DomainEvent] = []
     n_boxes = 0
@@ -115,11 +115,12 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
                      "gimbal" if given.gravity else "none", warnings, scale)
 
 
-def lift_tracks(given: FitInput, lift_config: LiftConfig, *, boxes: bool = False
-                ) -> tuple[dict[int, list[ClusterFit]], MetricScale | None]:
+def lift_tracks(given: FitInput, lift_config: LiftConfig, *, boxes: bool = False,
+                ground: bool = False) -> tuple[dict[int, list[ClusterFit]], MetricScale | None]:
     """Every tracked detection of ``given`` lifted (`fit_clusters`; ``boxes`` also fits
-    each cluster's per-frame PCA box), by track in frame order, and the video's metric
-    scale measured on the same depth maps as they pass."""
+    each cluster's per-frame PCA box, ``ground`` measures the ground around each mask),
+    by track in frame order, and the video's metric scale measured on the same depth
+    maps as they pass."""
     size = [given.record.height, given.record.width]
     heights: dict[int, float | None] = {}
 
@@ -131,7 +132,8 @@ def lift_tracks(given: FitInput, lift_config: LiftConfig, *, boxes: bool = False
             yield recon, up, dets
 
     clusters: dict[int, list[ClusterFit]] = {}
-    for cluster in fit_clusters(measured(), lift_config, size=size, boxes=boxes):
+    for cluster in fit_clusters(measured(), lift_config, size=size, boxes=boxes,
+                                ground=ground):
         clusters.setdefault(cluster.track_id, []).append(cluster)
     return clusters, metric_scale(heights, given.altitude)
 

@@ -157,6 +157,10 @@ class FitSettings:
     range_quantile: float = 0.1
     """The quantile of a cluster's distances from the camera taken as its near surface:
     the smear at a mask's edges only adds points behind the animal."""
+    ground_range: float = 0.0
+    """Weight in [0, 1] of the ground's evidence for the centre's distance (§3): the
+    distance along the sight line at which the box's base meets the ground around the
+    mask (the same frame's depth); 0: the near surface alone."""
     steady_motion: bool = True
     """The heading reads the centres with their distances smoothed over the track (§4);
     off: the centres as fitted."""
@@ -184,6 +188,8 @@ class FitSettings:
             raise InputError(f"yaw_from must be 'silhouette' or 'points', got {self.yaw_from!r}")
         if not self.turn_deg > 0:
             raise InputError(f"turn_deg must be > 0, got {self.turn_deg}")
+        if not 0 <= self.ground_range <= 1:
+            raise InputError(f"ground_range must be in [0, 1], got {self.ground_range}")
         if not self.head_weight >= 0:
             raise InputError(f"head_weight must be >= 0, got {self.head_weight}")
         if not self.head_across >= 0:
@@ -359,6 +365,25 @@ def _outline_yaws(views: Sequence[FrameView], rotations: np.ndarray, start: np.n
     return chosen
 
 
+def _ground_distance(distance: np.ndarray, rows: Sequence[ClusterFit], eyes: np.ndarray,
+                     sight: np.ndarray, ups: np.ndarray, dims: np.ndarray, weight: float
+                     ) -> np.ndarray:
+    """``distance (F,)`` moved by ``weight`` towards where each frame's sight line
+    (``sight (F, 3)`` from ``eyes (F, 3)``) puts the box's centre half its height above
+    the ground around the mask; frames without ground, or whose sight line runs within
+    about 11 degrees of the horizon (a small height error moves the meeting far), keep
+    theirs."""
+    out = distance.copy()
+    for i, f in enumerate(rows):
+        down = -float(sight[i] @ ups[i])
+        if f.ground is None or down < 0.2:
+            continue
+        meet = (float(eyes[i] @ ups[i]) - (f.ground + dims[i, 2] / 2)) / down
+        if meet > 0:
+            out[i] = (1 - weight) * distance[i] + weight * meet
+    return out
+
+
 def _track_dims(frame_dims: np.ndarray, along: np.ndarray, ratios: np.ndarray | None,
                 size: np.ndarray | None = None) -> np.ndarray:
     """One (length, width, height) (3,) from the frames' extents ``frame_dims (F, 3)``,
@@ -451,6 +476,9 @@ def fit_track(fits: Sequence[ClusterFit], settings: FitSettings = FitSettings(),
                         np.array([v.across for v in views]))
     sight = rays + offsets / np.array([v.distance for v in views])[:, None]
     sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+    if settings.ground_range > 0:
+        distance = _ground_distance(distance, rows, eyes, sight, ups, box_dims,
+                                    settings.ground_range)
     centers = eyes + sight * distance[:, None]
 
     # 4. Heading: the motion across the rays, where positions are exact; each frame's

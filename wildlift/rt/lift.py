@@ -216,3 +216,39 @@ def lift(recon: Reconstruction, masks: Sequence[np.ndarray | Mapping],
             points = eye + (points - eye) * (smooth / depth[under])[:, None]
         clusters.append(_cluster(det_index, points, config))
     return clusters
+
+
+def ground_heights(recon: Reconstruction, masks: Sequence[np.ndarray | Mapping],
+                   up_world: np.ndarray, *, inner: int = 3, outer: int = 9
+                   ) -> list[float | None]:
+    """Per mask (as `lift` takes them), the median height along ``up_world (3,)`` of the
+    reconstruction's points in a ring from ``inner`` to ``outer`` model pixels around it
+    that no mask covers: the ground the animal stands on, in the same frame's depth as
+    its own points (None where the ring has no point). The ring starts ``inner`` pixels
+    out because a depth edge smears the animal's depth into its first pixels."""
+    import cv2
+
+    layout = recon.layout
+    video_shape = (layout.height, layout.width)
+    rows_src, cols_src = _source_grid(layout)
+    on_model = []
+    for i, m in enumerate(masks):
+        m = _checked(m, video_shape, i)
+        m = rle.decode(m) if isinstance(m, Mapping) else m
+        on_model.append(m[rows_src][:, cols_src])
+    if not on_model:
+        return []
+    covered = np.logical_or.reduce(on_model)
+    with np.errstate(invalid="ignore"):
+        points_world = recon.points_world()
+    up = np.asarray(up_world, dtype=float)
+    heights = points_world @ up
+    free = ~covered & np.isfinite(heights)
+    near = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inner + 1, 2 * inner + 1))
+    far = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * outer + 1, 2 * outer + 1))
+    out: list[float | None] = []
+    for m in on_model:
+        m8 = m.astype(np.uint8)
+        ring = (cv2.dilate(m8, far) > 0) & ~(cv2.dilate(m8, near) > 0) & free
+        out.append(float(np.median(heights[ring])) if ring.any() else None)
+    return out

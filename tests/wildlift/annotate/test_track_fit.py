@@ -120,6 +120,39 @@ def test_the_amodal_centre_and_track_dims_are_what_recover_it():
     assert off < on - 0.05
 
 
+def centre_error(fits, settings, truth) -> float:
+    boxes = fit_track(fits, settings, species="zebra")
+    return float(np.median([np.linalg.norm(b.box.center - c)
+                            for b, (c, _, _) in zip(boxes, truth, strict=True)]))
+
+
+def test_the_ground_around_the_mask_places_a_surface_that_sits_too_far():
+    # Each frame's surface lies 0.6 m too far along its rays (a depth edge's smear): the
+    # near surface carries the box with it; the ground around the mask (height 0, where
+    # the animal stands) does not.
+    fits, truth = box_track(np.random.default_rng(4))
+    far = []
+    for f in fits:
+        rays = (f.points_world - f.eye) / np.linalg.norm(f.points_world - f.eye, axis=1,
+                                                          keepdims=True)
+        far.append(dataclasses.replace(f, points_world=f.points_world + 0.6 * rays,
+                                       ground=0.0))
+    surface = centre_error(far, FitSettings(), truth)
+    half = centre_error(far, FitSettings(ground_range=0.5), truth)
+    ground = centre_error(far, FitSettings(ground_range=1.0), truth)
+    assert surface > 0.45 and ground < half < surface
+    boxes = fit_track(far, FitSettings(ground_range=1.0), species="zebra")
+    assert np.allclose([b.box.center[2] - b.box.dims[2] / 2 for b in boxes], 0.0, atol=1e-9)
+    # What is left is the fitted height's own shortfall (§2): half of it, along a sight
+    # line 45 degrees down.
+    short = (truth[0][1][2] - boxes[0].box.dims[2]) / 2
+    assert ground == pytest.approx(short * np.sqrt(2), rel=0.1)
+    # Frames without ground keep the near surface.
+    no_ground = [dataclasses.replace(f, ground=None) for f in far]
+    assert centre_error(no_ground, FitSettings(ground_range=1.0), truth) == \
+        pytest.approx(surface)
+
+
 def test_depth_noise_along_the_rays_leaves_the_yaw_chosen_over_the_track():
     fits, truth = box_track(np.random.default_rng(3), depth_noise=0.4)
     _, yaw_track = scores(fit_track(fits), truth)
@@ -197,7 +230,8 @@ def test_fit_track_refuses_frames_out_of_order_and_skips_tiny_clusters():
 def test_settings_are_checked():
     for bad in ({"yaw_from": "mask"}, {"turn_deg": 0}, {"motion_window": 0},
                 {"range_quantile": 1.0}, {"trim": 0.5}, {"smoothing": 0},
-                {"head_weight": -1.0}):
+                {"head_weight": -1.0}, {"head_across": -1.0}, {"ground_range": 1.5},
+                {"ground_range": -0.1}):
         with pytest.raises(InputError):
             FitSettings(**bad)
     assert FitSettings().to_dict()["yaw_from"] == "points"

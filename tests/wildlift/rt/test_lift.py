@@ -12,7 +12,7 @@ from wildlift.errors import InputError
 from wildlift.geometry import axis_angle_to_matrix
 from wildlift.io import rle
 from wildlift.io.cut3r import Cut3rLayout
-from wildlift.rt.lift import LiftConfig, lift, mask_crop, masked_median
+from wildlift.rt.lift import LiftConfig, ground_heights, lift, mask_crop, masked_median
 from wildlift.rt.types import Reconstruction
 from wildlift.sim import build_scene
 from wildlift.sim.emulate import PRESETS, ReconstructionEmulator
@@ -126,6 +126,29 @@ def test_the_depth_median_takes_noise_off_the_viewing_ray_and_keeps_the_relief()
     assert np.ptp(smooth[:, 2]) == pytest.approx(np.ptp(exact[:, 2]), abs=0.6)
     with pytest.raises(InputError, match="odd"):
         LiftConfig(depth_median=4)
+
+
+def test_the_ground_around_a_mask_skips_its_smeared_edge_and_the_other_animals():
+    # The camera sits at the origin looking along +z, so up is -z: flat ground at depth
+    # 70 is at height -70, an animal at depth 50 twenty units above it.
+    layout = Cut3rLayout.for_frame(512, 288)  # model pixels are video pixels
+    depth = np.full((288, 512), 70.0)
+    animal, neighbour = np.zeros((288, 512), bool), np.zeros((288, 512), bool)
+    animal[100:140, 200:260] = True
+    neighbour[100:140, 262:300] = True  # right beside it, taller
+    depth[animal], depth[neighbour] = 50.0, 40.0
+    smear = np.zeros_like(animal)
+    smear[98:142, 198:262] = True
+    depth[smear & ~animal & ~neighbour] = 60.0  # a depth edge's ramp, two pixels wide
+    up = np.array([0.0, 0.0, -1.0])
+    recon = _recon(layout, depth)
+    got = ground_heights(recon, [animal, rle.encode(neighbour)], up)
+    assert got[0] == pytest.approx(-70.0) and got[1] == pytest.approx(-70.0)
+    # Inside the smear, the ring reads the ramp instead.
+    assert ground_heights(recon, [animal], up, inner=1, outer=2)[0] > -70.0
+    everywhere = np.ones((288, 512), bool)
+    assert ground_heights(recon, [everywhere], up) == [None]
+    assert ground_heights(recon, [], up) == []
 
 
 def test_dropped_clusters_say_why():
