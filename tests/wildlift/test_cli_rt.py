@@ -39,6 +39,16 @@ def test_the_stage_runs_command_by_command(tmp_path, flight):
     rows = run("query", "--store", store, "--format", "json",
                "SELECT count(*) AS n FROM tracklets").stdout
     assert json.loads(rows)[0]["n"] >= 2
+    # Evidence no track of 8 frames gathers: every detection stays, none with a track.
+    run("track", "--store", store, "z", "--birth-evidence", "100")
+    rows = json.loads(run("query", "--store", store, "--format", "json",
+                          "SELECT track_id, dropped FROM detections").stdout)
+    assert rows and all(r["track_id"] is None and r["dropped"] for r in rows)
+    settings = json.loads(run("query", "--store", store, "--format", "json",
+                              "SELECT settings FROM rt_runs WHERE stage = 'track' "
+                              "ORDER BY global_position DESC LIMIT 1").stdout)[0]["settings"]
+    assert json.loads(settings)["tracker"]["birth_evidence"] == 100.0
+    run("track", "--store", store, "z", "--birth-evidence", "-1", code=2)
 
 
 def test_telemetry_without_cues_is_one_line_and_writes_nothing(tmp_path, flight):

@@ -145,12 +145,18 @@ def segment(store_path: Path, video_id: str, backend: str, input_dir: Path | Non
               help="absolute: the paper's gates in reconstruction units; normalised: gates in "
                    "units of the median animal size, for reconstructions of unknown scale.")
 @click.option("--delta-max", type=float, help="Association distance (default: the paper's 8.0).")
+@click.option("--birth-evidence", type=click.FloatRange(min=0.0), default=0.0,
+              show_default=True,
+              help="Evidence a new track needs to become an identity: the sum of its "
+                   "detections' scores, each after the first times its 3D consistency "
+                   "(0: every track is one, the paper). A track that never gathers it "
+                   "gives its detections no track, with the reason in `detections`.")
 @click.option("--min-confidence", type=click.FloatRange(min=1.0), default=1.0,
               show_default=True,
               help="Lift only pixels whose reconstruction confidence is at least this "
                    "(CUT3R's is >= 1; its demo shows points from 1.5). Recorded with the run.")
 def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | None,
-          min_confidence: float) -> None:
+          birth_evidence: float, min_confidence: float) -> None:
     """Lift every mask of VIDEO_ID to a 3D cluster and track the clusters (Kalman filter,
     Hungarian assignment, dormant pool for re-identification).
 
@@ -159,16 +165,17 @@ def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | N
     \b
         wildlift track --store ./survey DJI_0068
         wildlift track --store ./survey DJI_0068 --min-confidence 1.5
+        wildlift track --store ./survey DJI_0068 --birth-evidence 1.5
         wildlift query --store ./survey "SELECT * FROM tracklets"
     """
+    import dataclasses
+
     from wildlift.rt import service
     from wildlift.rt.lift import LiftConfig
     from wildlift.rt.track import TrackerConfig
 
-    config = TrackerConfig(scale_mode=scale_mode)
+    config = TrackerConfig(scale_mode=scale_mode, birth_evidence=birth_evidence)
     if delta_max is not None:
-        import dataclasses
-
         config = dataclasses.replace(config, delta_max=delta_max)
     _say(service.track_video(store_path, video_id, tracker_config=config,
                              lift_config=LiftConfig(min_confidence=min_confidence)), "track")

@@ -253,7 +253,7 @@ def _effort(store_path: Path, video_id: str, flight_dir: Path, truth: Any,
 def _tracking(raws: Sequence[Mapping[str, Any]], methods: Sequence[str], protocol: str
               ) -> dict[str, dict[str, dict[str, float]]]:
     """{group (species or all): {method: TrackEval figures, combined over flights}}."""
-    from wildlift.eval.tracking import evaluate
+    from wildlift.eval.tracking import evaluate, false_positive_ids
 
     groups: dict[str, list[tuple[str, Mapping[str, Any], str | None]]] = {}
     for raw in raws:
@@ -276,18 +276,8 @@ def _tracking(raws: Sequence[Mapping[str, Any]], methods: Sequence[str], protoco
                 "COMBINED_SEQ" if len(seqs) > 1 else seqs[0][0]]
             if protocol == "detections":
                 out[group][method]["false_positive_ids"] = sum(
-                    _false_positive_ids(truth[seq], predicted[seq]) for seq, _, _ in seqs)
+                    false_positive_ids(truth[seq], predicted[seq]) for seq, _, _ in seqs)
     return out
-
-
-def _false_positive_ids(truth: Sequence[tuple], predicted: Sequence[tuple]) -> int:
-    """Predicted identities none of whose boxes is a true one (tracks of detections that
-    show no animal): under the detections protocol, boxes are compared exactly."""
-    true_boxes = {(r[0], *r[2:6]) for r in truth}
-    hits: dict[int, bool] = {}
-    for r in predicted:
-        hits[r[1]] = hits.get(r[1], False) or (r[0], *r[2:6]) in true_boxes
-    return sum(1 for hit in hits.values() if not hit)
 
 
 def _boxes(raws: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:

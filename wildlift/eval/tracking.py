@@ -88,6 +88,16 @@ def evaluate(truth: Mapping[str, Sequence[Row]], predicted: Mapping[str, Sequenc
     return out
 
 
+def false_positive_ids(truth: Sequence[tuple], predicted: Sequence[tuple]) -> int:
+    """Predicted identities none of whose boxes is a true one (tracks of detections that
+    show no animal): under the detections protocol, boxes are compared exactly."""
+    true_boxes = {(r[0], *r[2:6]) for r in truth}
+    hits: dict[int, bool] = {}
+    for r in predicted:
+        hits[r[1]] = hits.get(r[1], False) or (r[0], *r[2:6]) in true_boxes
+    return sum(1 for hit in hits.values() if not hit)
+
+
 def predicted_rows(store: Path, video_id: str) -> list[Row]:
     """The tracked detections of a video in the store: mask box and track id per frame
     (detections without a track are left out, as a tracker would not report them)."""

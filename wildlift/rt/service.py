@@ -327,7 +327,8 @@ def _track(session: Session, video_id: str, lift_config: LiftConfig,
         clusters[f.frame] = lifted
         observations.append([
             Observation(frame=f.frame, det_index=d["det_id"], class_name=d["class"],
-                        centroid=c.centroid, mask=m, size=float(np.max(c.extent)))
+                        centroid=c.centroid, mask=m, size=float(np.max(c.extent)),
+                        score=float(d["score"]))
             for d, c, m in zip(dets, lifted, masks, strict=True) if c.dropped is None])
     assignments = {(a.frame, a.det_index): a for a in track(observations, tracker_config)}
     run_id = str(uuid7())
@@ -337,22 +338,25 @@ def _track(session: Session, video_id: str, lift_config: LiftConfig,
         rows = []
         for d, c in zip(by_frame[f.frame], clusters[f.frame], strict=True):
             a = assignments.get((f.frame, d["det_id"]))
-            n_dropped += c.dropped is not None
+            # Without a track: the lift dropped it, or its track never confirmed.
+            n_dropped += c.dropped is not None or (a is not None and a.track_id is None)
             rows.append({
                 "det_id": d["det_id"], "n_raw": int(c.n_raw), "n_points": int(c.n_points),
                 "centroid": None if c.centroid is None else [float(v) for v in c.centroid],
                 "extent": None if c.extent is None else [float(v) for v in c.extent],
-                "dropped": c.dropped, "track_id": None if a is None else int(a.track_id),
+                "dropped": c.dropped if a is None else a.reason,
+                "track_id": None if a is None or a.track_id is None else int(a.track_id),
                 "reidentified": bool(a is not None and a.reidentified)})
         events.append(FrameTracked(video_id=video_id, run_id=run_id, seg_run_id=seg_run,
                                    recon_run_id=recon_run, frame=f.frame, detections=rows))
-    n_tracks = len({a.track_id for a in assignments.values()})
+    assigned = [a for a in assignments.values() if a.track_id is not None]
+    n_tracks = len({a.track_id for a in assigned})
     events.append(TrackingRan(video_id=video_id, run_id=run_id, seg_run_id=seg_run,
                               recon_run_id=recon_run, lift=dataclasses.asdict(lift_config),
                               tracker=tracker_config.to_dict(), n_tracks=n_tracks,
-                              n_assigned=len(assignments), n_dropped=n_dropped))
+                              n_assigned=len(assigned), n_dropped=n_dropped))
     segment_path, held = append_run(session, video_id, events, "track", run_id)
-    return StageResult(video_id, run_id, {"tracks": n_tracks, "assigned": len(assignments),
+    return StageResult(video_id, run_id, {"tracks": n_tracks, "assigned": len(assigned),
                                           "dropped": n_dropped}, segment_path, held)
 
 

@@ -18,6 +18,13 @@ dormant track taken at most once; the rest start new tracks. An active track unm
 ``k_miss`` consecutive frames becomes dormant at the end of the last of them; a dormant
 track unmatched in ``k_dormant`` further frames is removed at the end of the last of them.
 
+A new track is tentative until its evidence reaches ``birth_evidence``: the sum over its
+detections of the detection's score times its 3D consistency (1 - distance / delta to the
+prediction, 1 for the first). A tentative track is never dormant: unmatched in
+``tentative_misses`` consecutive frames it ends, and a track that never confirms is no
+identity: `track` gives its detections no track and says why (none is lost). The paper
+has no such state; ``birth_evidence`` 0 confirms every track at its birth.
+
 ``delta`` is ``delta_max`` in reconstruction units ("absolute", the paper) or ``delta_max``
 times the running median animal size ("normalised"). In normalised mode the noise
 variances are in squared median sizes too, so scaling the whole reconstruction changes
@@ -27,6 +34,7 @@ nothing.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
@@ -70,10 +78,16 @@ class TrackerConfig:
     initial_position_variance: float = 1.0
     initial_velocity_variance: float = 10.0
     scale_mode: str = "absolute"
+    birth_evidence: float = 0.0
+    tentative_misses: int = 2
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
             raise InputError(f"scale_mode must be one of {SCALE_MODES}, got {self.scale_mode!r}")
+        if not self.birth_evidence >= 0:
+            raise InputError(f"birth_evidence must be >= 0, got {self.birth_evidence}")
+        if self.tentative_misses < 1:
+            raise InputError(f"tentative_misses must be >= 1, got {self.tentative_misses}")
         if self.k_miss < 1 or self.k_dormant < 1:
             raise InputError(f"k_miss and k_dormant must be >= 1, got {self.k_miss}, "
                              f"{self.k_dormant}")
@@ -146,7 +160,8 @@ class KalmanCV3D:
 @dataclass(frozen=True)
 class Observation:
     """A lifted detection: ``centroid (3,)`` in reconstruction units, ``mask`` bool (H, W)
-    or COCO RLE at the video's resolution, ``size`` the cluster's largest extent."""
+    or COCO RLE at the video's resolution, ``size`` the cluster's largest extent,
+    ``score`` the segmenter's, in [0, 1]."""
 
     frame: int
     det_index: int
@@ -154,19 +169,22 @@ class Observation:
     centroid: np.ndarray
     mask: np.ndarray | Mapping
     size: float
+    score: float = 1.0
 
 
 @dataclass(frozen=True)
 class Assignment:
     """Detection ``det_index`` of ``frame`` belongs to track ``track_id`` (from 1);
     ``reidentified`` when it brought a dormant track back; ``cost`` the pair's cost
-    (the same formula for a re-identification), None for a new track."""
+    (the same formula for a re-identification), None for a new track. `track` gives the
+    detections of a track that never confirmed ``track_id`` None and the ``reason``."""
 
     frame: int
     det_index: int
-    track_id: int
+    track_id: int | None
     reidentified: bool
     cost: float | None
+    reason: str | None = None
 
 
 class _Mask:
@@ -209,6 +227,9 @@ class _Track:
     class_name: str
     kalman: KalmanCV3D
     mask: _Mask
+    evidence: float
+    confirmed: bool
+    hits: int = 1
     misses: int = 0  # consecutive unmatched frames while active
     dormant_for: int = 0  # unmatched frames since it became dormant
     dormant: bool = False
@@ -249,6 +270,7 @@ class Tracker:
         self._unit = _Unit(config.scale_mode == "normalised")
         self._steps = 0
         self._frame_offset: int | None = None  # frame - step, fixed by the first observation
+        self._ended: dict[int, _Track] = {}  # tentative tracks that ended unconfirmed
 
     @property
     def active_ids(self) -> tuple[int, ...]:
@@ -257,6 +279,12 @@ class Tracker:
     @property
     def dormant_ids(self) -> tuple[int, ...]:
         return tuple(t.track_id for t in self._tracks.values() if t.dormant)
+
+    def never_confirmed(self) -> dict[int, tuple[int, float]]:
+        """Track id -> (detections, evidence) of every track so far that has not (yet)
+        confirmed: ended or still tentative."""
+        tracks = [*self._ended.values(), *self._tracks.values()]
+        return {t.track_id: (t.hits, t.evidence) for t in tracks if not t.confirmed}
 
     def position(self, track_id: int) -> np.ndarray:
         """The track's current centroid estimate (3,)."""
@@ -286,11 +314,17 @@ class Tracker:
                 track, cost = matches[i]
                 out.append(Assignment(obs.frame, obs.det_index, track.track_id, track.dormant,
                                       cost))
+                if not track.confirmed:
+                    distance = float(np.linalg.norm(centroids[i] - track.kalman.position))
+                    track.hits += 1
+                    track.evidence += obs.score * max(0.0, 1.0 - distance / delta)
+                    track.confirmed = track.evidence >= cfg.birth_evidence
                 track.kalman.update(centroids[i], variance_scale)
                 track.mask, track.misses, track.dormant_for, track.dormant = masks[i], 0, 0, False
             else:
                 track = _Track(self._next_id, obs.class_name,
-                               KalmanCV3D.from_config(centroids[i], cfg, variance_scale), masks[i])
+                               KalmanCV3D.from_config(centroids[i], cfg, variance_scale), masks[i],
+                               evidence=obs.score, confirmed=obs.score >= cfg.birth_evidence)
                 self._tracks[track.track_id] = track
                 self._next_id += 1
                 out.append(Assignment(obs.frame, obs.det_index, track.track_id, False, None))
@@ -384,6 +418,10 @@ class Tracker:
                 track.dormant_for += 1
                 if track.dormant_for >= cfg.k_dormant:
                     del self._tracks[track_id]
+            elif not track.confirmed:
+                track.misses += 1
+                if track.misses >= cfg.tentative_misses:
+                    self._ended[track_id] = self._tracks.pop(track_id)
             else:
                 track.misses += 1
                 track.dormant = track.misses >= cfg.k_miss
@@ -392,6 +430,16 @@ class Tracker:
 def track(frames: Iterable[Sequence[Observation]],
           config: TrackerConfig = TrackerConfig()) -> list[Assignment]:
     """Track every sampled frame in order (empty frames included, so dt stays one frame);
-    the assignments of all frames, frame by frame."""
+    the assignments of all frames, frame by frame. Annotation is offline, so a track is
+    judged on all of its detections: those of a track that never confirmed get no track
+    and the reason."""
     tracker = Tracker(config)
-    return [a for observations in frames for a in tracker.step(observations)]
+    out = [a for observations in frames for a in tracker.step(observations)]
+    failed = tracker.never_confirmed()
+    if not failed:
+        return out
+    return [a if a.track_id not in failed else dataclasses.replace(
+        a, track_id=None, reidentified=False,
+        reason=(f"tentative track never confirmed: {failed[a.track_id][0]} detections, "
+                f"evidence {failed[a.track_id][1]:.2f} < {config.birth_evidence:g}"))
+        for a in out]

@@ -111,6 +111,28 @@ def test_tracks_cover_the_detections_and_the_animals(tracked):
     assert json.loads(runs[-1]["settings"])["tracker"]["delta_max"] == 8.0
 
 
+def test_detections_of_tracks_that_never_confirm_stay_with_the_reason(tmp_path, tracked):
+    from wildlift.rt.track import TrackerConfig
+
+    store = tmp_path / "copy"
+    shutil.copytree(tracked, store)
+    # More evidence than any of the flight's tracks gathers: none is an identity.
+    result = service.track_video(store, "z1",
+                                 tracker_config=TrackerConfig(birth_evidence=1000.0))
+    rows = _query(store, "SELECT * FROM detections")
+    unconfirmed = [r for r in rows if r["dropped"] and "never confirmed" in r["dropped"]]
+    assert unconfirmed == [r for r in rows if r["n_points"] >= 5]
+    assert all(r["track_id"] is None for r in rows)
+    assert _query(store, "SELECT count(*) AS n FROM tracklets")[0]["n"] == 0
+    # None is lost: every detection is still in the view, with its cluster.
+    assert len(rows) == len(_query(tracked, "SELECT * FROM detections"))
+    assert all(r["centroid_x"] is not None for r in unconfirmed)
+    assert result.counts == {"tracks": 0, "assigned": 0, "dropped": len(rows)}
+    runs = _query(store, "SELECT settings FROM rt_runs WHERE stage = 'track' "
+                         "ORDER BY global_position")
+    assert json.loads(runs[-1]["settings"])["tracker"]["birth_evidence"] == 1000.0
+
+
 def test_a_new_segmentation_replaces_detections_and_clears_tracks(tmp_path, tracked, flight):
     store = tmp_path / "copy"
     shutil.copytree(tracked, store)

@@ -19,9 +19,9 @@ def _box(x0: int, y0: int = 40, w: int = 20, h: int = 20) -> np.ndarray:
 
 
 def _obs(frame: int, centroid, mask=None, det: int = 0, cls: str = "zebra",
-         size: float = 1.0) -> Observation:
+         size: float = 1.0, score: float = 1.0) -> Observation:
     return Observation(frame, det, cls, np.asarray(centroid, float),
-                       _box(10) if mask is None else mask, size)
+                       _box(10) if mask is None else mask, size, score)
 
 
 def _static(tracker: Tracker, frames: range, centroid=(0.0, 0.0, 0.0), mask=None) -> None:
@@ -41,10 +41,70 @@ def test_the_defaults_are_the_papers():
         "soft_gate_distance": 0.3, "k_miss": 20, "k_dormant": 100, "reid_factor": 2.0,
         "position_variance": 0.5, "velocity_variance": 0.1, "measurement_variance": 1.0,
         "dt": 1.0, "initial_position_variance": 1.0, "initial_velocity_variance": 10.0,
-        "scale_mode": "absolute",
+        "scale_mode": "absolute", "birth_evidence": 0.0, "tentative_misses": 2,
     }
     with pytest.raises(InputError, match="scale_mode"):
         TrackerConfig(scale_mode="metric")
+    with pytest.raises(InputError, match="birth_evidence"):
+        TrackerConfig(birth_evidence=-1.0)
+    with pytest.raises(InputError, match="tentative_misses"):
+        TrackerConfig(tentative_misses=0)
+
+
+def _herd_with_a_bush(frames: int = 12) -> list[list[Observation]]:
+    """An animal seen in every frame (score 0.9) walking right, and a bush far from it
+    mistaken for one in frames 3 and 4 (score 0.55)."""
+    out = []
+    for f in range(frames):
+        step = [_obs(f, (0.5 * f, 0.0, 0.0), _box(10 + f), score=0.9)]
+        if f in (3, 4):
+            step.append(_obs(f, (40.0, 0.0, 0.0), _box(150), det=1, score=0.55))
+        out.append(step)
+    return out
+
+
+def test_a_track_that_never_gathers_the_evidence_is_no_identity_and_loses_no_detection():
+    config = TrackerConfig(birth_evidence=1.5)
+    out = track(_herd_with_a_bush(), config)
+    # Every detection comes back, the animal's first ones too (offline: its track
+    # confirmed at its second detection, 0.9 + 0.9 x consistency).
+    assert len(out) == 14
+    animal = [a for a in out if a.det_index == 0]
+    assert {a.track_id for a in animal} == {1} and all(a.reason is None for a in animal)
+    bush = [a for a in out if a.det_index == 1]
+    assert [a.track_id for a in bush] == [None, None]
+    assert all("never confirmed: 2 detections" in a.reason and "< 1.5" in a.reason
+               for a in bush)
+    # The paper's tracker makes the bush an identity.
+    paper = track(_herd_with_a_bush())
+    assert {a.track_id for a in paper if a.det_index == 1} == {2}
+    assert all(a.reason is None for a in paper)
+
+
+def test_a_tentative_track_ends_after_its_misses_and_is_never_dormant():
+    config = TrackerConfig(birth_evidence=5.0, tentative_misses=2)
+    tracker = Tracker(config)
+    tracker.step([_obs(0, (0.0, 0.0, 0.0), score=0.9)])
+    tracker.step([])
+    assert tracker.active_ids == (1,) and tracker.dormant_ids == ()
+    tracker.step([])
+    assert tracker.active_ids == () and tracker.dormant_ids == ()
+    assert tracker.never_confirmed() == {1: (1, 0.9)}
+    # The same place again is a new track, not a re-identification.
+    (a,) = tracker.step([_obs(3, (0.0, 0.0, 0.0), score=0.9)])
+    assert a.track_id == 2 and not a.reidentified
+
+
+def test_evidence_counts_3d_consistency():
+    # A new track's prediction is where it was born; a second detection 4.8 units away
+    # (of a gate of 8) adds 1 - 4.8 / 8 of its score, one at the prediction all of it.
+    config = TrackerConfig(birth_evidence=1.5)
+    for x, score, confirmed in ((4.8, 1.0, False), (0.0, 0.6, True), (0.0, 0.4, False)):
+        tracker = Tracker(config)
+        tracker.step([_obs(0, (0.0, 0.0, 0.0))])
+        tracker.step([_obs(1, (x, 0.0, 0.0), score=score)])
+        assert (tracker.never_confirmed() == {}) is confirmed, (x, score)
+    assert tracker.never_confirmed()[1] == (2, pytest.approx(1.4))
 
 
 @pytest.mark.parametrize("dt", [1.0, 0.5])

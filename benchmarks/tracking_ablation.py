@@ -1,0 +1,127 @@
+"""The tracker's ablation on held-out simulator flights: each tracker setting against the
+paper's, scored by TrackEval under the paper's protocol (a) (truth: the detections that
+show an animal, with its identity).
+
+    .venv/bin/python benchmarks/fit_ablation.py prepare WORK --seeds 61,62 --preset realistic
+    .venv/bin/python benchmarks/tracking_ablation.py WORK [--json OUT]
+
+It reads the stores that `fit_ablation.py prepare` made (every scenario, held-out seeds,
+tracked with the defaults), tracks each again with every configuration on a scratch
+copy (the stores are only read) and prints one Markdown table per preset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def configurations() -> dict[str, Any]:
+    from wildlift.rt.track import TrackerConfig
+
+    paper = TrackerConfig()
+    normalised = dataclasses.replace(paper, scale_mode="normalised")
+    return {"the paper's (the defaults)": paper,
+            **{f"births at evidence {e:g}": dataclasses.replace(paper, birth_evidence=e)
+               for e in (1.0, 1.5, 2.5)},
+            "gates in median animal sizes (normalised)": normalised,
+            "normalised, births at evidence 1": dataclasses.replace(normalised,
+                                                                    birth_evidence=1.0)}
+
+
+def _truth(store: Path, flight: Path) -> tuple[list[tuple], int]:
+    from wildlift.eval import baselines as bl
+    from wildlift.eval.tracking import detection_truth_rows
+    from wildlift.session import Session
+
+    detections = bl.load_detections(store, "v")
+    with Session.open(store).reading() as opened:
+        size = opened.query("SELECT height, width FROM videos WHERE video_id = 'v'",
+                            []).to_pylist()[0]
+        rles = opened.query("SELECT rle FROM detections WHERE video_id = 'v' ORDER BY "
+                            "frame, det_id", []).to_pydict()["rle"]
+        frames = opened.query("SELECT count(*) AS n FROM frames WHERE video_id = 'v'",
+                              []).to_pylist()[0]["n"]
+    rows = detection_truth_rows(flight, detections.frame, rles,
+                                (size["height"], size["width"]), detections.xyxy)
+    return [tuple(r) for r in rows], int(frames)
+
+
+def _predicted(store: Path, config: Any) -> list[tuple]:
+    from wildlift.eval import baselines as bl
+    from wildlift.eval.report import scratch_copy
+    from wildlift.reads import latest_run
+    from wildlift.rt.lift import LiftConfig
+    from wildlift.rt.service import track_video
+
+    run = latest_run(store, "v", "track")
+    with tempfile.TemporaryDirectory(prefix="wildlift-ablation-") as tmp:
+        copy = scratch_copy(store, Path(tmp))
+        track_video(copy, "v", tracker_config=config,
+                    lift_config=LiftConfig(**run.settings["lift"]))
+        d = bl.load_detections(copy, "v")
+    return [(int(d.frame[i]), int(d.track_id[i]), *map(float, d.xyxy[i]))
+            for i in range(len(d.frame)) if d.track_id[i] >= 0]
+
+
+def score(work: Path, presets: list[str] | None = None
+          ) -> dict[str, dict[str, dict[str, float]]]:
+    from wildlift.eval.tracking import evaluate, false_positive_ids
+
+    stores = sorted(p for p in (work / "stores").iterdir() if (p / "done").is_file())
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for preset in presets or sorted({p.name.split("-")[0] for p in stores}):
+        mine = [p for p in stores if p.name.startswith(preset + "-")]
+        truths = {p.name: _truth(p, Path(json.loads((p / "done").read_text())["flight"]))
+                  for p in mine}
+        out[preset] = {}
+        for name, config in configurations().items():
+            began = time.perf_counter()
+            predicted = {p.name: _predicted(p, config) for p in mine}
+            figures = evaluate({k: t for k, (t, _) in truths.items()}, predicted,
+                               {k: n for k, (_, n) in truths.items()})["COMBINED_SEQ"]
+            figures["false_positive_ids"] = float(sum(
+                false_positive_ids(truths[k][0], predicted[k]) for k in predicted))
+            out[preset][name] = figures
+            print(f"{preset} / {name}: {time.perf_counter() - began:.0f} s {figures}",
+                  flush=True)
+    return out
+
+
+def markdown(results: dict[str, dict[str, dict[str, float]]]) -> str:
+    lines = []
+    for preset, rows in results.items():
+        lines += [f"**{preset}**", "",
+                  "| tracker | IDF1 | identities / true | of false positives only | recall | "
+                  "precision | ID switches |", "|---|---|---|---|---|---|---|"]
+        for name, r in rows.items():
+            lines.append(f"| {name} | {r['IDF1']:.3f} | {r['IDs']:.0f} / {r['GT_IDs']:.0f} | "
+                         f"{r['false_positive_ids']:.0f} | {r['Recall']:.4f} | "
+                         f"{r['Precision']:.4f} | {r['IDSW']:.0f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("work", type=Path)
+    p.add_argument("--json", type=Path)
+    p.add_argument("--preset", action="append", help="only these presets (repeatable)")
+    args = p.parse_args()
+    results = score(args.work, args.preset)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    print(markdown(results))
+
+
+if __name__ == "__main__":
+    main()
