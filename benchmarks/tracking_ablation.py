@@ -26,16 +26,27 @@ sys.path.insert(0, str(ROOT))
 
 
 def configurations() -> dict[str, Any]:
+    """The paper's tracker, the three changes together, each off in turn, and each alone
+    at other values."""
     from wildlift.rt.track import TrackerConfig
 
     paper = TrackerConfig()
-    normalised = dataclasses.replace(paper, scale_mode="normalised")
-    return {"the paper's (the defaults)": paper,
-            **{f"births at evidence {e:g}": dataclasses.replace(paper, birth_evidence=e)
-               for e in (1.0, 1.5, 2.5)},
-            "gates in median animal sizes (normalised)": normalised,
-            "normalised, births at evidence 1": dataclasses.replace(normalised,
-                                                                    birth_evidence=1.0)}
+    on = {"scale_mode": "normalised", "along_ray_weight": 0.25, "birth_evidence": 1.0}
+    off = {"scale_mode": "absolute", "along_ray_weight": 1.0, "birth_evidence": 0.0}
+    rows = {"the paper's": paper, "all three": dataclasses.replace(paper, **on)}
+    for name, key in (("normalised gates", "scale_mode"),
+                      ("the along-ray weight", "along_ray_weight"),
+                      ("births", "birth_evidence")):
+        rows[f"without {name}"] = dataclasses.replace(paper, **{**on, key: off[key]})
+    for name, key in (("normalised gates", "scale_mode"),
+                      ("the along-ray weight", "along_ray_weight"),
+                      ("births", "birth_evidence")):
+        rows[f"{name} alone"] = dataclasses.replace(paper, **{key: on[key]})
+    rows["all three, along-ray weight 0.5"] = dataclasses.replace(
+        paper, **{**on, "along_ray_weight": 0.5})
+    rows["all three, births at evidence 2"] = dataclasses.replace(
+        paper, **{**on, "birth_evidence": 2.0})
+    return rows
 
 
 def _truth(store: Path, flight: Path) -> tuple[list[tuple], int]:
@@ -73,7 +84,7 @@ def _predicted(store: Path, config: Any) -> list[tuple]:
             for i in range(len(d.frame)) if d.track_id[i] >= 0]
 
 
-def score(work: Path, presets: list[str] | None = None
+def score(work: Path, presets: list[str] | None = None, only: list[str] | None = None
           ) -> dict[str, dict[str, dict[str, float]]]:
     from wildlift.eval.tracking import evaluate, false_positive_ids
 
@@ -85,6 +96,8 @@ def score(work: Path, presets: list[str] | None = None
                   for p in mine}
         out[preset] = {}
         for name, config in configurations().items():
+            if only and not any(o in name for o in only):
+                continue
             began = time.perf_counter()
             predicted = {p.name: _predicted(p, config) for p in mine}
             figures = evaluate({k: t for k, (t, _) in truths.items()}, predicted,
@@ -116,8 +129,9 @@ def main() -> None:
     p.add_argument("work", type=Path)
     p.add_argument("--json", type=Path)
     p.add_argument("--preset", action="append", help="only these presets (repeatable)")
+    p.add_argument("--only", action="append", help="only the rows whose name holds this")
     args = p.parse_args()
-    results = score(args.work, args.preset)
+    results = score(args.work, args.preset, args.only)
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     print(markdown(results))

@@ -151,12 +151,17 @@ def segment(store_path: Path, video_id: str, backend: str, input_dir: Path | Non
                    "detections' scores, each after the first times its 3D consistency "
                    "(0: every track is one, the paper). A track that never gathers it "
                    "gives its detections no track, with the reason in `detections`.")
+@click.option("--along-ray-weight", type=click.FloatRange(min=0.0, min_open=True, max=1.0),
+              default=1.0, show_default=True,
+              help="Weight of a distance's part along the camera's viewing ray in the gates "
+                   "and the cost (1: every direction alike, the paper): a reconstruction's "
+                   "depth errs along the rays, its directions do not.")
 @click.option("--min-confidence", type=click.FloatRange(min=1.0), default=1.0,
               show_default=True,
               help="Lift only pixels whose reconstruction confidence is at least this "
                    "(CUT3R's is >= 1; its demo shows points from 1.5). Recorded with the run.")
 def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | None,
-          birth_evidence: float, min_confidence: float) -> None:
+          birth_evidence: float, along_ray_weight: float, min_confidence: float) -> None:
     """Lift every mask of VIDEO_ID to a 3D cluster and track the clusters (Kalman filter,
     Hungarian assignment, dormant pool for re-identification).
 
@@ -165,7 +170,7 @@ def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | N
     \b
         wildlift track --store ./survey DJI_0068
         wildlift track --store ./survey DJI_0068 --min-confidence 1.5
-        wildlift track --store ./survey DJI_0068 --birth-evidence 1.5
+        wildlift track --store ./survey DJI_0068 --birth-evidence 1 --along-ray-weight 0.25
         wildlift query --store ./survey "SELECT * FROM tracklets"
     """
     import dataclasses
@@ -174,7 +179,8 @@ def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | N
     from wildlift.rt.lift import LiftConfig
     from wildlift.rt.track import TrackerConfig
 
-    config = TrackerConfig(scale_mode=scale_mode, birth_evidence=birth_evidence)
+    config = TrackerConfig(scale_mode=scale_mode, birth_evidence=birth_evidence,
+                           along_ray_weight=along_ray_weight)
     if delta_max is not None:
         config = dataclasses.replace(config, delta_max=delta_max)
     _say(service.track_video(store_path, video_id, tracker_config=config,

@@ -323,12 +323,14 @@ def _track(session: Session, video_id: str, lift_config: LiftConfig,
     for f in record.frames:
         dets = by_frame[f.frame]
         masks = [{"size": size, "counts": d["rle"]} for d in dets]
-        lifted = lift(recon.load(f.frame), masks, lift_config) if dets else []
+        frame_recon = recon.load(f.frame) if dets else None
+        lifted = lift(frame_recon, masks, lift_config) if frame_recon is not None else []
+        eye = None if frame_recon is None else np.asarray(frame_recon.cam2world[:3, 3], float)
         clusters[f.frame] = lifted
         observations.append([
             Observation(frame=f.frame, det_index=d["det_id"], class_name=d["class"],
                         centroid=c.centroid, mask=m, size=float(np.max(c.extent)),
-                        score=float(d["score"]))
+                        score=float(d["score"]), eye=eye)
             for d, c, m in zip(dets, lifted, masks, strict=True) if c.dropped is None])
     assignments = {(a.frame, a.det_index): a for a in track(observations, tracker_config)}
     run_id = str(uuid7())

@@ -25,6 +25,10 @@ prediction, 1 for the first). A tentative track is never dormant: unmatched in
 identity: `track` gives its detections no track and says why (none is lost). The paper
 has no such state; ``birth_evidence`` 0 confirms every track at its birth.
 
+With ``along_ray_weight`` below 1 (and each observation's camera centre), the part of a
+distance along the observation's viewing ray counts at that weight, in the gates, the cost
+and the evidence: a reconstruction's depth errs along its rays, its directions do not.
+
 ``delta`` is ``delta_max`` in reconstruction units ("absolute", the paper) or ``delta_max``
 times the running median animal size ("normalised"). In normalised mode the noise
 variances are in squared median sizes too, so scaling the whole reconstruction changes
@@ -80,12 +84,15 @@ class TrackerConfig:
     scale_mode: str = "absolute"
     birth_evidence: float = 0.0
     tentative_misses: int = 2
+    along_ray_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
             raise InputError(f"scale_mode must be one of {SCALE_MODES}, got {self.scale_mode!r}")
         if not self.birth_evidence >= 0:
             raise InputError(f"birth_evidence must be >= 0, got {self.birth_evidence}")
+        if not 0 < self.along_ray_weight <= 1:
+            raise InputError(f"along_ray_weight must be in (0, 1], got {self.along_ray_weight}")
         if self.tentative_misses < 1:
             raise InputError(f"tentative_misses must be >= 1, got {self.tentative_misses}")
         if self.k_miss < 1 or self.k_dormant < 1:
@@ -170,6 +177,9 @@ class Observation:
     mask: np.ndarray | Mapping
     size: float
     score: float = 1.0
+    eye: np.ndarray | None = None
+    """(3,) the frame's camera centre, world frame: along its ray a distance counts
+    ``along_ray_weight`` (None: every direction alike)."""
 
 
 @dataclass(frozen=True)
@@ -315,7 +325,8 @@ class Tracker:
                 out.append(Assignment(obs.frame, obs.det_index, track.track_id, track.dormant,
                                       cost))
                 if not track.confirmed:
-                    distance = float(np.linalg.norm(centroids[i] - track.kalman.position))
+                    distance = float(self._distances(centroids[i:i + 1], [obs],
+                                                     track.kalman.position[None])[0, 0])
                     track.hits += 1
                     track.evidence += obs.score * max(0.0, 1.0 - distance / delta)
                     track.confirmed = track.evidence >= cfg.birth_evidence
@@ -356,6 +367,21 @@ class Tracker:
                              f"sampled frame in order, empty ones included")
         return centroids
 
+    def _distances(self, centroids: np.ndarray, observations: Sequence[Observation],
+                   predicted: np.ndarray) -> np.ndarray:
+        """(D, A) distances from ``centroids (D, 3)`` to ``predicted (A, 3)``, the part
+        along each observation's viewing ray weighted by ``along_ray_weight``: a
+        reconstruction's depth errs along the rays, its directions do not."""
+        diff = centroids[:, None] - predicted[None]
+        w = self.config.along_ray_weight
+        if w == 1.0 or any(o.eye is None for o in observations):
+            return np.linalg.norm(diff, axis=-1)
+        rays = centroids - np.array([o.eye for o in observations], dtype=float)
+        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+        along = np.einsum("dak,dk->da", diff, rays)
+        across2 = np.maximum(np.sum(diff ** 2, axis=-1) - along ** 2, 0.0)
+        return np.sqrt(across2 + (w * along) ** 2)
+
     def _cost(self, mask: _Mask, track: _Track, distance: float, delta: float
               ) -> tuple[float, float]:
         """The pair's cost and its masks' IoU."""
@@ -370,7 +396,7 @@ class Tracker:
         if not observations or not active:
             return {}
         predicted = np.array([t.kalman.position for t in active])  # (A, 3)
-        distance = np.linalg.norm(centroids[:, None] - predicted[None], axis=-1)  # (D, A)
+        distance = self._distances(centroids, observations, predicted)  # (D, A)
         cost = np.full(distance.shape, _INVALID)
         soft_gate = self.config.soft_gate_distance * delta
         for i, j in zip(*np.nonzero(distance <= delta), strict=True):
@@ -393,7 +419,8 @@ class Tracker:
         if not dormant or not free:
             return {}
         predicted = np.array([t.kalman.position for t in dormant])  # (T, 3)
-        distance = np.linalg.norm(centroids[free][:, None] - predicted[None], axis=-1)
+        distance = self._distances(centroids[free], [observations[i] for i in free],
+                                   predicted)
         limit = self.config.reid_factor * delta
         near = zip(*np.nonzero(distance <= limit), strict=True)
         pairs = sorted((distance[a, b], free[a], b) for a, b in near

@@ -42,6 +42,7 @@ def test_the_defaults_are_the_papers():
         "position_variance": 0.5, "velocity_variance": 0.1, "measurement_variance": 1.0,
         "dt": 1.0, "initial_position_variance": 1.0, "initial_velocity_variance": 10.0,
         "scale_mode": "absolute", "birth_evidence": 0.0, "tentative_misses": 2,
+        "along_ray_weight": 1.0,
     }
     with pytest.raises(InputError, match="scale_mode"):
         TrackerConfig(scale_mode="metric")
@@ -324,3 +325,22 @@ def test_the_normalised_mode_does_not_see_the_reconstructions_scale():
                                rtol=1e-9, atol=1e-12)
     # The paper's absolute delta_max fragments the same herd at 37 times the scale.
     assert len({a.track_id for a in track(_herd(37.0))}) > 4
+
+
+@pytest.mark.parametrize("offset, weight, same", [
+    ((0.0, 0.0, 10.0), 1.0, False),  # 10 units along the ray: beyond the gate of 8
+    ((0.0, 0.0, 10.0), 0.5, True),  # counted at half: 5
+    ((10.0, 0.0, 0.0), 0.5, False),  # across the ray the full distance counts
+])
+def test_distance_along_the_viewing_ray_counts_at_its_weight(offset, weight, same):
+    # The camera looks along +z at the animal from 50 units.
+    eye = np.array([0.0, 0.0, -50.0])
+    config = TrackerConfig(along_ray_weight=weight, soft_gate_distance=1.0)
+    tracker = Tracker(config)
+    first = Observation(0, 0, "zebra", np.zeros(3), _box(10), 1.0, eye=eye)
+    moved = Observation(1, 0, "zebra", np.asarray(offset), _box(150), 1.0, eye=eye)
+    tracker.step([first])
+    (a,) = tracker.step([moved])
+    assert (a.track_id == 1) is same
+    with pytest.raises(InputError, match="along_ray_weight"):
+        TrackerConfig(along_ray_weight=0.0)
