@@ -295,7 +295,7 @@ def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
         clusters = lift(recon, masks, lift_config)
         grounds = (ground_heights(recon, masks, up) if ground and up is not None and dets
                    else [None] * len(dets))
-        for d, cluster, ground in zip(dets, clusters, grounds, strict=True):
+        for d, cluster, height in zip(dets, clusters, grounds, strict=True):
             if cluster.dropped is not None or cluster.n_points < 4:
                 continue
             box: Box | None = None
@@ -306,5 +306,5 @@ def fit_clusters(frames: Iterable[tuple[Reconstruction, np.ndarray | None,
                     pass
             out.append(ClusterFit(int(d["frame"]), int(d["det_id"]), int(d["track_id"]),
                                   cluster.points_world, int(cluster.n_points), up, box,
-                                  np.asarray(recon.cam2world[:3, 3], dtype=float), ground))
+                                  np.asarray(recon.cam2world[:3, 3], dtype=float), height))
     return out

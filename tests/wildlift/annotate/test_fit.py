@@ -10,6 +10,7 @@ from hypothesis.extra import numpy as hnp
 
 from wildlift.annotate.fit import (
     Box,
+    fit_clusters,
     apply_heading,
     fit_obb,
     propose_heading,
@@ -276,3 +277,30 @@ def test_frames_where_pca_swapped_length_and_width_do_not_flip_the_rest():
     kept[swapped] = False
     assert np.array_equal(signs[kept], flips[kept])
     assert confidence[kept].min() > 0.9
+
+
+def test_fit_clusters_reads_the_ground_around_every_frames_masks():
+    from wildlift.io import rle
+    from wildlift.io.cut3r import Cut3rLayout
+    from wildlift.rt.lift import LiftConfig
+    from wildlift.rt.types import Reconstruction
+
+    # The camera looks along +z at flat ground 70 away (up is -z); the first frame's
+    # mask covers the whole view, so it has no ground around it; the second's does.
+    layout = Cut3rLayout.for_frame(512, 288)  # model pixels are video pixels
+    K = np.array([[400.0, 0, 256], [0, 400.0, 144], [0, 0, 1]])
+    frames = []
+    for frame, box in ((0, (slice(None), slice(None))), (1, (slice(80, 160), slice(160, 320)))):
+        depth = np.full((288, 512), 70.0)
+        mask = np.zeros((288, 512), bool)
+        mask[box] = True
+        depth[mask] = 60.0
+        recon = Reconstruction(frame, depth, np.full(depth.shape, 10.0), np.eye(4), K, layout)
+        frames.append((recon, np.array([0.0, 0.0, -1.0]),
+                       [{"frame": frame, "det_id": 0, "track_id": 1,
+                         "rle": rle.encode(mask)["counts"]}]))
+    fits = fit_clusters(frames, LiftConfig(iqr_factor=1e9), size=(288, 512), boxes=False,
+                        ground=True)
+    assert [f.ground for f in fits] == [None, pytest.approx(-70.0)]
+    assert all(f.ground is None for f in fit_clusters(frames, LiftConfig(iqr_factor=1e9),
+                                                      size=(288, 512), boxes=False))
