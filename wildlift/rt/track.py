@@ -465,8 +465,10 @@ def track(frames: Iterable[Sequence[Observation]],
     failed = tracker.never_confirmed()
     if not failed:
         return out
+    def reason(hits: int, evidence: float) -> str:
+        return (f"tentative track never confirmed: {hits} detection{'s' * (hits != 1)}, "
+                f"evidence {evidence:.2f} < {config.birth_evidence:g}")
+
     return [a if a.track_id not in failed else dataclasses.replace(
-        a, track_id=None, reidentified=False,
-        reason=(f"tentative track never confirmed: {failed[a.track_id][0]} detections, "
-                f"evidence {failed[a.track_id][1]:.2f} < {config.birth_evidence:g}"))
+        a, track_id=None, reidentified=False, reason=reason(*failed[a.track_id]))
         for a in out]
