@@ -10,8 +10,8 @@ from hypothesis.extra import numpy as hnp
 
 from wildlift.annotate.fit import (
     Box,
-    fit_clusters,
     apply_heading,
+    fit_clusters,
     fit_obb,
     propose_heading,
 )
