@@ -351,6 +351,9 @@ class Tracker:
             if np.shape(obs.centroid) != (3,) or not np.isfinite(obs.centroid).all():
                 raise InputError(f"frame {obs.frame} detection {obs.det_index}: the centroid "
                                  f"must be a finite (3,) vector, got {obs.centroid!r}")
+        if self.config.along_ray_weight < 1.0 and any(o.eye is None for o in observations):
+            raise InputError("along_ray_weight below 1 needs each observation's camera "
+                             "centre (eye)")
         centroids = np.array([obs.centroid for obs in observations], dtype=float).reshape(-1, 3)
         frames = {obs.frame for obs in observations}
         if len(frames) > 1:
@@ -374,7 +377,7 @@ class Tracker:
         reconstruction's depth errs along the rays, its directions do not."""
         diff = centroids[:, None] - predicted[None]
         w = self.config.along_ray_weight
-        if w == 1.0 or any(o.eye is None for o in observations):
+        if w == 1.0:  # `_check` made sure every observation has its eye otherwise
             return np.linalg.norm(diff, axis=-1)
         rays = centroids - np.array([o.eye for o in observations], dtype=float)
         rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)

@@ -344,3 +344,6 @@ def test_distance_along_the_viewing_ray_counts_at_its_weight(offset, weight, sam
     assert (a.track_id == 1) is same
     with pytest.raises(InputError, match="along_ray_weight"):
         TrackerConfig(along_ray_weight=0.0)
+    # Without the camera centre the weight cannot be honoured: refused, not ignored.
+    with pytest.raises(InputError, match="camera centre"):
+        Tracker(TrackerConfig(along_ray_weight=0.5)).step([_obs(0, (0.0, 0.0, 0.0))])
