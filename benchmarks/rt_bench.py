@@ -30,7 +30,7 @@ from store_bench import cpu_model, write_section  # noqa: E402
 
 from wildlift.io import rle  # noqa: E402
 from wildlift.rt.lift import Cluster, LiftConfig, _cluster, lift  # noqa: E402
-from wildlift.rt.track import Observation, Tracker  # noqa: E402
+from wildlift.rt.track import Observation, Tracker, TrackerConfig  # noqa: E402
 from wildlift.rt.types import Reconstruction  # noqa: E402
 from wildlift.sim import SUITE, build_scene  # noqa: E402
 from wildlift.sim.emulate import PRESETS, ReconstructionEmulator  # noqa: E402
@@ -130,6 +130,9 @@ def pointmap_time(inputs) -> tuple[float, float]:
     return statistics.median(times), min(times)
 
 
+HERD_EYE = np.array([0.0, 0.0, 40.0])  # the drone, above the herd
+
+
 def herd_observations() -> list[list[Observation]]:
     """Seven animals wandering in a 60-unit square (sizes ~1.5, speed ~0.2 unit/frame),
     each missed on 5% of frames and hidden for 30 frames once; masks are RLE boxes at
@@ -150,17 +153,18 @@ def herd_observations() -> list[list[Observation]]:
             mask = np.zeros((720, 1280), bool)
             mask[v // 2: v // 2 + 60, u: u + 80] = True
             obs.append(Observation(f, len(obs), "zebra", position[k] + rng.normal(0, 0.1, 3),
-                                   rle.encode(mask), 1.5))
+                                   rle.encode(mask), 1.5, score=0.9, eye=HERD_EYE))
         frames.append(obs)
     return frames
 
 
-def time_tracking(frames: list[list[Observation]]) -> tuple[float, float, int]:
+def time_tracking(frames: list[list[Observation]], config: TrackerConfig
+                  ) -> tuple[float, float, int]:
     """Median seconds per frame and total seconds over the sequence (best of 3), and the
     number of identities the tracker made."""
     best, per_frame, n_tracks = np.inf, [], 0
     for _ in range(3):
-        tracker, times = Tracker(), []
+        tracker, times = Tracker(config), []
         start = time.perf_counter()
         ids = set()
         for observations in frames:
@@ -197,7 +201,8 @@ def main() -> None:
 
     frames = herd_observations()
     n_obs = sum(len(f) for f in frames)
-    track_median, track_total, n_tracks = time_tracking(frames)
+    track_median, track_total, n_tracks = time_tracking(frames, TrackerConfig())
+    paper_median, paper_total, paper_tracks = time_tracking(frames, TrackerConfig.paper())
 
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
 
@@ -238,9 +243,11 @@ frames/s ({1 / best["lift"]:.0f}); {points:.0f} points lie under the {n_masks:.0
 
 **Tracking.** {TRACK_ANIMALS} animals over {TRACK_FRAMES} frames ({n_obs} observations;
 each missed on 5% of frames and hidden for 30 frames once, so some return from the dormant
-pool), RLE masks at 1280x720, paper defaults. Median {track_median * 1e3:.2f} ms per frame;
-the whole sequence in {track_total:.2f} s = **{TRACK_FRAMES / track_total:.0f} frames/s**
-(best of 3); the tracker made {n_tracks} identities for the {TRACK_ANIMALS} animals.
+pool), RLE masks at 1280x720, the drone above them. With the defaults: median
+{track_median * 1e3:.2f} ms per frame, the whole sequence in {track_total:.2f} s =
+**{TRACK_FRAMES / track_total:.0f} frames/s** (best of 3), {n_tracks} identities for the
+{TRACK_ANIMALS} animals. The paper's tracker, in the same run: {paper_median * 1e3:.2f} ms,
+{TRACK_FRAMES / paper_total:.0f} frames/s, {paper_tracks} identities.
 """
     write_section("rt", text)
     print(text)

@@ -30,7 +30,7 @@ def configurations() -> dict[str, Any]:
     at other values."""
     from wildlift.rt.track import TrackerConfig
 
-    paper = TrackerConfig()
+    paper = TrackerConfig.paper()
     on = {"scale_mode": "normalised", "along_ray_weight": 0.25, "birth_evidence": 1.0}
     off = {"scale_mode": "absolute", "along_ray_weight": 1.0, "birth_evidence": 0.0}
     rows = {"the paper's": paper, "all three": dataclasses.replace(paper, **on)}
@@ -84,7 +84,8 @@ def _predicted(store: Path, config: Any) -> list[tuple]:
             for i in range(len(d.frame)) if d.track_id[i] >= 0]
 
 
-def score(work: Path, presets: list[str] | None = None, only: list[str] | None = None
+def score(work: Path, presets: list[str] | None = None, only: list[str] | None = None,
+          extra: dict[str, Any] | None = None, per_flight: bool = False
           ) -> dict[str, dict[str, dict[str, float]]]:
     from wildlift.eval.tracking import evaluate, false_positive_ids
 
@@ -95,13 +96,19 @@ def score(work: Path, presets: list[str] | None = None, only: list[str] | None =
         truths = {p.name: _truth(p, Path(json.loads((p / "done").read_text())["flight"]))
                   for p in mine}
         out[preset] = {}
-        for name, config in configurations().items():
-            if only and not any(o in name for o in only):
+        for name, config in {**configurations(), **(extra or {})}.items():
+            if only and not any(o in name for o in only) and name not in (extra or {}):
                 continue
             began = time.perf_counter()
             predicted = {p.name: _predicted(p, config) for p in mine}
-            figures = evaluate({k: t for k, (t, _) in truths.items()}, predicted,
-                               {k: n for k, (_, n) in truths.items()})["COMBINED_SEQ"]
+            per_seq = evaluate({k: t for k, (t, _) in truths.items()}, predicted,
+                               {k: n for k, (_, n) in truths.items()})
+            figures = per_seq["COMBINED_SEQ"]
+            if per_flight:
+                for k in sorted(predicted):
+                    r = per_seq[k]
+                    print(f"  {k}: IDF1 {r['IDF1']:.3f} ids {r['IDs']:.0f}/{r['GT_IDs']:.0f} "
+                          f"IDSW {r['IDSW']:.0f}")
             figures["false_positive_ids"] = float(sum(
                 false_positive_ids(truths[k][0], predicted[k]) for k in predicted))
             out[preset][name] = figures
@@ -124,14 +131,33 @@ def markdown(results: dict[str, dict[str, dict[str, float]]]) -> str:
     return "\n".join(lines)
 
 
+def _extra(specs: list[str]) -> dict[str, Any]:
+    from wildlift.rt.track import TrackerConfig
+
+    fields = {f.name: f.type for f in dataclasses.fields(TrackerConfig)}
+    out = {}
+    for spec in specs:
+        name, _, settings = spec.partition(":")
+        values: dict[str, Any] = {}
+        for item in filter(None, settings.split(",")):
+            key, _, value = item.partition("=")
+            kind = {"int": int, "str": str}.get(str(fields[key]), float)
+            values[key] = kind(value)
+        out[name] = TrackerConfig(**values)
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("work", type=Path)
     p.add_argument("--json", type=Path)
     p.add_argument("--preset", action="append", help="only these presets (repeatable)")
     p.add_argument("--only", action="append", help="only the rows whose name holds this")
+    p.add_argument("--set", action="append", default=[], metavar="NAME:KEY=V,KEY=V",
+                   help="an extra row: the defaults with these settings (repeatable)")
+    p.add_argument("--per-flight", action="store_true", help="print each flight's figures")
     args = p.parse_args()
-    results = score(args.work, args.preset, args.only)
+    results = score(args.work, args.preset, args.only, _extra(args.set), args.per_flight)
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     print(markdown(results))

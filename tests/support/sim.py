@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wildlift.annotate.service import FitResult
+from wildlift.rt.track import TrackerConfig
 from wildlift.sim.render import RenderedFrame, render
 from wildlift.sim.scenarios import Scene
 from wildlift.sim.scene import Ellipsoids
@@ -35,10 +36,12 @@ def render_frames(scene: Scene, frames: list[int]) -> Rendered:
     return out
 
 
-def fitted_store(flight: Path, store: Path, video_id: str) -> FitResult:
+def fitted_store(flight: Path, store: Path, video_id: str,
+                 tracker: TrackerConfig | None = None) -> FitResult:
     """A new store at ``store`` holding the simulated ``flight`` through ingest (with its
-    SRT), the synthetic reconstruction and segmentation (seed 0), tracking and the box fit
-    (returned): what the annotation, viewpoint and exporter tests start from."""
+    SRT), the synthetic reconstruction and segmentation (seed 0), tracking (``tracker``,
+    default the defaults) and the box fit (returned): what the annotation, viewpoint and
+    exporter tests start from."""
     from wildlift import service as store_service
     from wildlift.annotate.service import fit_video
     from wildlift.rt import service
@@ -51,5 +54,5 @@ def fitted_store(flight: Path, store: Path, video_id: str) -> FitResult:
                    prompt=species, video_id=video_id)
     service.reconstruct(store, video_id, reconstruction_backend("synthetic", input_dir=flight))
     service.segment(store, video_id, segmentation_backend("synthetic", input_dir=flight))
-    service.track_video(store, video_id)
+    service.track_video(store, video_id, tracker_config=tracker)
     return fit_video(store, video_id)

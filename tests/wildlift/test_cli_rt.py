@@ -50,11 +50,14 @@ def test_the_stage_runs_command_by_command(tmp_path, flight):
     assert json.loads(settings)["tracker"]["birth_evidence"] == 100.0
     run("track", "--store", store, "z", "--birth-evidence", "-1", code=2)
     run("track", "--store", store, "z", "--along-ray-weight", "0", code=2)
-    run("track", "--store", store, "z", "--along-ray-weight", "0.25")
+    # The paper's tracker, with one of its settings changed back.
+    run("track", "--store", store, "z", "--paper", "--along-ray-weight", "0.25")
     settings = json.loads(run("query", "--store", store, "--format", "json",
                               "SELECT settings FROM rt_runs WHERE stage = 'track' "
                               "ORDER BY global_position DESC LIMIT 1").stdout)[0]["settings"]
-    assert json.loads(settings)["tracker"]["along_ray_weight"] == 0.25
+    tracker = json.loads(settings)["tracker"]
+    assert (tracker["along_ray_weight"], tracker["scale_mode"], tracker["birth_evidence"]) \
+        == (0.25, "absolute", 0.0)
 
 
 def test_telemetry_without_cues_is_one_line_and_writes_nothing(tmp_path, flight):

@@ -140,7 +140,7 @@ def test_a_changed_segment_option_reruns_segment_and_everything_after(first, fli
 @pytest.mark.slow
 @pytest.mark.parametrize("change, ran, why", [
     ({"prompt": ["zebra", "giraffe"]}, STAGES[2:], "prompt changed"),
-    ({"settings": PipelineSettings(tracker=TrackerConfig(scale_mode="normalised"))},
+    ({"settings": PipelineSettings(tracker=TrackerConfig.paper())},
      STAGES[3:], "tracker settings changed"),
     ({"settings": PipelineSettings(depth_median=0)}, STAGES[4:], "fit settings changed"),
     ({"settings": PipelineSettings(fit=FitSettings(amodal=False))}, STAGES[4:],

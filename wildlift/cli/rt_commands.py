@@ -140,28 +140,33 @@ def segment(store_path: Path, video_id: str, backend: str, input_dir: Path | Non
 @click.command()
 @store_option
 @click.argument("video_id")
-@click.option("--scale-mode", type=click.Choice(["absolute", "normalised"]), default="absolute",
-              show_default=True,
-              help="absolute: the paper's gates in reconstruction units; normalised: gates in "
-                   "units of the median animal size, for reconstructions of unknown scale.")
+@click.option("--scale-mode", type=click.Choice(["absolute", "normalised"]),
+              default="normalised", show_default=True,
+              help="normalised: gates in units of the median animal size, for "
+                   "reconstructions of unknown scale; absolute: the paper's gates in "
+                   "reconstruction units.")
 @click.option("--delta-max", type=float, help="Association distance (default: the paper's 8.0).")
-@click.option("--birth-evidence", type=click.FloatRange(min=0.0), default=0.0,
+@click.option("--birth-evidence", type=click.FloatRange(min=0.0), default=1.0,
               show_default=True,
               help="Evidence a new track needs to become an identity: the sum of its "
                    "detections' scores, each after the first times its 3D consistency "
                    "(0: every track is one, the paper). A track that never gathers it "
                    "gives its detections no track, with the reason in `detections`.")
 @click.option("--along-ray-weight", type=click.FloatRange(min=0.0, min_open=True, max=1.0),
-              default=1.0, show_default=True,
+              default=0.25, show_default=True,
               help="Weight of a distance's part along the camera's viewing ray in the gates "
                    "and the cost (1: every direction alike, the paper): a reconstruction's "
                    "depth errs along the rays, its directions do not.")
+@click.option("--paper", is_flag=True,
+              help="The paper's tracker: --scale-mode absolute --birth-evidence 0 "
+                   "--along-ray-weight 1 (each of those given as well wins).")
 @click.option("--min-confidence", type=click.FloatRange(min=1.0), default=1.0,
               show_default=True,
               help="Lift only pixels whose reconstruction confidence is at least this "
                    "(CUT3R's is >= 1; its demo shows points from 1.5). Recorded with the run.")
 def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | None,
-          birth_evidence: float, along_ray_weight: float, min_confidence: float) -> None:
+          birth_evidence: float, along_ray_weight: float, paper: bool,
+          min_confidence: float) -> None:
     """Lift every mask of VIDEO_ID to a 3D cluster and track the clusters (Kalman filter,
     Hungarian assignment, dormant pool for re-identification).
 
@@ -170,7 +175,7 @@ def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | N
     \b
         wildlift track --store ./survey DJI_0068
         wildlift track --store ./survey DJI_0068 --min-confidence 1.5
-        wildlift track --store ./survey DJI_0068 --birth-evidence 1 --along-ray-weight 0.25
+        wildlift track --store ./survey DJI_0068 --paper --along-ray-weight 0.25
         wildlift query --store ./survey "SELECT * FROM tracklets"
     """
     import dataclasses
@@ -179,8 +184,12 @@ def track(store_path: Path, video_id: str, scale_mode: str, delta_max: float | N
     from wildlift.rt.lift import LiftConfig
     from wildlift.rt.track import TrackerConfig
 
-    config = TrackerConfig(scale_mode=scale_mode, birth_evidence=birth_evidence,
-                           along_ray_weight=along_ray_weight)
+    given = {name: value for name, value in (("scale_mode", scale_mode),
+                                             ("birth_evidence", birth_evidence),
+                                             ("along_ray_weight", along_ray_weight))
+             if click.get_current_context().get_parameter_source(name)
+             is not click.core.ParameterSource.DEFAULT}
+    config = TrackerConfig.paper(**given) if paper else TrackerConfig(**given)
     if delta_max is not None:
         config = dataclasses.replace(config, delta_max=delta_max)
     _say(service.track_video(store_path, video_id, tracker_config=config,

@@ -58,7 +58,9 @@ _INVALID = 1e6
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    """The tracker's settings; the defaults are the paper's (gating: the module's text).
+    """The tracker's settings (gating: the module's text). The defaults are the paper's
+    except three, measured on held-out flights (README, WildLIFT-RT): normalised gates,
+    births at evidence 1 and the along-ray weight 0.25; `paper` gives the paper's own.
 
     Lengths are reconstruction units, variances their squares, in "absolute" mode; in
     "normalised" mode they are in units of the median of every observation's size seen
@@ -81,10 +83,17 @@ class TrackerConfig:
     dt: float = 1.0  # frames
     initial_position_variance: float = 1.0
     initial_velocity_variance: float = 10.0
-    scale_mode: str = "absolute"
-    birth_evidence: float = 0.0
+    scale_mode: str = "normalised"
+    birth_evidence: float = 1.0
     tentative_misses: int = 2
-    along_ray_weight: float = 1.0
+    along_ray_weight: float = 0.25
+
+    @classmethod
+    def paper(cls, **changes: Any) -> TrackerConfig:
+        """The paper's tracker: gates in reconstruction units, every detection an
+        identity, every direction alike."""
+        return cls(**{"scale_mode": "absolute", "birth_evidence": 0.0,
+                      "along_ray_weight": 1.0, **changes})
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:

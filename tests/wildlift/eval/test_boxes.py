@@ -15,6 +15,7 @@ from wildlift.eval.boxes import (
 )
 from wildlift.geometry import OrientedBoxes
 from wildlift.geometry.iou import iou_3d
+from wildlift.rt.track import TrackerConfig
 from wildlift.sim import PRESETS, SimOptions, simulate
 from wildlift.sim.species import ellipsoid_extent
 
@@ -101,7 +102,7 @@ def test_boxes_of_merged_tracks_are_scored_against_their_own_fits(tmp_path):
 
     flight, store = tmp_path / "flight", tmp_path / "store"
     simulate(flight, "zebra-crossing", 0, frames=40, size=(512, 288))  # a track ends, one begins
-    fitted_store(flight, store, "v")
+    fitted_store(flight, store, "v", TrackerConfig.paper())  # it splits one animal in two
     with open_for_reading(store) as opened:
         spans = opened.query("SELECT track_id, min(frame) AS a, max(frame) AS b FROM boxes "
                              "GROUP BY track_id ORDER BY track_id").to_pylist()

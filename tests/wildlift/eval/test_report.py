@@ -51,15 +51,16 @@ def test_measuring_only_reads_the_store(store, flight, raw):
     before = _events(store)
     measure_video(store, "v", flight, baselines=False, annotator=True)
     assert _events(store) == before
-    assert raw["effort"] and not raw["notes"]
+    # The one note: the 3D ablation's gates are the paper's, not the normalised ones.
+    assert raw["effort"] and len(raw["notes"]) == 1 and "3D ablation" in raw["notes"][0]
 
 
 def test_every_method_scores_the_same_boxes(store, raw):
     with open_for_reading(store) as opened:
         detections = {(r["frame"], r["x1"], r["y1"], r["x2"], r["y2"]) for r in opened.query(
             "SELECT frame, x1, y1, x2, y2 FROM detections").to_pylist()}
-    # ours as run (absolute gates, the default) and re-tracked with normalised ones
-    assert set(raw["predicted"]) == set(method_names(True)) - {f"{OURS}:absolute"}
+    # ours as run (normalised gates, the default) and re-tracked with absolute ones
+    assert set(raw["predicted"]) == set(method_names(True)) - {f"{OURS}:normalised"}
     for method, rows in raw["predicted"].items():
         assert rows and {(r[0], *r[2:6]) for r in rows} <= detections, method
     # the paper's protocol: its truth is made of detection boxes too

@@ -9,6 +9,8 @@ from wildlift.errors import InputError
 from wildlift.io import rle
 from wildlift.rt.track import KalmanCV3D, Observation, Tracker, TrackerConfig, track
 
+PAPER = TrackerConfig.paper()
+
 SHAPE = (120, 200)  # mask (H, W)
 
 
@@ -35,8 +37,8 @@ def _empty(tracker: Tracker, n: int) -> None:
         tracker.step([])
 
 
-def test_the_defaults_are_the_papers():
-    assert TrackerConfig().to_dict() == {
+def test_the_defaults_are_the_papers_but_three():
+    paper = {
         "delta_max": 8.0, "lambda_3d": 0.7, "lambda_2d": 0.3, "iou_threshold": 0.15,
         "soft_gate_distance": 0.3, "k_miss": 20, "k_dormant": 100, "reid_factor": 2.0,
         "position_variance": 0.5, "velocity_variance": 0.1, "measurement_variance": 1.0,
@@ -44,6 +46,9 @@ def test_the_defaults_are_the_papers():
         "scale_mode": "absolute", "birth_evidence": 0.0, "tentative_misses": 2,
         "along_ray_weight": 1.0,
     }
+    assert TrackerConfig.paper().to_dict() == paper
+    changed = {"scale_mode": "normalised", "birth_evidence": 1.0, "along_ray_weight": 0.25}
+    assert TrackerConfig().to_dict() == {**paper, **changed}
     with pytest.raises(InputError, match="scale_mode"):
         TrackerConfig(scale_mode="metric")
     with pytest.raises(InputError, match="birth_evidence"):
@@ -65,7 +70,7 @@ def _herd_with_a_bush(frames: int = 12) -> list[list[Observation]]:
 
 
 def test_a_track_that_never_gathers_the_evidence_is_no_identity_and_loses_no_detection():
-    config = TrackerConfig(birth_evidence=1.5)
+    config = TrackerConfig.paper(birth_evidence=1.5)
     out = track(_herd_with_a_bush(), config)
     # Every detection comes back, the animal's first ones too (offline: its track
     # confirmed at its second detection, 0.9 + 0.9 x consistency).
@@ -77,13 +82,13 @@ def test_a_track_that_never_gathers_the_evidence_is_no_identity_and_loses_no_det
     assert all("never confirmed: 2 detections" in a.reason and "< 1.5" in a.reason
                for a in bush)
     # The paper's tracker makes the bush an identity.
-    paper = track(_herd_with_a_bush())
+    paper = track(_herd_with_a_bush(), PAPER)
     assert {a.track_id for a in paper if a.det_index == 1} == {2}
     assert all(a.reason is None for a in paper)
 
 
 def test_a_tentative_track_ends_after_its_misses_and_is_never_dormant():
-    config = TrackerConfig(birth_evidence=5.0, tentative_misses=2)
+    config = TrackerConfig.paper(birth_evidence=5.0, tentative_misses=2)
     tracker = Tracker(config)
     tracker.step([_obs(0, (0.0, 0.0, 0.0), score=0.9)])
     tracker.step([])
@@ -99,7 +104,7 @@ def test_a_tentative_track_ends_after_its_misses_and_is_never_dormant():
 def test_evidence_counts_3d_consistency():
     # A new track's prediction is where it was born; a second detection 4.8 units away
     # (of a gate of 8) adds 1 - 4.8 / 8 of its score, one at the prediction all of it.
-    config = TrackerConfig(birth_evidence=1.5)
+    config = TrackerConfig.paper(birth_evidence=1.5)
     for x, score, confirmed in ((4.8, 1.0, False), (0.0, 0.6, True), (0.0, 0.4, False)):
         tracker = Tracker(config)
         tracker.step([_obs(0, (0.0, 0.0, 0.0))])
@@ -146,7 +151,7 @@ def test_the_kalman_filter_follows_the_textbook_equations(dt):
 
 def test_the_cost_is_the_papers_with_iou_from_bool_or_rle_masks():
     for mask in (_box(20), rle.encode(_box(20))):
-        tracker = Tracker()
+        tracker = Tracker(PAPER)
         tracker.step([_obs(0, (0, 0, 0), _box(10))])
         # Same place, box shifted by half its width: IoU = 200 / 600.
         (a,) = tracker.step([_obs(1, (0, 0, 0), mask)])
@@ -154,7 +159,7 @@ def test_the_cost_is_the_papers_with_iou_from_bool_or_rle_masks():
 
 
 def test_the_soft_gate_lets_a_close_detection_without_overlap_through():
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(3), mask=_box(10))
     # Disjoint masks (IoU 0) but 2.0 < 0.3 * 8 from the prediction: the same animal.
     (a,) = tracker.step([_obs(3, (2.0, 0, 0), _box(150))])
@@ -163,22 +168,22 @@ def test_the_soft_gate_lets_a_close_detection_without_overlap_through():
 
 
 def test_without_overlap_a_detection_beyond_the_soft_gate_starts_a_new_track():
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(3), mask=_box(10))
     (a,) = tracker.step([_obs(3, (3.0, 0, 0), _box(150))])
     assert (a.track_id, a.cost) == (2, None)
     # With overlapping masks the same 3 units is an ordinary match ...
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(3), mask=_box(10))
     assert tracker.step([_obs(3, (3.0, 0, 0), _box(14))])[0].track_id == 1
     # ... and beyond delta_max nothing matches, whatever the masks.
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(3), mask=_box(10))
     assert tracker.step([_obs(3, (8.5, 0, 0), _box(10))])[0].track_id == 2
 
 
 def test_associations_keep_to_one_class():
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(3))
     (a,) = tracker.step([_obs(3, (0, 0, 0), cls="rhino")])
     assert a.track_id == 2 and tracker.active_ids == (1, 2)
@@ -186,7 +191,7 @@ def test_associations_keep_to_one_class():
 
 @pytest.mark.parametrize(("misses", "dormant"), [(19, False), (20, True)])
 def test_a_track_turns_dormant_after_exactly_k_miss_misses(misses, dormant):
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(5))
     _empty(tracker, misses)
     assert tracker.dormant_ids == ((1,) if dormant else ())
@@ -209,7 +214,7 @@ def _walker_with_a_gap(cls_after: str) -> list[list[Observation]]:
 
 
 def test_a_dormant_track_is_reidentified_after_a_50_frame_gap():
-    out = track(_walker_with_a_gap("zebra"))
+    out = track(_walker_with_a_gap("zebra"), PAPER)
     walker = [a for a in out if a.det_index == 1]
     assert {a.track_id for a in walker} == {2}
     assert [a.frame for a in walker if a.reidentified] == [80]
@@ -219,7 +224,7 @@ def test_a_dormant_track_is_reidentified_after_a_50_frame_gap():
 
 
 def test_a_dormant_track_is_not_reidentified_across_classes():
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     out = [a for frame in _walker_with_a_gap("rhino") for a in tracker.step(frame)]
     after = {a.track_id for a in out if a.det_index == 1 and a.frame >= 80}
     assert after == {3} and not any(a.reidentified for a in out)
@@ -227,7 +232,7 @@ def test_a_dormant_track_is_not_reidentified_across_classes():
 
 
 def test_reidentification_takes_the_nearest_pair_first_and_each_track_once():
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     tracker.step([_obs(0, (0.0, 0, 0), det=0), _obs(0, (10.0, 0, 0), det=1)])
     _empty(tracker, 20)
     assert tracker.dormant_ids == (1, 2)
@@ -240,7 +245,7 @@ def test_reidentification_takes_the_nearest_pair_first_and_each_track_once():
 @pytest.mark.parametrize(("gap", "same"), [(119, True), (120, False)])
 def test_a_dormant_track_is_removed_after_k_dormant_frames(gap, same):
     # Unmatched for k_miss frames, then for k_dormant more: gone at the end of frame 120.
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     _static(tracker, range(1))
     _empty(tracker, gap)
     assert tracker.dormant_ids == ((1,) if same else ())
@@ -249,7 +254,7 @@ def test_a_dormant_track_is_removed_after_k_dormant_frames(gap, same):
 
 
 def test_new_tracks_get_fresh_ids_never_reused():
-    cfg = TrackerConfig(k_miss=2, k_dormant=3)
+    cfg = TrackerConfig.paper(k_miss=2, k_dormant=3)
     tracker = Tracker(cfg)
     first = tracker.step([_obs(0, (20.0 * k, 0, 0), det=k) for k in range(3)])
     assert [a.track_id for a in first] == [1, 2, 3]
@@ -262,7 +267,7 @@ def test_new_tracks_get_fresh_ids_never_reused():
 
 def test_crossing_animals_with_overlapping_masks_keep_their_ids():
     rng = np.random.default_rng(5)
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     ious, ids = [], {}
     for f in range(40):
         # A walks right, B left, 3 units apart in depth; in the image they pass each other.
@@ -277,7 +282,7 @@ def test_crossing_animals_with_overlapping_masks_keep_their_ids():
 
 
 def test_empty_frames_advance_the_prediction_one_frame_each():
-    tracker = Tracker()
+    tracker = Tracker(PAPER)
     for f in range(10):
         tracker.step([_obs(f, (3.0 * f, 0, 0), _box(10 + f))])
     _empty(tracker, 4)  # frames 10..13
@@ -314,7 +319,7 @@ def _herd(scale: float) -> list[list[Observation]]:
 
 
 def test_the_normalised_mode_does_not_see_the_reconstructions_scale():
-    normalised = TrackerConfig(scale_mode="normalised")
+    normalised = TrackerConfig.paper(scale_mode="normalised")
     unit = track(_herd(1.0), normalised)
     # Four animals, four identities, none lost during the short hides.
     assert len({a.track_id for a in unit}) == 4
@@ -324,7 +329,7 @@ def test_the_normalised_mode_does_not_see_the_reconstructions_scale():
     np.testing.assert_allclose([a.cost or 0.0 for a in scaled], [a.cost or 0.0 for a in unit],
                                rtol=1e-9, atol=1e-12)
     # The paper's absolute delta_max fragments the same herd at 37 times the scale.
-    assert len({a.track_id for a in track(_herd(37.0))}) > 4
+    assert len({a.track_id for a in track(_herd(37.0), PAPER)}) > 4
 
 
 @pytest.mark.parametrize("offset, weight, same", [
@@ -335,7 +340,7 @@ def test_the_normalised_mode_does_not_see_the_reconstructions_scale():
 def test_distance_along_the_viewing_ray_counts_at_its_weight(offset, weight, same):
     # The camera looks along +z at the animal from 50 units.
     eye = np.array([0.0, 0.0, -50.0])
-    config = TrackerConfig(along_ray_weight=weight, soft_gate_distance=1.0)
+    config = TrackerConfig.paper(along_ray_weight=weight, soft_gate_distance=1.0)
     tracker = Tracker(config)
     first = Observation(0, 0, "zebra", np.zeros(3), _box(10), 1.0, eye=eye)
     moved = Observation(1, 0, "zebra", np.asarray(offset), _box(150), 1.0, eye=eye)
@@ -346,4 +351,4 @@ def test_distance_along_the_viewing_ray_counts_at_its_weight(offset, weight, sam
         TrackerConfig(along_ray_weight=0.0)
     # Without the camera centre the weight cannot be honoured: refused, not ignored.
     with pytest.raises(InputError, match="camera centre"):
-        Tracker(TrackerConfig(along_ray_weight=0.5)).step([_obs(0, (0.0, 0.0, 0.0))])
+        Tracker(TrackerConfig.paper(along_ray_weight=0.5)).step([_obs(0, (0.0, 0.0, 0.0))])
