@@ -423,10 +423,11 @@ class TrackDimsSet(DomainEvent):
 @register
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TracksMerged(DomainEvent):
-    """A person said two tracks are one animal: ``merged_track_id`` joins ``track_id``."""
+    """Two tracks are one animal: ``merged_track_id`` joins ``track_id``. A person said so,
+    or the stitching pass (``evidence`` then says on what)."""
 
     EVENT_TYPE: ClassVar[str] = "TracksMerged"
-    SCHEMA_VERSION: ClassVar[int] = 2
+    SCHEMA_VERSION: ClassVar[int] = 3
 
     video_id: str
     track_id: int
@@ -435,6 +436,9 @@ class TracksMerged(DomainEvent):
     """Whose box joins the merged track at a frame where both tracks have one (``kept`` or
     ``merged``), unless exactly one of the two is rejected: the other box stays on
     ``merged_track_id``, so a merge never drops a box."""
+    evidence: dict[str, Any] | None = None
+    """The stitching pass's measurements of the link (`wildlift.rt.stitch.Link`); None
+    for a person's merge."""
 
 
 def _merged_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
@@ -443,7 +447,31 @@ def _merged_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
     return {**payload, "prefer": "kept"}
 
 
+def _merged_v2_v3(payload: dict[str, Any]) -> dict[str, Any]:
+    return {**payload, "evidence": None}  # before v3 only people merged
+
+
 UPCASTERS["TracksMerged", 1] = _merged_v1_v2
+UPCASTERS["TracksMerged", 2] = _merged_v2_v3
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StitchingRan(DomainEvent):
+    """A stitching run over a fitting run's tracks finished; its links are the
+    `TracksMerged` events appended with it."""
+
+    EVENT_TYPE: ClassVar[str] = "StitchingRan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    run_id: str
+    track_run_id: str
+    fit_run_id: str
+    settings: dict[str, Any]
+    n_tracks: int
+    """Tracks it read."""
+    n_links: int
 
 
 @register

@@ -1,5 +1,5 @@
-"""One call from a video to viewpoint coverage: ingest, reconstruct, segment, track, fit
-and viewpoints, each skipped when the store already holds its output for the same inputs
+"""One call from a video to viewpoint coverage: ingest, reconstruct, segment, track, fit,
+stitch and viewpoints, each skipped when the store already holds its output for the same inputs
 and configuration.
 
 Resumability. Every stage has a fingerprint: the sha256 of the canonical JSON of its
@@ -20,6 +20,8 @@ Where each stage's stored inputs come from:
   ingest clears the video's frames and detections, so a run before it is stale).
 - track: the latest ``TrackingRan`` (lift, tracker, seg_run_id, recon_run_id).
 - fit: the latest ``FittingRan`` (fit options, lift with depth median, track_run_id).
+- stitch: the latest ``StitchingRan`` (settings, fit_run_id); off (``stitch`` None in
+  `PipelineSettings`) it is skipped and its earlier links stay.
 - viewpoints: the latest ``ViewpointsRan`` (settings); the fit run and the last edit of
   the video's track streams at its ``as_of_position``, so an edit made after it
   (a box moved, faces labelled) makes the viewpoints run again.
@@ -47,14 +49,15 @@ from wildlift.annotate.service import DEPTH_MEDIAN, fit_settings
 from wildlift.annotate.track_fit import FitSettings
 from wildlift.errors import InputError
 from wildlift.rt.lift import LiftConfig
+from wildlift.rt.stitch import StitchConfig
 from wildlift.rt.track import TrackerConfig
 from wildlift.session import Session, SessionLike, as_session, init_store
 from wildlift.viewpoint.service import ViewpointSettings
 
-STAGES = ("ingest", "reconstruct", "segment", "track", "fit", "viewpoints")
+STAGES = ("ingest", "reconstruct", "segment", "track", "fit", "stitch", "viewpoints")
 
 _RUN_EVENTS = ("VideoRegistered", "TelemetryMatched", "ReconstructionRan", "SegmentationRan",
-               "TrackingRan", "FittingRan", "ViewpointsRan")
+               "TrackingRan", "FittingRan", "StitchingRan", "ViewpointsRan")
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,8 @@ class PipelineSettings:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     fit: FitSettings = field(default_factory=FitSettings)
     depth_median: int = DEPTH_MEDIAN
+    stitch: StitchConfig | None = field(default_factory=StitchConfig)
+    """None: no stitching pass."""
     viewpoints: ViewpointSettings = field(default_factory=ViewpointSettings)
 
 
@@ -404,6 +409,8 @@ class _Plan:
     # -- deciding --------------------------------------------------------------------------
 
     def _decide(self, stage: str, log: _Log) -> _Decision:
+        if stage == "stitch" and self.settings.stitch is None:
+            return _Decision(False, "off")
         if stage == "ingest":
             # Decided even when forced: a different file under the same id is refused.
             decision = self.decide_ingest(log)
@@ -493,6 +500,17 @@ class _Plan:
         stored = {"tracking run": p["track_run_id"], "fit settings": p["settings"]}
         return _compare(wanted, stored, _run_of(ran), "same tracks and fit settings")
 
+    def decide_stitch(self, log: _Log) -> _Decision:
+        assert self.settings.stitch is not None  # `_decide` skips the stage when off
+        wanted = {"fit run": self.current["fit"],
+                  "stitch settings": _plain(self.settings.stitch.to_dict())}
+        ran = log.latest("StitchingRan")
+        if ran is None:
+            return _Decision(True, "")
+        p = ran.payload
+        stored = {"fit run": p["fit_run_id"], "stitch settings": p["settings"]}
+        return _compare(wanted, stored, _run_of(ran), "same fit and stitch settings")
+
     def decide_viewpoints(self, log: _Log) -> _Decision:
         wanted = {"fit run": self.current["fit"], "box edits": log.last_edit(),
                   "viewpoint settings": _plain(self.settings.viewpoints.to_json())}
@@ -573,6 +591,13 @@ def _run_fit(plan: _Plan, session: Session) -> StageRun:
     return f.run_id, f"{f.n_boxes:,} boxes on {f.n_tracks:,} tracks{scale}", f.warnings
 
 
+def _run_stitch(plan: _Plan, session: Session) -> StageRun:
+    from wildlift.annotate.stitching import stitch_video
+
+    s = stitch_video(session, plan.video_id, plan.settings.stitch)
+    return s.run_id, f"{len(s.links):,} links among {s.n_tracks:,} tracks", ()
+
+
 def _run_viewpoints(plan: _Plan, session: Session) -> StageRun:
     from wildlift.viewpoint.service import compute_viewpoints
 
@@ -588,6 +613,7 @@ PIPELINE = (
     Stage("segment", "SegmentationRan", _Plan.decide_segment, _run_segment),
     Stage("track", "TrackingRan", _Plan.decide_track, _run_track),
     Stage("fit", "FittingRan", _Plan.decide_fit, _run_fit),
+    Stage("stitch", "StitchingRan", _Plan.decide_stitch, _run_stitch),
     Stage("viewpoints", "ViewpointsRan", _Plan.decide_viewpoints, _run_viewpoints),
 )
 """The stages of `run_video`, in order."""

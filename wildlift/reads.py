@@ -415,3 +415,32 @@ def track_classes(store: SessionLike, video_id: str) -> dict[int, str]:
 
     with as_session(store).reading() as opened:
         return by_lineage(opened, video_id)
+
+
+def detection_identities(store: SessionLike, video_id: str) -> dict[tuple[int, int], int]:
+    """``{(frame, det_id): track_id}`` of the video's tracked detections as people see
+    them now: the track holding the box fitted to the detection, after merges and
+    splits (the stitching pass's included); a detection without a box goes with the
+    track holding most of its tracker track's boxes, else keeps its tracker track. The
+    tracker's own ids are where the boxes are of another tracking run."""
+    session = as_session(store)
+    with session.reading():
+        fitted = session.rows("SELECT DISTINCT track_run_id FROM box_fits WHERE video_id = ?",
+                              [video_id])
+        latest = session.rows("SELECT DISTINCT track_run_id FROM detections WHERE "
+                              "video_id = ? AND track_id IS NOT NULL", [video_id])
+        current = len(fitted) == 1 and fitted == latest
+        rows = session.rows(f"""
+            WITH owner AS (
+                SELECT det_track_id, arg_max(track_id, n) AS track_id FROM (
+                    SELECT det_track_id, track_id, count(*) AS n FROM boxes
+                    WHERE video_id = ? AND det_track_id IS NOT NULL GROUP BY ALL)
+                GROUP BY det_track_id)
+            SELECT d.frame, d.det_id, {"coalesce(b.track_id, o.track_id, d.track_id)"
+                                       if current else "d.track_id"} AS track_id
+            FROM detections d
+            LEFT JOIN boxes b ON b.video_id = d.video_id AND b.frame = d.frame
+                             AND b.det_track_id = d.track_id
+            LEFT JOIN owner o ON o.det_track_id = d.track_id
+            WHERE d.video_id = ? AND d.track_id IS NOT NULL""", [video_id, video_id])
+    return {(r["frame"], r["det_id"]): int(r["track_id"]) for r in rows}

@@ -98,7 +98,7 @@ def test_kill_9_at_every_commit_of_every_stage(tmp_path, flight, reference):
             pytest.fail(f"{point}: the run never finished")
     stages = {stage for (_, stage) in survived}
     # every stage was interrupted before its commit (and rerun from there)
-    assert {"ingest", "reconstruct", "segment", "track", "fit", "viewpoints"} <= stages
+    assert {"ingest", "reconstruct", "segment", "track", "fit", "stitch", "viewpoints"} <= stages
     record("faults", "kill -9 at each commit of each pipeline stage, then rerun",
            injected=sum(survived.values()), survived=sum(survived.values()), events_lost=0,
            duplicates=0, by_stage=sorted(f"{p} / rerun from {s}" for p, s in survived))

@@ -13,6 +13,7 @@ from wildlift.annotate.track_fit import FitSettings
 from wildlift.cli.run_commands import STAGE_NAMES, run
 from wildlift.errors import InputError
 from wildlift.pipeline import STAGES, PipelineSettings, RunReport, StageReport, run_video
+from wildlift.rt.stitch import StitchConfig
 from wildlift.rt.track import TrackerConfig
 from wildlift.session import Session
 from wildlift.sim import simulate
@@ -93,16 +94,16 @@ def test_a_second_identical_run_skips_every_stage_and_appends_nothing(first, fli
 
 
 @pytest.mark.slow
-def test_forcing_fit_reruns_fit_and_viewpoints_only(first, flight, tmp_path):
+def test_forcing_fit_reruns_fit_stitch_and_viewpoints_only(first, flight, tmp_path):
     store = _copy(first, tmp_path)
     before = _runs(first[1])
     with service.open_for_reading(store) as opened:
         rt_runs = opened.query("SELECT run_id FROM rt_runs ORDER BY 1").to_pylist()
     report = _run(store, flight, force=["fit"])
-    assert report.ran == ["fit", "viewpoints"]
+    assert report.ran == ["fit", "stitch", "viewpoints"]
     after = _runs(report)
     assert all(after[s] == before[s] for s in STAGES[:4])
-    assert all(after[s] != before[s] for s in ("fit", "viewpoints"))
+    assert all(after[s] != before[s] for s in ("fit", "stitch", "viewpoints"))
     assert report.stage("fit").detail.endswith("(forced)")
     with service.open_for_reading(store) as opened:
         assert opened.query("SELECT run_id FROM rt_runs ORDER BY 1").to_pylist() == rt_runs
@@ -132,7 +133,7 @@ def test_a_changed_segment_option_reruns_segment_and_everything_after(first, fli
                        telemetry=flight / "video.SRT", video_id="z",
                        reconstruct_options={"input_dir": flight, "seed": 0},
                        segment_options={"input_dir": flight, "seed": 1})
-    assert report.ran == ["segment", "track", "fit", "viewpoints"]
+    assert report.ran == ["segment", "track", "fit", "stitch", "viewpoints"]
     assert "backend settings changed since run" in report.stage("segment").detail
     assert report.stage("reconstruct").run_id == first[1].stage("reconstruct").run_id
 
@@ -145,7 +146,9 @@ def test_a_changed_segment_option_reruns_segment_and_everything_after(first, fli
     ({"settings": PipelineSettings(depth_median=0)}, STAGES[4:], "fit settings changed"),
     ({"settings": PipelineSettings(fit=FitSettings(amodal=False))}, STAGES[4:],
      "fit settings changed"),
-    ({"settings": PipelineSettings(viewpoints=ViewpointSettings(grid=4))}, STAGES[5:],
+    ({"settings": PipelineSettings(stitch=StitchConfig(max_gap=50))}, STAGES[5:],
+     "stitch settings changed"),
+    ({"settings": PipelineSettings(viewpoints=ViewpointSettings(grid=4))}, STAGES[6:],
      "viewpoint settings changed"),
 ])
 def test_a_changed_setting_reruns_its_stage_and_those_after(first, flight, tmp_path, change,
@@ -154,6 +157,13 @@ def test_a_changed_setting_reruns_its_stage_and_those_after(first, flight, tmp_p
     report = _run(store, flight, **change)
     assert report.ran == list(ran)
     assert why in report.stage(ran[0]).detail
+
+
+def test_stitching_off_is_skipped_and_keeps_its_links(first, flight, tmp_path):
+    store = _copy(first, tmp_path)
+    report = _run(store, flight, settings=PipelineSettings(stitch=None))
+    assert report.stage("stitch").status == "skipped" and report.stage("stitch").detail == "off"
+    assert report.ran == []
 
 
 @pytest.mark.slow
@@ -291,7 +301,7 @@ def test_a_rerun_of_real_footage_needs_no_backend_options_again(tmp_path, flight
                       segment="precomputed", segment_options={"input_dir": flight / "gsam2"})
     assert first.video_id == "DJI_0068" and len(first.ran) == len(STAGES)
     again = run_video(store, real, prompt=["zebra"], force=["fit"])
-    assert again.ran == ["fit", "viewpoints"]
+    assert again.ran == ["fit", "stitch", "viewpoints"]
 
 
 @pytest.mark.slow

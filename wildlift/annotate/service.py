@@ -628,7 +628,8 @@ def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
 
 # --- undo ----------------------------------------------------------------------------------
 # An edit is undone by compensating events built from the history's ``before``: the log
-# keeps both. Merges, splits and a box made where there was none have no compensation.
+# keeps both. A merge is undone by a split where the merged track began after the kept one
+# ended; splits, other merges and a box made where there was none have no compensation.
 
 
 def last_commit(store: SessionLike, video_id: str, track_id: int) -> tuple[int, int]:
@@ -663,10 +664,13 @@ def plan_undo(store: SessionLike, video_id: str, track_id: int, version_before: 
     if not rows:
         raise InputError("its events are not in the history")
     kinds = {r["event_type"] for r in rows}
-    if kinds & {"TracksMerged", "TrackSplit"}:
-        raise InputError("merges and splits cannot be compensated; split or merge again")
     olds = [json.loads(r["before"]) if r["before"] else None for r in rows]
     t = track_id
+    if kinds == {"TracksMerged"}:
+        # Last merged, first out: each split parts the track as it was before that merge.
+        return [e for old in reversed(olds) for e in _unmerge(video_id, t, old)]
+    if kinds & {"TracksMerged", "TrackSplit"}:
+        raise InputError("splits cannot be compensated; merge the tracks again")
     if kinds <= {"BoxSet", "TrackDimsSet"} and "BoxSet" in kinds:
         boxes = [(r, o) for r, o in zip(rows, olds, strict=True) if r["event_type"] == "BoxSet"]
         made = [r["frame"] for r, o in boxes if o is None]
@@ -699,6 +703,26 @@ def plan_undo(store: SessionLike, video_id: str, track_id: int, version_before: 
         return [BoxReviewed(video_id=video_id, track_id=t, frame=frame,
                             verdict=old["verdict"])]
     raise InputError(f"{row['event_type']} cannot be compensated")
+
+
+def _unmerge(video_id: str, kept: int, before: dict[str, Any] | None) -> list[DomainEvent]:
+    """The split that takes a merged track out again: possible where it began after the
+    kept track ended (as the stitching's merges do), so one split frame parts them."""
+    spans = (before or {}).get("spans")
+    if spans is None:
+        raise InputError("this merge was recorded before merges kept what an undo needs; "
+                         "split the track by hand")
+    gone = int(before["tracks"][1])
+    ours, theirs = spans[str(kept)], spans[str(gone)]
+    if ours is None or theirs is None or theirs[0] <= ours[1]:
+        raise InputError(f"track {gone} did not begin after track {kept} ended, so no one "
+                         f"frame parts them again; split the track by hand")
+    undone: list[DomainEvent] = [TrackSplit(video_id=video_id, track_id=kept,
+                                            frame=int(theirs[0]), new_track_id=gone)]
+    if before.get("took_size"):
+        # The merge gave the kept track the size a person set for the other one.
+        undone.append(TrackDimsSet(video_id=video_id, track_id=kept, frame=int(ours[0])))
+    return undone
 
 
 def apply_undo(store: SessionLike, video_id: str, track_id: int,

@@ -98,7 +98,8 @@ def _register() -> None:
     main.add_command(sim_commands.sim)
     main.add_command(telemetry_commands.telemetry)
     for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
-                    rt_commands.track, annotate_commands.fit, annotate_commands.edit,
+                    rt_commands.track, annotate_commands.fit, annotate_commands.stitch,
+                    annotate_commands.edit,
                     annotate_commands.history, viewpoint_commands.viewpoints,
                     app_commands.annotate, run_commands.run,
                     batch_commands.batch, eval_commands.eval_command,

@@ -83,6 +83,51 @@ def fit(store_path: Path, video_id: str, depth_median: int, options: tuple[str, 
         click.echo(f"warning: {warning}", err=True)
 
 
+@click.command()
+@store_option
+@click.argument("video_id")
+@click.option("--max-gap", type=click.IntRange(min=1), default=300, show_default=True,
+              help="Most sampled frames between a track's end and the start of the track "
+                   "it continues into.")
+@click.option("--speed", type=click.FloatRange(min=0.0), default=1.0, show_default=True,
+              help="Body lengths per second a hidden animal may have walked.")
+@click.option("--tolerance", type=click.FloatRange(min=0.0), default=1.0, show_default=True,
+              help="Body lengths a link may be off beyond that walk.")
+@click.option("--no-group", is_flag=True,
+              help="Do not look for a displacement that several animals leaving and "
+                   "coming back together share.")
+@click.option("--dry-run", is_flag=True, help="Print the links; append nothing.")
+def stitch(store_path: Path, video_id: str, max_gap: int, speed: float, tolerance: float,
+           no_group: bool, dry_run: bool) -> None:
+    """Link the fitted tracks of VIDEO_ID across gaps (one animal hidden, out of view or
+    missed for a while): each link merges the later track into the earlier, with the
+    evidence in the history (`wildlift history`); `wildlift edit undo` on the kept track
+    undoes the last one. `wildlift run` does this after the fit.
+
+    Example:
+
+    \b
+        wildlift stitch --store ./survey DJI_0068 --dry-run
+        wildlift stitch --store ./survey DJI_0068 --max-gap 600
+        wildlift history --store ./survey --video DJI_0068
+    """
+    from wildlift.annotate.stitching import stitch_video
+    from wildlift.rt.stitch import StitchConfig
+
+    config = StitchConfig(max_gap=max_gap, speed=speed, tolerance=tolerance,
+                          group=not no_group)
+    r = stitch_video(store_path, video_id, config, dry_run=dry_run)
+    for link in r.links:
+        e = link.evidence
+        shared = f", shared by {e['shared_by']}" if e["shared_by"] else ""
+        click.echo(f"track {link.merged} continues track {link.kept}: gap {e['gap_frames']} "
+                   f"frames, {e['residual_lengths']:.2f} of {e['allowed_lengths']:.2f} body "
+                   f"lengths allowed{shared}")
+    verb = "would link" if dry_run else "linked"
+    click.echo(f"{r.video_id}: {verb} {len(r.links)} pairs among {r.n_tracks} tracks"
+               + ("" if dry_run else f" (stitch run {r.run_id})"))
+
+
 @click.group(context_settings=CONTEXT_SETTINGS)
 def edit() -> None:
     """Refine boxes: every edit is an event on the track's stream.

@@ -159,7 +159,8 @@ def segment(store_path: Path, video_id: str, backend: str, input_dir: Path | Non
                    "depth errs along the rays, its directions do not.")
 @click.option("--paper", is_flag=True,
               help="The paper's tracker: --scale-mode absolute --birth-evidence 0 "
-                   "--along-ray-weight 1 (each of those given as well wins).")
+                   "--along-ray-weight 1 and its dormant pool (20 frames active, 100 "
+                   "dormant; each option given as well wins).")
 @click.option("--min-confidence", type=click.FloatRange(min=1.0), default=1.0,
               show_default=True,
               help="Lift only pixels whose reconstruction confidence is at least this "

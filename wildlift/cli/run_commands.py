@@ -11,7 +11,7 @@ from wildlift.cli.rt_commands import cut3r_options
 from wildlift.cli.store_commands import store_option
 from wildlift.errors import USER_ERRORS
 
-STAGE_NAMES = ("ingest", "reconstruct", "segment", "track", "fit", "viewpoints")
+STAGE_NAMES = ("ingest", "reconstruct", "segment", "track", "fit", "stitch", "viewpoints")
 """`wildlift.pipeline.STAGES`, spelled out so that ``wildlift --help`` imports nothing heavy
 (a test keeps the two equal)."""
 
@@ -64,7 +64,7 @@ def run(store_path: Path, video: Path, telemetry: Path | None, prompt: str,
         trust_checkpoint: bool, segment_backend: str | None, segment_input: Path | None,
         models: Path | None, tile: int | None, seed: int, force: tuple[str, ...],
         partial_telemetry: bool) -> None:
-    """Run VIDEO through every stage: ingest, reconstruct, segment, track, fit and
+    """Run VIDEO through every stage: ingest, reconstruct, segment, track, fit, stitch and
     viewpoints. A stage whose latest run had the same inputs and settings is skipped;
     a stage that runs makes every stage after it run. Prints a summary table and, last,
     the video id.

@@ -5,12 +5,13 @@
   score and class. Each runs twice: with its own defaults (``lost_track_buffer`` scaled
   by the video's frame rate, as the package intends) and with WildLIFT's birth and
   re-identification policy (``matched``): a track is born from any single detection and
-  lives ``k_miss + k_dormant`` frames unmatched, the thresholds that would discard a
-  detection set to 0. Their association thresholds stay their own.
+  lives as many frames unmatched as WildLIFT bridges (``lifetime``: the stitching's
+  ``max_gap`` where it ran, else ``k_miss + k_dormant``), the thresholds that would
+  discard a detection set to 0. Their association thresholds stay their own.
 - 3D: nearest-neighbour association of the lifted centroids without a Kalman filter
   (the paper's "CUT3R (3D)" ablation): Hungarian assignment on the distance to each
   track's last centroid, same class, within WildLIFT's gate; a track unmatched for
-  ``k_miss + k_dormant`` frames ends.
+  ``lifetime`` frames ends.
 
 The package outputs the detection boxes themselves, so every method is scored on the
 same boxes; only the identities differ. ``trackers`` is installed without its
@@ -117,9 +118,11 @@ def load_detections(store_path: Path, video_id: str) -> VideoDetections:
 
 
 def settings_for(name: str, setting: str, *, fps: float,
-                 config: TrackerConfig | None = None) -> dict[str, Any]:
+                 config: TrackerConfig | None = None, lifetime: int | None = None
+                 ) -> dict[str, Any]:
     """The constructor arguments of a 2D baseline: its defaults (only the frame rate
-    given) or matched to WildLIFT's policy (see the module)."""
+    given) or matched to WildLIFT's policy (see the module; ``lifetime`` default
+    ``k_miss + k_dormant``)."""
     config = config or TrackerConfig()
     if name not in TRACKERS_2D:
         raise InputError(f"unknown baseline {name!r}; choose from {', '.join(TRACKERS_2D)}")
@@ -130,7 +133,7 @@ def settings_for(name: str, setting: str, *, fps: float,
     # frame_rate 30 makes lost_track_buffer a count of frames (the package scales it by
     # frame_rate / 30).
     matched: dict[str, Any] = {"frame_rate": 30.0,
-                               "lost_track_buffer": config.k_miss + config.k_dormant,
+                               "lost_track_buffer": lifetime or config.k_miss + config.k_dormant,
                                "minimum_consecutive_frames": 1}
     if name in ("bytetrack", "botsort"):
         matched["track_activation_threshold"] = 0.0

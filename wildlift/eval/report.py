@@ -19,6 +19,7 @@ Tracking is scored by two protocols:
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
@@ -31,6 +32,7 @@ import pyarrow.parquet as pq
 from wildlift.errors import InputError
 from wildlift.eval import baselines as bl
 from wildlift.eval.effort import ACCEPT_IOU, ACCEPT_YAW_DEG, acceptable
+from wildlift.reads import detection_identities
 from wildlift.rt.track import SCALE_MODES, TrackerConfig
 
 PROTOCOLS = ("detections", "visible")
@@ -39,12 +41,17 @@ NN3D = "nn-3d"
 ALL = "all"
 
 
+UNSTITCHED = f"{OURS}:tracker"
+"""Ours before the stitching pass: the tracker's own identities."""
+
+
 def method_names(with_baselines: bool) -> list[str]:
-    """The methods in table order: ours (as run, then with the other gating mode), the 3D
+    """The methods in table order: ours (as people see the identities: after the
+    stitching), the tracker alone (as run, then with the other gating mode), the 3D
     ablation, each 2D baseline twice."""
     if not with_baselines:
-        return [OURS]
-    return [OURS, *(f"{OURS}:{mode}" for mode in SCALE_MODES), NN3D] + [
+        return [OURS, UNSTITCHED]
+    return [OURS, UNSTITCHED, *(f"{OURS}:{mode}" for mode in SCALE_MODES), NN3D] + [
         f"{n}:{s}" for n in bl.TRACKERS_2D for s in bl.SETTINGS]
 
 
@@ -103,6 +110,18 @@ def _tracker_config(store_path: Path, video_id: str) -> TrackerConfig:
     return TrackerConfig(**run.settings["tracker"])
 
 
+def _bridged(store_path: Path, video_id: str, config: TrackerConfig) -> int:
+    """The most frames our identities may bridge: the latest stitching run's ``max_gap``,
+    else the tracker's ``k_miss + k_dormant`` (what the baselines are matched to)."""
+    rows = _query(store_path, "SELECT payload FROM events WHERE event_type = 'StitchingRan' "
+                  "AND payload ->> 'video_id' = ? ORDER BY global_position DESC LIMIT 1",
+                  [video_id])
+    tracker = config.k_miss + config.k_dormant
+    if not rows:
+        return tracker
+    return max(tracker, int(json.loads(rows[0]["payload"])["settings"]["max_gap"]))
+
+
 def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: str | None = None,
                   baselines: bool = True, annotator: bool = False) -> dict[str, Any]:
     """The raw material for `summarise` (see the module). ``annotator`` runs the
@@ -127,7 +146,12 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
                   "visible": [r for r in truth_rows(flight_dir) if r[0] < n_frames]},
         "predicted": {}, "notes": []}
     config = _tracker_config(store_path, video_id)
-    ids = {OURS: detections.track_id}
+    identities = detection_identities(store_path, video_id)
+    ids = {OURS: np.array([-1 if t < 0 else identities.get((int(f), int(d)), t) for f, d, t
+                           in zip(detections.frame, detections.det_id, detections.track_id,
+                                  strict=True)], dtype=int),
+           UNSTITCHED: detections.track_id}
+    lifetime = _bridged(store_path, video_id, config)
     if baselines:
         if config.scale_mode != "absolute":
             raw["notes"].append("the 3D ablation gates at delta_max reconstruction units "
@@ -136,10 +160,11 @@ def measure_video(store_path: Path, video_id: str, flight_dir: Path, *, name: st
         ids[f"{OURS}:{other}"] = _retracked(store_path, video_id,
                                             dataclasses.replace(config, scale_mode=other))
         ids[NN3D] = bl.nearest_neighbour_3d(detections, gate=config.delta_max,
-                                            lifetime=config.k_miss + config.k_dormant)
+                                            lifetime=lifetime)
         for tracker in bl.TRACKERS_2D:
             for setting in bl.SETTINGS:
-                kwargs = bl.settings_for(tracker, setting, fps=detections.fps, config=config)
+                kwargs = bl.settings_for(tracker, setting, fps=detections.fps, config=config,
+                                         lifetime=lifetime)
                 images = _Frames(store_path, video_id) if tracker == "botsort" else None
                 ids[f"{tracker}:{setting}"] = bl.run_2d(detections, tracker, kwargs,
                                                         images=images)

@@ -65,8 +65,9 @@ PAPER_VIEWPOINTS = {  # accuracy, subset accuracy, mean IoU, macro F1
     "rhino": (0.950, 0.750, 0.917, 0.740), "elephant": (0.907, 0.535, 0.845, 0.539),
     "zebra": (0.857, 0.315, 0.763, 0.661)}
 
-LABELS = {OURS: "**WildLIFT-RT**", f"{OURS}:normalised": "WildLIFT-RT, normalised gates",
-          f"{OURS}:absolute": "WildLIFT-RT, absolute gates",
+LABELS = {OURS: "**WildLIFT-RT**", f"{OURS}:tracker": "WildLIFT-RT, tracker alone (no stitching)",
+          f"{OURS}:normalised": "WildLIFT-RT tracker, normalised gates",
+          f"{OURS}:absolute": "WildLIFT-RT tracker, absolute gates",
           NN3D: "3D nearest neighbour (no Kalman)",
           "bytetrack:default": "ByteTrack (defaults)", "bytetrack:matched": "ByteTrack (matched)",
           "ocsort:default": "OC-SORT (defaults)", "ocsort:matched": "OC-SORT (matched)",

@@ -59,8 +59,11 @@ _INVALID = 1e6
 @dataclass(frozen=True)
 class TrackerConfig:
     """The tracker's settings (gating: the module's text). The defaults are the paper's
-    except three, measured on held-out flights (README, WildLIFT-RT): normalised gates,
-    births at evidence 1 and the along-ray weight 0.25; `paper` gives the paper's own.
+    except these, measured on held-out flights (README, WildLIFT-RT): normalised gates,
+    births at evidence 1, the along-ray weight 0.25, and a track that gives up after 10
+    unmatched frames and is dormant for one, because the stitching pass
+    (`wildlift.rt.stitch`), which sees the whole video, re-identifies better than the
+    dormant pool. `paper` gives the paper's own.
 
     Lengths are reconstruction units, variances their squares, in "absolute" mode; in
     "normalised" mode they are in units of the median of every observation's size seen
@@ -74,8 +77,8 @@ class TrackerConfig:
     lambda_2d: float = 0.3
     iou_threshold: float = 0.15
     soft_gate_distance: float = 0.3  # as a share of delta
-    k_miss: int = 20
-    k_dormant: int = 100
+    k_miss: int = 10
+    k_dormant: int = 1
     reid_factor: float = 2.0
     position_variance: float = 0.5  # Q, per frame
     velocity_variance: float = 0.1  # Q, per frame
@@ -93,7 +96,7 @@ class TrackerConfig:
         """The paper's tracker: gates in reconstruction units, every detection an
         identity, every direction alike."""
         return cls(**{"scale_mode": "absolute", "birth_evidence": 0.0,
-                      "along_ray_weight": 1.0, **changes})
+                      "along_ray_weight": 1.0, "k_miss": 20, "k_dormant": 100, **changes})
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:

@@ -47,7 +47,7 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(Projector):
     name = "annotate"
-    version = 7
+    version = 8
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
               "face_labels", "history", "track_lineage", "video_scale", "track_dims")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
@@ -426,7 +426,10 @@ _INPUTS = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews")
 def _merged(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:
     video, kept, gone = p["video_id"], p["track_id"], p["merged_track_id"]
     rows = _rows(con)
-    plan = plan_merge(box_frames(rows, video, kept), box_frames(rows, video, gone), p["prefer"])
+    frames = {t: box_frames(rows, video, t) for t in (kept, gone)}
+    plan = plan_merge(frames[kept], frames[gone], p["prefer"])
+    sized = {t for (t,) in con.execute("SELECT track_id FROM track_dims WHERE video_id = ? AND "
+                                       "track_id IN (?, ?)", [video, kept, gone]).fetchall()}
     for table in _INPUTS:
         # The rule of `split_inputs`, in SQL; -1 holds A's rows on their way to B.
         con.execute(f"UPDATE {table} SET track_id = -1 WHERE video_id = ? AND track_id = ? "
@@ -445,8 +448,13 @@ def _merged(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> N
     for t in (kept, gone):
         _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
     # Where both had a box, the other one stays on ``gone``: the history says which frames.
-    _history(con, p, meta, "TracksMerged", {"tracks": [kept, gone]},
-             {"track": kept, "prefer": p["prefer"], "overlap_frames": list(plan.overlap)})
+    # The spans and sizes before are what an undo needs (`wildlift.annotate.service`).
+    spans = {str(t): [min(f), max(f)] if f else None for t, f in frames.items()}
+    _history(con, p, meta, "TracksMerged",
+             {"tracks": [kept, gone], "spans": spans,
+              "took_size": gone in sized and kept not in sized},
+             {"track": kept, "prefer": p["prefer"], "overlap_frames": list(plan.overlap),
+              "evidence": p.get("evidence")})
 
 
 def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:

@@ -47,7 +47,8 @@ def test_the_defaults_are_the_papers_but_three():
         "along_ray_weight": 1.0,
     }
     assert TrackerConfig.paper().to_dict() == paper
-    changed = {"scale_mode": "normalised", "birth_evidence": 1.0, "along_ray_weight": 0.25}
+    changed = {"scale_mode": "normalised", "birth_evidence": 1.0, "along_ray_weight": 0.25,
+               "k_miss": 10, "k_dormant": 1}
     assert TrackerConfig().to_dict() == {**paper, **changed}
     with pytest.raises(InputError, match="scale_mode"):
         TrackerConfig(scale_mode="metric")

@@ -1,0 +1,122 @@
+"""The stitching pass on constructed tracklets with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wildlift.errors import InputError
+from wildlift.rt.stitch import Link, StitchConfig, Tracklet, chains, stitch
+
+FPS = 10.0
+EYE = np.array([0.0, -40.0, 30.0])  # the drone, looking at the origin from the south
+
+
+def _walk(track_id: int, frames: range, start, velocity=(0.0, 0.0, 0.0), *,
+          cls: str = "zebra", size: float = 2.0) -> Tracklet:
+    f = np.array(frames)
+    positions = np.asarray(start, float) + np.outer(f - f[0], velocity)
+    return Tracklet(track_id, cls, f, positions, np.tile(EYE, (len(f), 1)), size)
+
+
+def test_an_animal_hidden_for_a_while_is_one_animal():
+    walk = (0.1, 0.0, 0.0)  # 1 unit/s = half a body length per second
+    a = _walk(1, range(0, 20), (0.0, 0.0, 0.0), walk)
+    b = _walk(2, range(40, 60), (4.0, 0.0, 0.0), walk)  # where the walk took it
+    links = stitch([a, b], FPS)
+    assert [(x.kept, x.merged) for x in links] == [(1, 2)]
+    e = links[0].evidence
+    assert e["gap_frames"] == 21 and e["shared_by"] == 0 and e["size_ratio"] == 1.0
+    assert e["residual_lengths"] <= e["allowed_lengths"]
+
+
+@pytest.mark.parametrize("other", [
+    _walk(2, range(40, 60), (60.0, 0.0, 0.0)),  # farther than it can have walked in 2 s
+    _walk(2, range(40, 60), (2.0, 0.0, 0.0), cls="giraffe"),  # another species
+    _walk(2, range(40, 60), (2.0, 0.0, 0.0), size=4.0),  # twice the size
+    _walk(2, range(10, 30), (2.0, 0.0, 0.0)),  # seen at the same time: two animals
+    _walk(2, range(400, 420), (0.0, 0.0, 0.0)),  # beyond max_gap
+])
+def test_no_link_where_one_animal_is_implausible(other):
+    a = _walk(1, range(0, 20), (0.0, 0.0, 0.0))
+    assert stitch([a, other], FPS, StitchConfig(max_gap=300)) == []
+
+
+def test_the_walk_allowed_grows_with_the_gap():
+    a = _walk(1, range(0, 10), (0.0, 0.0, 0.0))
+    far = (12.0, 0.0, 0.0)  # 6 body lengths
+    assert stitch([a, _walk(2, range(20, 30), far)], FPS) == []  # 1 s: 2 lengths allowed
+    assert len(stitch([a, _walk(2, range(70, 80), far)], FPS)) == 1  # 6 s: 7 allowed
+
+
+def test_depth_along_the_ray_counts_at_its_weight():
+    a = _walk(1, range(0, 10), (0.0, 0.0, 0.0))
+    ray = -EYE / np.linalg.norm(EYE)  # from the drone to the origin
+    deeper = _walk(2, range(20, 30), tuple(5.0 * ray))  # 2.5 lengths along the ray
+    assert len(stitch([a, deeper], FPS)) == 1  # 0.25 x 2.5 = 0.6 lengths
+    assert stitch([a, deeper], FPS, StitchConfig(along_ray_weight=1.0)) == []
+    across = _walk(2, range(20, 30), (5.0, 0.0, 0.0))
+    assert stitch([a, across], FPS) == []
+
+
+def _herd(shift) -> list[Tracklet]:
+    """Four zebras in a square of 1.5 body lengths that leave the view at frame 19 and
+    come back at frame 50, all moved by ``shift``; tracks 1-4 before, 5-8 after (in
+    another order)."""
+    spots = [np.array(v, float) for v in ((0, 0, 0), (3, 0, 0), (0, 3, 0), (3, 3, 0))]
+    before = [_walk(k + 1, range(0, 20), spots[k]) for k in range(4)]
+    after = [_walk(5 + i, range(50, 70), spots[k] + shift) for i, k in enumerate(_ORDER)]
+    return before + after
+
+
+_ORDER = (2, 0, 3, 1)
+_TRUTH = {(k + 1, 5 + i) for i, k in enumerate(_ORDER)}
+
+
+def test_a_herd_that_moved_together_links_by_its_formation():
+    shift = np.array([3.0, 0.0, 0.0])  # one spacing: each lands where a neighbour was
+    links = stitch(_herd(shift), FPS)
+    assert {(x.kept, x.merged) for x in links} == _TRUTH
+    assert all(x.evidence["shared_by"] == 4 for x in links)
+    assert all(x.evidence["residual_lengths"] < 0.01 for x in links)
+    # Without the shared displacement the two that landed on a neighbour's place are
+    # given the neighbour's track.
+    alone = stitch(_herd(shift), FPS, StitchConfig(group=False))
+    assert len(alone) == 4 and {(x.kept, x.merged) for x in alone} != _TRUTH
+
+
+def test_a_shared_displacement_beyond_max_offset_is_not_used():
+    links = stitch(_herd(np.array([40.0, 0.0, 0.0])), FPS, StitchConfig(max_offset=10.0))
+    assert links == []
+
+
+def test_a_chain_is_two_links_and_merges_into_its_first_track():
+    walk = (0.1, 0.0, 0.0)
+    tracks = [_walk(1, range(0, 10), (0.0, 0.0, 0.0), walk),
+              _walk(2, range(20, 30), (2.0, 0.0, 0.0), walk),
+              _walk(3, range(40, 50), (4.0, 0.0, 0.0), walk)]
+    links = stitch(tracks, FPS)
+    assert [(x.kept, x.merged) for x in links] == [(1, 2), (2, 3)]
+    assert [(x.kept, x.merged) for x in chains(links)] == [(1, 2), (1, 3)]
+    assert [(x.kept, x.merged) for x in stitch(tracks, FPS, exclude={(1, 2)})] == [(2, 3)]
+
+
+def test_chains_order_each_group_by_the_merged_track():
+    links = [Link(5, 9, {}), Link(1, 5, {}), Link(9, 12, {}), Link(2, 3, {})]
+    assert [(x.kept, x.merged) for x in chains(links)] == [(1, 5), (1, 9), (1, 12), (2, 3)]
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(InputError, match="positions"):
+        Tracklet(1, "zebra", np.arange(3), np.zeros((2, 3)), np.zeros((3, 3)), 1.0)
+    with pytest.raises(InputError, match="ascend"):
+        Tracklet(1, "zebra", np.array([2, 1]), np.zeros((2, 3)), np.zeros((2, 3)), 1.0)
+    with pytest.raises(InputError, match="size"):
+        Tracklet(1, "zebra", np.arange(2), np.zeros((2, 3)), np.zeros((2, 3)), 0.0)
+    with pytest.raises(InputError, match="along_ray_weight"):
+        StitchConfig(along_ray_weight=0.0)
+    a = _walk(1, range(0, 5), (0.0, 0.0, 0.0))
+    with pytest.raises(InputError, match="own track id"):
+        stitch([a, a], FPS)
+    with pytest.raises(InputError, match="fps"):
+        stitch([a], 0.0)

@@ -1,0 +1,137 @@
+"""The stitching stage: link a fitted video's tracks across gaps (`wildlift.rt.stitch`).
+
+It runs after the fit, on the tracks as they are now (people's merges and splits
+included), because it compares the tracks' sizes and the fit gives each track one. Each
+link is a `TracksMerged` of the later track into the earlier, appended by the stage's
+actor with its evidence, so it is in the history like a person's merge and is undone the
+same way (`wildlift edit undo` on the kept track).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from store import AppendBatch, uuid7
+from wildlift import reads
+from wildlift.errors import InputError
+from wildlift.events import StitchingRan, TracksMerged, track_stream, video_stream
+from wildlift.rt.service import stage_actor
+from wildlift.rt.stitch import Link, StitchConfig, Tracklet, chains, stitch
+from wildlift.session import Session, SessionLike, as_session
+
+
+@dataclasses.dataclass(frozen=True)
+class StitchResult:
+    video_id: str
+    run_id: str
+    n_tracks: int
+    links: tuple[Link, ...]
+    """As merged: ``kept`` is the track each ``merged`` joined (the first of a chain)."""
+    segment: Path | None = None
+    held_by: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class StitchInput:
+    tracklets: list[Tracklet]
+    fps: float
+    track_run_id: str
+    fit_run_id: str
+
+
+def stitch_input(session: Session, video_id: str) -> StitchInput:
+    """The video's tracks as the stitching reads them: each box that has a detection
+    gives the detection's centroid and the frame's camera centre; a track's size is the
+    median of its boxes' largest dimension."""
+    video = reads.video(session, video_id)
+    track_run = reads.latest_run(session, video_id, "track")
+    runs = session.rows("SELECT DISTINCT fit_run_id, track_run_id FROM box_fits "
+                        "WHERE video_id = ?", [video_id])
+    if track_run is None or not runs:
+        raise InputError(f"video {video_id!r} has no fitted boxes; run `wildlift fit` first")
+    if len(runs) != 1 or runs[0]["track_run_id"] != track_run.run_id:
+        raise InputError(f"the boxes of {video_id!r} are not fitted to its latest tracks; "
+                         "run `wildlift fit` first")
+    rows = session.rows("""
+        SELECT b.track_id, b.frame, d.centroid_x AS x, d.centroid_y AS y, d.centroid_z AS z,
+               greatest(b.l, b.w, b.h) AS size, f.cam2world
+        FROM boxes b
+        JOIN detections d ON d.video_id = b.video_id AND d.frame = b.frame
+                         AND d.track_id = b.det_track_id
+        JOIN frames f ON f.video_id = b.video_id AND f.frame = b.frame
+        WHERE b.video_id = ? AND d.dropped IS NULL AND d.centroid_x IS NOT NULL
+        ORDER BY b.track_id, b.frame""", [video_id])
+    classes = reads.track_classes(session, video_id)
+    by_track: dict[int, list[dict]] = {}
+    for r in rows:
+        by_track.setdefault(r["track_id"], []).append(r)
+    tracklets = []
+    for track_id, rs in by_track.items():
+        cam2world = np.array([r["cam2world"] for r in rs], dtype=float).reshape(-1, 4, 4)
+        tracklets.append(Tracklet(
+            track_id=int(track_id), class_name=classes.get(track_id) or "",
+            frames=np.array([r["frame"] for r in rs], dtype=int),
+            positions=np.array([[r["x"], r["y"], r["z"]] for r in rs], dtype=float),
+            eyes=cam2world[:, :3, 3], size=float(np.median([r["size"] for r in rs]))))
+    times = [f.t for f in video.frames]
+    span = times[-1] - times[0] if len(times) > 1 else 0.0
+    fps = (len(times) - 1) / span if span > 0 else video.fps  # the sampled frames' rate
+    return StitchInput(tracklets, float(fps), track_run.run_id, str(runs[0]["fit_run_id"]))
+
+
+def parted(session: Session, video_id: str) -> set[tuple[int, int]]:
+    """(track, new track) of every split since the video's latest tracking run: a
+    person's, or the undo of a merge. The stitching does not join them again."""
+    rows = session.rows("""
+        SELECT payload ->> 'track_id' AS track, payload ->> 'new_track_id' AS new
+        FROM events WHERE event_type = 'TrackSplit' AND payload ->> 'video_id' = ?
+        AND global_position > coalesce((SELECT max(global_position) FROM rt_runs
+                                         WHERE video_id = ? AND stage = 'track'), 0)""",
+                        [video_id, video_id])
+    return {(int(r["track"]), int(r["new"])) for r in rows}
+
+
+def stitch_video(store: SessionLike, video_id: str, config: StitchConfig | None = None, *,
+                 dry_run: bool = False) -> StitchResult:
+    """Link the video's fitted tracks across gaps and append each link as a merge, with a
+    `StitchingRan` recording the settings, in one batch (``dry_run``: append nothing).
+    Tracks a person split apart, or whose merge was undone, are not linked again."""
+    session = as_session(store)
+    config = config or StitchConfig()
+    with session.reading():
+        given = stitch_input(session, video_id)
+        versions = {t.track_id: session.stream_version(track_stream(video_id, t.track_id))
+                    for t in given.tracklets}
+        refused = parted(session, video_id)
+    links = chains(stitch(given.tracklets, given.fps, config, exclude=refused))
+    if dry_run:
+        return StitchResult(video_id, "", len(given.tracklets), tuple(links))
+    run_id = str(uuid7())
+    actor = stage_actor("stitch")
+    batches = []
+    by_kept: dict[int, list[Link]] = {}
+    for link in links:
+        by_kept.setdefault(link.kept, []).append(link)
+    for kept, group in by_kept.items():
+        batches.append(AppendBatch(
+            stream_id=track_stream(video_id, kept), expected_version=versions[kept],
+            events=[TracksMerged(video_id=video_id, track_id=kept,
+                                 merged_track_id=link.merged, prefer="kept",
+                                 evidence=link.evidence
+                                 ).to_new_event(actor=actor, correlation_id=run_id)
+                    for link in group]))
+        # A merged track's stream must not have moved since it was read either.
+        batches += [AppendBatch(stream_id=track_stream(video_id, link.merged),
+                                expected_version=versions[link.merged], events=[])
+                    for link in group]
+    batches.append(AppendBatch(stream_id=video_stream(video_id), events=[StitchingRan(
+        video_id=video_id, run_id=run_id, track_run_id=given.track_run_id,
+        fit_run_id=given.fit_run_id, settings=config.to_dict(),
+        n_tracks=len(given.tracklets), n_links=len(links)
+        ).to_new_event(actor=actor, correlation_id=run_id)]))
+    outcome = session.append(batches)
+    return StitchResult(video_id, run_id, len(given.tracklets), tuple(links),
+                        outcome.segment, outcome.held_by)
