@@ -30,6 +30,7 @@ from store_bench import cpu_model, write_section  # noqa: E402
 
 from wildlift.io import rle  # noqa: E402
 from wildlift.rt.lift import Cluster, LiftConfig, _cluster, lift  # noqa: E402
+from wildlift.rt.stitch import Tracklet, stitch  # noqa: E402
 from wildlift.rt.track import Observation, Tracker, TrackerConfig  # noqa: E402
 from wildlift.rt.types import Reconstruction  # noqa: E402
 from wildlift.sim import SUITE, build_scene  # noqa: E402
@@ -159,22 +160,40 @@ def herd_observations() -> list[list[Observation]]:
 
 
 def time_tracking(frames: list[list[Observation]], config: TrackerConfig
-                  ) -> tuple[float, float, int]:
-    """Median seconds per frame and total seconds over the sequence (best of 3), and the
-    number of identities the tracker made."""
-    best, per_frame, n_tracks = np.inf, [], 0
+                  ) -> tuple[float, float, int, list]:
+    """Median seconds per frame and total seconds over the sequence (best of 3), the
+    number of identities the tracker made, and its assignments."""
+    best, per_frame, n_tracks, assigned = np.inf, [], 0, []
     for _ in range(3):
-        tracker, times = Tracker(config), []
+        tracker, times, out = Tracker(config), [], []
         start = time.perf_counter()
-        ids = set()
         for observations in frames:
             t0 = time.perf_counter()
-            ids.update(a.track_id for a in tracker.step(observations))
+            out += tracker.step(observations)
             times.append(time.perf_counter() - t0)
         total = time.perf_counter() - start
         if total < best:
-            best, per_frame, n_tracks = total, times, len(ids)
-    return statistics.median(per_frame), best, n_tracks
+            best, per_frame, assigned = total, times, out
+            n_tracks = len({a.track_id for a in out})
+    return statistics.median(per_frame), best, n_tracks, assigned
+
+
+def time_stitching(frames: list[list[Observation]], assigned: list) -> tuple[float, int]:
+    """Best of 3 seconds of `stitch` over the tracker's tracks (each track's size the
+    observations' 1.5), and the identities after it."""
+    by_key = {(o.frame, o.det_index): o for f in frames for o in f}
+    rows: dict[int, list[Observation]] = {}
+    for a in assigned:
+        rows.setdefault(a.track_id, []).append(by_key[(a.frame, a.det_index)])
+    tracklets = [Tracklet(t, "zebra", np.array([o.frame for o in obs]),
+                          np.array([o.centroid for o in obs]), np.tile(HERD_EYE, (len(obs), 1)),
+                          1.5) for t, obs in rows.items()]
+    best, links = np.inf, []
+    for _ in range(3):
+        start = time.perf_counter()
+        links = stitch(tracklets, 30.0)
+        best = min(best, time.perf_counter() - start)
+    return best, len(tracklets) - len(links)
 
 
 def machine() -> str:
@@ -201,8 +220,9 @@ def main() -> None:
 
     frames = herd_observations()
     n_obs = sum(len(f) for f in frames)
-    track_median, track_total, n_tracks = time_tracking(frames, TrackerConfig())
-    paper_median, paper_total, paper_tracks = time_tracking(frames, TrackerConfig.paper())
+    track_median, track_total, n_tracks, assigned = time_tracking(frames, TrackerConfig())
+    stitch_total, n_stitched = time_stitching(frames, assigned)
+    paper_median, paper_total, paper_tracks, _ = time_tracking(frames, TrackerConfig.paper())
 
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
 
@@ -243,10 +263,12 @@ frames/s ({1 / best["lift"]:.0f}); {points:.0f} points lie under the {n_masks:.0
 
 **Tracking.** {TRACK_ANIMALS} animals over {TRACK_FRAMES} frames ({n_obs} observations;
 each missed on 5% of frames and hidden for 30 frames once, so some return from the dormant
-pool), RLE masks at 1280x720, the drone above them. With the defaults: median
-{track_median * 1e3:.2f} ms per frame, the whole sequence in {track_total:.2f} s =
-**{TRACK_FRAMES / track_total:.0f} frames/s** (best of 3), {n_tracks} identities for the
-{TRACK_ANIMALS} animals. The paper's tracker, in the same run: {paper_median * 1e3:.2f} ms,
+pool), RLE masks at 1280x720, the drone above them, sampled at 30 frames/s. With the
+defaults the tracker takes a median {track_median * 1e3:.2f} ms per frame, the whole
+sequence {track_total:.2f} s, and makes {n_tracks} tracks; the stitching pass over them
+takes {stitch_total * 1e3:.1f} ms and leaves {n_stitched} identities for the {TRACK_ANIMALS}
+animals: **{TRACK_FRAMES / (track_total + stitch_total):.0f} frames/s with stitching** (best of 3
+each). The paper's tracker in the same run: {paper_median * 1e3:.2f} ms per frame,
 {TRACK_FRAMES / paper_total:.0f} frames/s, {paper_tracks} identities.
 """
     write_section("rt", text)

@@ -105,6 +105,40 @@ def test_split_names_the_new_track_and_merge_refuses_shared_frames(store):
         *((1, f, 5.0) for f in range(10, 13))]
 
 
+def _spans(store):
+    rows = json.loads(run("query", "--store", store, "--format", "json",
+                          "SELECT track_id, min(frame) AS a, max(frame) AS b, count(*) AS n "
+                          "FROM boxes GROUP BY 1 ORDER BY 1").stdout)
+    return [(r["track_id"], r["a"], r["b"], r["n"]) for r in rows]
+
+
+def test_undo_of_a_merge_parts_the_tracks_again_where_one_followed_the_other(store):
+    run("edit", "split", "--store", store, "v", "1", "6")
+    run("edit", "keyframe", "--store", store, "v", "2", "8", "--mode", "full")
+    run("edit", "merge", "--store", store, "v", "1", "2")
+    assert _spans(store) == [(1, 0, 9, 10)]
+    assert run("edit", "undo", "--store", store, "v", "1").stdout.strip() == \
+        "track:v:1: now at version 3"
+    assert _spans(store) == [(1, 0, 5, 6), (2, 6, 9, 4)]  # track 2 has its id back
+    keyframes = json.loads(run("query", "--store", store, "--format", "json",
+                               "SELECT track_id, frame FROM boxes WHERE keyframe = 'full'"
+                               ).stdout)
+    assert keyframes == [{"track_id": 2, "frame": 8}]  # and its keyframe
+    history = run("history", "--store", store, "--track", "1").stdout.strip().splitlines()
+    assert [json.loads(h)["event_type"] for h in history][-2:] == ["TracksMerged", "TrackSplit"]
+    # Tracks that overlap in time have no one frame to part them at.
+    other = BoxesFitted(video_id="v", run_id="f", track_run_id="t", track_id=7, up="none",
+                        boxes=[{"frame": f, "center": [f, 5.0, 0.0], "dims": [2.0, 1.0, 1.0],
+                                "quat": [1.0, 0, 0, 0], "heading_confidence": 0.5,
+                                "n_points": 50} for f in range(3, 5)])
+    with store_service.open_store(store) as opened:
+        opened.append(video_stream("v"), [other.to_new_event(actor="pipeline:fit@0")])
+    run("edit", "merge", "--store", store, "v", "2", "7")  # 7 (3-4) ends before 2 (6-9)
+    result = run("edit", "undo", "--store", store, "v", "2", code=1)
+    assert "did not begin after track 2 ended" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
 @pytest.mark.slow
 def test_edits_go_through_the_process_that_holds_the_store(store):
     setup = f"""

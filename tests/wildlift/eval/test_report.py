@@ -12,7 +12,7 @@ from wildlift.cli import main
 from wildlift.eval import suite
 from wildlift.eval.boxes import synthetic_reconstruction_truth, true_boxes_in_recon
 from wildlift.eval.effort import acceptable, simulate_annotator, yaw_error_deg
-from wildlift.eval.report import OURS, measure_video, method_names, summarise
+from wildlift.eval.report import OURS, UNSTITCHED, measure_video, method_names, summarise
 from wildlift.geometry import OrientedBoxes
 from wildlift.geometry.iou import iou_3d
 from wildlift.pipeline import run_video
@@ -130,7 +130,8 @@ def test_eval_command_prints_tables_and_json(store, flight):
     result = runner.invoke(main, ["eval", "--store", str(store), "v", "--ground-truth",
                                   str(flight), "--no-baselines", "--format", "json"])
     summary = json.loads(result.output)
-    assert list(summary["tracking"]["detections"]["all"]) == [OURS]
+    # Ours as people see the identities (stitched), and the tracker's own.
+    assert list(summary["tracking"]["detections"]["all"]) == [OURS, UNSTITCHED]
 
 
 def test_eval_command_errors_are_one_line(store, tmp_path):
