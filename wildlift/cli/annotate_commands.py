@@ -102,7 +102,7 @@ def stitch(store_path: Path, video_id: str, max_gap: int, speed: float, toleranc
     """Link the fitted tracks of VIDEO_ID across gaps (one animal hidden, out of view or
     missed for a while): each link merges the later track into the earlier, with the
     evidence in the history (`wildlift history`); `wildlift edit undo` on the kept track
-    undoes the last one. `wildlift run` does this after the fit.
+    takes out the links this made into it. `wildlift run` does this after the fit.
 
     Example:
 
