@@ -1,13 +1,14 @@
-"""The tracker's ablation on held-out simulator flights: each tracker setting against the
-paper's, scored by TrackEval under the paper's protocol (a) (truth: the detections that
-show an animal, with its identity).
+"""The tracker's ablation on held-out simulator flights: each tracker setting and the
+stitching against the paper's, scored by TrackEval under the paper's protocol (a)
+(truth: the detections that show an animal, with its identity).
 
     .venv/bin/python benchmarks/fit_ablation.py prepare WORK --seeds 61,62 --preset realistic
     .venv/bin/python benchmarks/tracking_ablation.py WORK [--json OUT]
 
-It reads the stores that `fit_ablation.py prepare` made (every scenario, held-out seeds,
-tracked with the defaults), tracks each again with every configuration on a scratch
-copy (the stores are only read) and prints one Markdown table per preset.
+It reads the stores that `fit_ablation.py prepare` made (every scenario, held-out seeds),
+tracks each again with every configuration on a scratch copy (the stores are only
+read), fits and stitches it where the row stitches, scores the identities people would
+see (`wildlift.reads.detection_identities`) and prints one Markdown table per preset.
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def configurations() -> dict[str, Any]:
-    """The paper's tracker, the three changes together, each off in turn, and each alone
-    at other values."""
+def configurations() -> dict[str, tuple[Any, Any]]:
+    """Row name -> (tracker settings, stitching settings or None): the paper's tracker,
+    the three tracker changes together, each off in turn and each alone, two other
+    values, then the stitching with the short pools, each part off in turn."""
+    from wildlift.rt.stitch import StitchConfig
     from wildlift.rt.track import TrackerConfig
 
     paper = TrackerConfig.paper()
@@ -46,7 +49,13 @@ def configurations() -> dict[str, Any]:
         paper, **{**on, "along_ray_weight": 0.5})
     rows["all three, births at evidence 2"] = dataclasses.replace(
         paper, **{**on, "birth_evidence": 2.0})
-    return rows
+    out: dict[str, tuple[Any, Any]] = {name: (config, None) for name, config in rows.items()}
+    out["the paper's pools, stitched"] = (rows["all three"], StitchConfig())
+    out["pools 10 and 1, no stitching"] = (TrackerConfig(), None)
+    out["the defaults: pools 10 and 1, stitched"] = (TrackerConfig(), StitchConfig())
+    out["the same without the shared displacement"] = (TrackerConfig(),
+                                                       StitchConfig(group=False))
+    return out
 
 
 def _truth(store: Path, flight: Path) -> tuple[list[tuple], int]:
@@ -67,10 +76,12 @@ def _truth(store: Path, flight: Path) -> tuple[list[tuple], int]:
     return [tuple(r) for r in rows], int(frames)
 
 
-def _predicted(store: Path, config: Any) -> list[tuple]:
+def _predicted(store: Path, config: Any, stitching: Any) -> list[tuple]:
+    from wildlift.annotate.service import fit_video
+    from wildlift.annotate.stitching import stitch_video
     from wildlift.eval import baselines as bl
     from wildlift.eval.report import scratch_copy
-    from wildlift.reads import latest_run
+    from wildlift.reads import detection_identities, latest_run
     from wildlift.rt.lift import LiftConfig
     from wildlift.rt.service import track_video
 
@@ -80,8 +91,14 @@ def _predicted(store: Path, config: Any) -> list[tuple]:
         track_video(copy, "v", tracker_config=config,
                     lift_config=LiftConfig(**run.settings["lift"]))
         d = bl.load_detections(copy, "v")
-    return [(int(d.frame[i]), int(d.track_id[i]), *map(float, d.xyxy[i]))
-            for i in range(len(d.frame)) if d.track_id[i] >= 0]
+        ids = {(int(f), int(k)): int(t) for f, k, t in zip(d.frame, d.det_id, d.track_id,
+                                                         strict=True) if t >= 0}
+        if stitching is not None:
+            fit_video(copy, "v")
+            stitch_video(copy, "v", stitching)
+            ids = detection_identities(copy, "v")
+    return [(int(d.frame[i]), ids[(int(d.frame[i]), int(d.det_id[i]))], *map(float, d.xyxy[i]))
+            for i in range(len(d.frame)) if (int(d.frame[i]), int(d.det_id[i])) in ids]
 
 
 def score(work: Path, presets: list[str] | None = None, only: list[str] | None = None,
@@ -96,11 +113,12 @@ def score(work: Path, presets: list[str] | None = None, only: list[str] | None =
         truths = {p.name: _truth(p, Path(json.loads((p / "done").read_text())["flight"]))
                   for p in mine}
         out[preset] = {}
-        for name, config in {**configurations(), **(extra or {})}.items():
+        rows = {**configurations(), **{k: (c, None) for k, c in (extra or {}).items()}}
+        for name, (config, stitching) in rows.items():
             if only and not any(o in name for o in only) and name not in (extra or {}):
                 continue
             began = time.perf_counter()
-            predicted = {p.name: _predicted(p, config) for p in mine}
+            predicted = {p.name: _predicted(p, config, stitching) for p in mine}
             per_seq = evaluate({k: t for k, (t, _) in truths.items()}, predicted,
                                {k: n for k, (_, n) in truths.items()})
             figures = per_seq["COMBINED_SEQ"]
@@ -111,6 +129,9 @@ def score(work: Path, presets: list[str] | None = None, only: list[str] | None =
                           f"IDSW {r['IDSW']:.0f}")
             figures["false_positive_ids"] = float(sum(
                 false_positive_ids(truths[k][0], predicted[k]) for k in predicted))
+            worst = min(predicted, key=lambda k: per_seq[k]["IDF1"])
+            figures["worst_flight"] = worst.split("-", 1)[1]
+            figures["worst_IDF1"] = per_seq[worst]["IDF1"]
             out[preset][name] = figures
             print(f"{preset} / {name}: {time.perf_counter() - began:.0f} s {figures}",
                   flush=True)
@@ -122,11 +143,12 @@ def markdown(results: dict[str, dict[str, dict[str, float]]]) -> str:
     for preset, rows in results.items():
         lines += [f"**{preset}**", "",
                   "| tracker | IDF1 | identities / true | of false positives only | recall | "
-                  "precision | ID switches |", "|---|---|---|---|---|---|---|"]
+                  "precision | ID switches | worst flight |", "|---|---|---|---|---|---|---|---|"]
         for name, r in rows.items():
             lines.append(f"| {name} | {r['IDF1']:.3f} | {r['IDs']:.0f} / {r['GT_IDs']:.0f} | "
                          f"{r['false_positive_ids']:.0f} | {r['Recall']:.4f} | "
-                         f"{r['Precision']:.4f} | {r['IDSW']:.0f} |")
+                         f"{r['Precision']:.4f} | {r['IDSW']:.0f} | "
+                         f"{r['worst_IDF1']:.3f} ({r['worst_flight']}) |")
         lines.append("")
     return "\n".join(lines)
 

@@ -9,7 +9,6 @@ reconstruction units (absolute) and with gates in units of the median animal siz
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as dt
 import shutil
 import sys
@@ -58,7 +57,7 @@ def run(scenario: str, seed: int, frames: int, work: Path) -> dict:
     scores = {}
     for mode in MODES:
         start = time.perf_counter()
-        config = dataclasses.replace(TrackerConfig(), scale_mode=mode)
+        config = TrackerConfig.paper(scale_mode=mode)
         service.track_video(store, "v", tracker_config=config)
         timings[f"track ({mode})"] = time.perf_counter() - start
         key = f"{scenario}-{seed}"

@@ -595,7 +595,7 @@ def _run_stitch(plan: _Plan, session: Session) -> StageRun:
     from wildlift.annotate.stitching import stitch_video
 
     s = stitch_video(session, plan.video_id, plan.settings.stitch)
-    return s.run_id, f"{len(s.links):,} links among {s.n_tracks:,} tracks", ()
+    return s.run_id, f"{len(s.links):,} links among {s.n_tracks:,} tracks", s.warnings
 
 
 def _run_viewpoints(plan: _Plan, session: Session) -> StageRun:

@@ -22,6 +22,7 @@ from support.sim import fitted_store
 
 from wildlift import service
 from wildlift.annotate import service as annotate
+from wildlift.rt.track import TrackerConfig
 from wildlift.session import Session
 from wildlift.sim import simulate
 
@@ -35,11 +36,13 @@ def test_eight_clients_editing_for_a_minute_lose_nothing(tmp_path):
     flight = tmp_path / "f"
     simulate(flight, "zebra-herd", 0, frames=8, size=(256, 144))
     store = tmp_path / "s"
-    fitted_store(flight, store, "v")
+    # One track per client, as one annotator per track: the paper's tracker, with no
+    # stitching, leaves this 8-frame herd of 7 in more pieces than there are clients.
+    fitted_store(flight, store, "v", TrackerConfig.paper())
     with service.open_for_reading(store) as opened:
         rows = opened.query("SELECT track_id, min(frame) AS frame FROM boxes GROUP BY 1 "
                             "ORDER BY 1").to_pylist()
-    assert rows, "no boxes to edit"
+    assert len(rows) >= CLIENTS, f"{len(rows)} tracks for {CLIENTS} clients"
     targets = [(rows[c % len(rows)]["track_id"], rows[c % len(rows)]["frame"])
                for c in range(CLIENTS)]
     acked: list[list[tuple[int, float]]] = [[] for _ in range(CLIENTS)]

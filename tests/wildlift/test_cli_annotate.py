@@ -34,6 +34,16 @@ def store(tmp_path):
     return str(path)
 
 
+def _fit_track_7(store, frames):
+    """A second tracker track, 7, fitted at ``frames``, 5 units beside track 1."""
+    other = BoxesFitted(video_id="v", run_id="f", track_run_id="t", track_id=7, up="none",
+                        boxes=[{"frame": f, "center": [f, 5.0, 0.0], "dims": [2.0, 1.0, 1.0],
+                                "quat": [1.0, 0, 0, 0], "heading_confidence": 0.5,
+                                "n_points": 50} for f in frames])
+    with store_service.open_store(store) as opened:
+        opened.append(video_stream("v"), [other.to_new_event(actor="pipeline:fit@0")])
+
+
 def _box(store, frame):
     out = run("query", "--store", store, "--format", "json",
               f"SELECT * FROM boxes WHERE track_id = 1 AND frame = {frame}").stdout
@@ -84,12 +94,7 @@ def test_split_names_the_new_track_and_merge_refuses_shared_frames(store):
     out = run("edit", "split", "--store", store, "v", "1", "6").stdout.strip()
     assert out == "track:v:1: now at version 1; frames 6 on are track 2"
     run("edit", "merge", "--store", store, "v", "1", "2")  # back together: no shared frame
-    other = BoxesFitted(video_id="v", run_id="f", track_run_id="t", track_id=7, up="none",
-                        boxes=[{"frame": f, "center": [f, 5.0, 0.0], "dims": [2.0, 1.0, 1.0],
-                                "quat": [1.0, 0, 0, 0], "heading_confidence": 0.5,
-                                "n_points": 50} for f in range(8, 13)])
-    with store_service.open_store(store) as opened:
-        opened.append(video_stream("v"), [other.to_new_event(actor="pipeline:fit@0")])
+    _fit_track_7(store, range(8, 13))
     result = run("edit", "merge", "--store", store, "v", "1", "7", code=1)
     assert result.stderr.strip().splitlines() == [
         "Error: tracks 1 and 7 both have a box at 2 frames (8-9): two boxes in one frame are "
@@ -127,12 +132,7 @@ def test_undo_of_a_merge_parts_the_tracks_again_where_one_followed_the_other(sto
     history = run("history", "--store", store, "--track", "1").stdout.strip().splitlines()
     assert [json.loads(h)["event_type"] for h in history][-2:] == ["TracksMerged", "TrackSplit"]
     # Tracks that overlap in time have no one frame to part them at.
-    other = BoxesFitted(video_id="v", run_id="f", track_run_id="t", track_id=7, up="none",
-                        boxes=[{"frame": f, "center": [f, 5.0, 0.0], "dims": [2.0, 1.0, 1.0],
-                                "quat": [1.0, 0, 0, 0], "heading_confidence": 0.5,
-                                "n_points": 50} for f in range(3, 5)])
-    with store_service.open_store(store) as opened:
-        opened.append(video_stream("v"), [other.to_new_event(actor="pipeline:fit@0")])
+    _fit_track_7(store, range(3, 5))
     run("edit", "merge", "--store", store, "v", "2", "7")  # 7 (3-4) ends before 2 (6-9)
     result = run("edit", "undo", "--store", store, "v", "2", code=1)
     assert "did not begin after track 2 ended" in result.stderr

@@ -14,13 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from store import AppendBatch, uuid7
+from store import AppendBatch, Store, uuid7
 from wildlift import reads
-from wildlift.errors import InputError
+from wildlift.annotate.effective import merge_changes, plan_merge
+from wildlift.errors import InputError, number_ranges
 from wildlift.events import StitchingRan, TracksMerged, track_stream, video_stream
 from wildlift.rt.service import stage_actor
 from wildlift.rt.stitch import Link, StitchConfig, Tracklet, chains, stitch
 from wildlift.session import Session, SessionLike, as_session
+from wildlift.views.annotate import box_frames, store_reads, track_state
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +34,8 @@ class StitchResult:
     """As merged: ``kept`` is the track each ``merged`` joined (the first of a chain)."""
     segment: Path | None = None
     held_by: int | None = None
+    warnings: tuple[str, ...] = ()
+    """Links it did not make, and why (one line each)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +98,18 @@ def parted(session: Session, video_id: str) -> set[tuple[int, int]]:
     return {(int(r["track"]), int(r["new"])) for r in rows}
 
 
+def would_change(opened: Store, video_id: str, kept: int, merged: int) -> tuple[int, ...]:
+    """Frames whose box merging ``merged`` into ``kept`` would change or add (the edit
+    service's rule, `merge_changes`): a person's full keyframes interpolate across the
+    join. The stitching makes no such link."""
+    rows, table = store_reads(opened)
+    plan = plan_merge(box_frames(rows, video_id, kept), box_frames(rows, video_id, merged),
+                      "kept")
+    states = [dataclasses.replace(track_state(rows, table, video_id, t), dims=None)
+              for t in (kept, merged)]
+    return merge_changes(*states, plan)
+
+
 def stitch_video(store: SessionLike, video_id: str, config: StitchConfig | None = None, *,
                  dry_run: bool = False) -> StitchResult:
     """Link the video's fitted tracks across gaps and append each link as a merge, with a
@@ -101,14 +117,26 @@ def stitch_video(store: SessionLike, video_id: str, config: StitchConfig | None 
     Tracks a person split apart, or whose merge was undone, are not linked again."""
     session = as_session(store)
     config = config or StitchConfig()
-    with session.reading():
+    warnings = []
+    with session.reading() as opened:
         given = stitch_input(session, video_id)
         versions = {t.track_id: session.stream_version(track_stream(video_id, t.track_id))
                     for t in given.tracklets}
-        refused = parted(session, video_id)
-    links = chains(stitch(given.tracklets, given.fps, config, exclude=refused))
+        found = stitch(given.tracklets, given.fps, config, exclude=parted(session, video_id))
+        kept_links = []
+        for link in found:
+            changed = would_change(opened, video_id, link.kept, link.merged)
+            if changed:
+                warnings.append(
+                    f"track {link.merged} looks like track {link.kept} after a gap, but "
+                    f"joining them would change boxes at frames {number_ranges(changed)} "
+                    "(their full keyframes interpolate across it); not linked")
+            else:
+                kept_links.append(link)
+    links = chains(kept_links)
     if dry_run:
-        return StitchResult(video_id, "", len(given.tracklets), tuple(links))
+        return StitchResult(video_id, "", len(given.tracklets), tuple(links),
+                            warnings=tuple(warnings))
     run_id = str(uuid7())
     actor = stage_actor("stitch")
     batches = []
@@ -134,4 +162,4 @@ def stitch_video(store: SessionLike, video_id: str, config: StitchConfig | None 
         ).to_new_event(actor=actor, correlation_id=run_id)]))
     outcome = session.append(batches)
     return StitchResult(video_id, run_id, len(given.tracklets), tuple(links),
-                        outcome.segment, outcome.held_by)
+                        outcome.segment, outcome.held_by, tuple(warnings))

@@ -123,9 +123,15 @@ def stitch(store_path: Path, video_id: str, max_gap: int, speed: float, toleranc
         click.echo(f"track {link.merged} continues track {link.kept}: gap {e['gap_frames']} "
                    f"frames, {e['residual_lengths']:.2f} of {e['allowed_lengths']:.2f} body "
                    f"lengths allowed{shared}")
-    verb = "would link" if dry_run else "linked"
-    click.echo(f"{r.video_id}: {verb} {len(r.links)} pairs among {r.n_tracks} tracks"
-               + ("" if dry_run else f" (stitch run {r.run_id})"))
+    for warning in r.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    if dry_run:
+        click.echo(f"{r.video_id}: would link {len(r.links)} pairs among {r.n_tracks} tracks")
+        return
+    where = (f"; the store is held by process {r.held_by}, so the events wait in "
+             f"{r.segment}" if r.segment else "")
+    click.echo(f"{r.video_id}: stitch run {r.run_id}: linked {len(r.links)} pairs among "
+               f"{r.n_tracks} tracks{where}")
 
 
 @click.group(context_settings=CONTEXT_SETTINGS)

@@ -172,7 +172,8 @@ def stitch(tracklets: Sequence[Tracklet], fps: float,
     disp = starts[pb] - ends[pa]  # (P, 3)
     length = np.maximum(size[pa], size[pb])  # (P,)
     gap = first[pb] - last[pa]
-    allowance = config.tolerance + config.speed * gap / fps  # body lengths
+    # Body lengths; never zero, so that a residual of zero is a valid cost of zero.
+    allowance = np.maximum(config.tolerance + config.speed * gap / fps, 1e-9)
     offset = np.zeros_like(disp)
     shared = np.zeros(len(pairs), dtype=int)
     if config.group:

@@ -449,9 +449,10 @@ def test_cloud_is_float32_recentred(app):
 
 
 @pytest.mark.slow
-def test_merge_and_split_cannot_be_undone(app, session):
+def test_a_split_and_a_merge_of_tracks_that_overlap_cannot_be_undone(app, session):
     kept, gone = app.view.tracks[-2], app.view.tracks[-1]
     shared = sorted(set(app.view.by_track[kept]) & set(app.view.by_track[gone]))
+    follows = min(app.view.by_track[gone]) > max(app.view.by_track[kept])
     session.select_track(kept)
     session.handles["Other track"].value = gone
     head = app.head_now()
@@ -465,7 +466,11 @@ def test_merge_and_split_cannot_be_undone(app, session):
     assert (str(gone) in session.handles["Track"].options) == bool(shared)
     head = app.head_now()
     session.undo()
-    assert session.notices[-1][0] == "Undo refused" and "merge" in session.notices[-1][1]
+    if follows:  # one frame parts them again (tests/wildlift/test_cli_annotate.py)
+        assert app.head_now() == head + 1 and gone in app.view.by_track
+        return
+    assert session.notices[-1][0] == "Undo refused"
+    assert "did not begin after" in session.notices[-1][1]
     assert app.head_now() == head
     frames = _frames_of(app, kept)
     session.set_frame(frames[len(frames) // 2])

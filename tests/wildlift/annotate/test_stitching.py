@@ -121,3 +121,43 @@ def test_the_settings_are_recorded_and_unfitted_tracks_refused(flight, stores, t
     bare = _store(flight, tmp_path / "bare", "gsam2-gap", fit=False)
     with pytest.raises(InputError, match="wildlift fit"):
         stitch_video(bare, "v")
+
+
+def test_the_command_prints_each_link_and_refuses_bad_input_in_one_line(stores):
+    from click.testing import CliRunner
+
+    from wildlift.cli import main
+
+    _, gapped = stores
+    runner = CliRunner()
+    dry = runner.invoke(main, ["stitch", "--store", str(gapped), "v", "--dry-run"])
+    assert dry.exit_code == 0, dry.output
+    lines = dry.stdout.strip().splitlines()
+    assert len(lines) == 4 and all("continues track" in line for line in lines[:3])
+    assert lines[-1] == "v: would link 3 pairs among 6 tracks" and _tracks(gapped) == 6
+    done = runner.invoke(main, ["stitch", "--store", str(gapped), "v"])
+    assert done.exit_code == 0 and "linked 3 pairs among 6 tracks" in done.stdout
+    assert _tracks(gapped) == 3
+    wrong = runner.invoke(main, ["stitch", "--store", str(gapped), "nope"])
+    assert wrong.exit_code == 1 and len(wrong.stderr.strip().splitlines()) == 1
+    assert "not in the store" in wrong.stderr
+    assert runner.invoke(main, ["stitch", "--store", str(gapped), "v", "--max-gap",
+                                "0"]).exit_code == 2
+
+
+def test_a_link_that_would_change_a_persons_boxes_is_not_made(stores):
+    from wildlift.annotate.service import keyframe
+
+    _, gapped = stores
+    link = stitch_video(gapped, "v", dry_run=True).links[0]
+    with open_for_reading(gapped) as opened:
+        spans = {r["track_id"]: (r["a"], r["b"]) for r in opened.query(
+            "SELECT track_id, min(frame) AS a, max(frame) AS b FROM boxes GROUP BY 1"
+            ).to_pylist()}
+    # Full keyframes inside each piece: joined, the frames between would interpolate.
+    keyframe(gapped, "v", link.kept, spans[link.kept][0] + 2, "full")
+    keyframe(gapped, "v", link.merged, spans[link.merged][1] - 2, "full")
+    result = stitch_video(gapped, "v")
+    assert len(result.links) == 2 and link.merged not in {x.merged for x in result.links}
+    assert len(result.warnings) == 1 and "would change boxes at frames" in result.warnings[0]
+    assert _tracks(gapped) == 4

@@ -74,7 +74,7 @@ def test_matched_buffer_bridges_a_gap_the_default_one_does_not():
     still = (lambda f: [100, 100, 140, 130], lambda f: [1.0, 1.0, 1.0])
     frames = list(range(10)) + list(range(70, 80))  # 60 frames unseen
     dets = _detections([("rhino", frames, *still)], 80)
-    config = TrackerConfig()  # k_miss + k_dormant = 120 frames
+    config = TrackerConfig.paper()  # k_miss + k_dormant = 120 frames
     default = run_2d(dets, "bytetrack", settings_for("bytetrack", "default", fps=30.0))
     matched = run_2d(dets, "bytetrack", settings_for("bytetrack", "matched", fps=30.0,
                                                      config=config))
@@ -89,6 +89,9 @@ def test_settings_are_the_defaults_or_our_policy():
     assert matched == {"frame_rate": 30.0, "lost_track_buffer": 12,
                        "minimum_consecutive_frames": 1, "high_conf_det_threshold": 0.0}
     assert settings_for("botsort", "matched", fps=7.5)["track_activation_threshold"] == 0.0
+    # What the stitching bridges, where it ran, instead of the tracker's own lifetime.
+    assert settings_for("ocsort", "matched", fps=7.5, config=config,
+                        lifetime=300)["lost_track_buffer"] == 300
     with pytest.raises(InputError, match="unknown baseline"):
         settings_for("sort", "default", fps=30.0)
     with pytest.raises(InputError, match="must be one of"):

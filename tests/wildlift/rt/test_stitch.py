@@ -49,6 +49,13 @@ def test_the_walk_allowed_grows_with_the_gap():
     assert len(stitch([a, _walk(2, range(70, 80), far)], FPS)) == 1  # 6 s: 7 allowed
 
 
+def test_with_nothing_allowed_only_an_exact_continuation_links():
+    a = _walk(1, range(0, 10), (0.0, 0.0, 0.0))
+    exact = StitchConfig(speed=0.0, tolerance=0.0, group=False)
+    assert len(stitch([a, _walk(2, range(20, 30), (0.0, 0.0, 0.0))], FPS, exact)) == 1
+    assert stitch([a, _walk(2, range(20, 30), (0.1, 0.0, 0.0))], FPS, exact) == []
+
+
 def test_depth_along_the_ray_counts_at_its_weight():
     a = _walk(1, range(0, 10), (0.0, 0.0, 0.0))
     ray = -EYE / np.linalg.norm(EYE)  # from the drone to the origin
