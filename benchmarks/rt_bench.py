@@ -30,7 +30,7 @@ from store_bench import cpu_model, write_section  # noqa: E402
 
 from wildlift.io import rle  # noqa: E402
 from wildlift.rt.lift import Cluster, LiftConfig, _cluster, lift  # noqa: E402
-from wildlift.rt.stitch import Tracklet, stitch  # noqa: E402
+from wildlift.rt.stitch import StitchConfig, Tracklet, stitch  # noqa: E402
 from wildlift.rt.track import Observation, Tracker, TrackerConfig  # noqa: E402
 from wildlift.rt.types import Reconstruction  # noqa: E402
 from wildlift.sim import SUITE, build_scene  # noqa: E402
@@ -178,7 +178,8 @@ def time_tracking(frames: list[list[Observation]], config: TrackerConfig
     return statistics.median(per_frame), best, n_tracks, assigned
 
 
-def time_stitching(frames: list[list[Observation]], assigned: list) -> tuple[float, int]:
+def time_stitching(frames: list[list[Observation]], assigned: list,
+                   config: StitchConfig | None = None) -> tuple[float, int]:
     """Best of 3 seconds of `stitch` over the tracker's tracks (each track's size the
     observations' 1.5), and the identities after it."""
     by_key = {(o.frame, o.det_index): o for f in frames for o in f}
@@ -191,7 +192,7 @@ def time_stitching(frames: list[list[Observation]], assigned: list) -> tuple[flo
     best, links = np.inf, []
     for _ in range(3):
         start = time.perf_counter()
-        links = stitch(tracklets, 30.0)
+        links = stitch(tracklets, 30.0, config or StitchConfig())
         best = min(best, time.perf_counter() - start)
     return best, len(tracklets) - len(links)
 
@@ -222,6 +223,7 @@ def main() -> None:
     n_obs = sum(len(f) for f in frames)
     track_median, track_total, n_tracks, assigned = time_tracking(frames, TrackerConfig())
     stitch_total, n_stitched = time_stitching(frames, assigned)
+    _, n_paced = time_stitching(frames, assigned, StitchConfig(speed=5.0))
     paper_median, paper_total, paper_tracks, _ = time_tracking(frames, TrackerConfig.paper())
 
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
@@ -268,7 +270,9 @@ defaults the tracker takes a median {track_median * 1e3:.2f} ms per frame, the w
 sequence {track_total:.2f} s, and makes {n_tracks} tracks; the stitching pass over them
 takes {stitch_total * 1e3:.1f} ms and leaves {n_stitched} identities for the {TRACK_ANIMALS}
 animals: **{TRACK_FRAMES / (track_total + stitch_total):.0f} frames/s with stitching** (best of 3
-each). The paper's tracker in the same run: {paper_median * 1e3:.2f} ms per frame,
+each). These animals move about 4 body lengths per second, beyond the default walk of
+one the stitching allows a hidden animal; at their pace (`wildlift stitch --speed 5`) it
+leaves {n_paced} identities. The paper's tracker in the same run: {paper_median * 1e3:.2f} ms per frame,
 {TRACK_FRAMES / paper_total:.0f} frames/s, {paper_tracks} identities.
 """
     write_section("rt", text)
