@@ -417,6 +417,28 @@ def track_classes(store: SessionLike, video_id: str) -> dict[int, str]:
         return by_lineage(opened, video_id)
 
 
+def fitted_runs(store: SessionLike, video_id: str) -> list[tuple[str, str]]:
+    """(fit run, tracking run) of every fit the video's ``box_fits`` holds."""
+    return [(r["fit_run_id"], r["track_run_id"]) for r in as_session(store).rows(
+        "SELECT DISTINCT fit_run_id, track_run_id FROM box_fits WHERE video_id = ?",
+        [video_id])]
+
+
+def box_detections(store: SessionLike, video_id: str) -> list[dict[str, Any]]:
+    """Each box that has its (lifted) detection, by track and frame: ``track_id, frame``,
+    the detection's centroid ``x, y, z``, the box's largest dimension ``size`` and the
+    frame's ``cam2world`` (16 values)."""
+    return as_session(store).rows("""
+        SELECT b.track_id, b.frame, d.centroid_x AS x, d.centroid_y AS y, d.centroid_z AS z,
+               greatest(b.l, b.w, b.h) AS size, f.cam2world
+        FROM boxes b
+        JOIN detections d ON d.video_id = b.video_id AND d.frame = b.frame
+                         AND d.track_id = b.det_track_id
+        JOIN frames f ON f.video_id = b.video_id AND f.frame = b.frame
+        WHERE b.video_id = ? AND d.dropped IS NULL AND d.centroid_x IS NOT NULL
+        ORDER BY b.track_id, b.frame""", [video_id])
+
+
 def detection_identities(store: SessionLike, video_id: str) -> dict[tuple[int, int], int]:
     """``{(frame, det_id): track_id}`` of the video's tracked detections as people see
     them now: the track holding the box fitted to the detection, after merges and

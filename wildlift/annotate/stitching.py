@@ -52,22 +52,13 @@ def stitch_input(session: Session, video_id: str) -> StitchInput:
     median of its boxes' largest dimension."""
     video = reads.video(session, video_id)
     track_run = reads.latest_run(session, video_id, "track")
-    runs = session.rows("SELECT DISTINCT fit_run_id, track_run_id FROM box_fits "
-                        "WHERE video_id = ?", [video_id])
+    runs = reads.fitted_runs(session, video_id)
     if track_run is None or not runs:
         raise InputError(f"video {video_id!r} has no fitted boxes; run `wildlift fit` first")
-    if len(runs) != 1 or runs[0]["track_run_id"] != track_run.run_id:
+    if len(runs) != 1 or runs[0][1] != track_run.run_id:
         raise InputError(f"the boxes of {video_id!r} are not fitted to its latest tracks; "
                          "run `wildlift fit` first")
-    rows = session.rows("""
-        SELECT b.track_id, b.frame, d.centroid_x AS x, d.centroid_y AS y, d.centroid_z AS z,
-               greatest(b.l, b.w, b.h) AS size, f.cam2world
-        FROM boxes b
-        JOIN detections d ON d.video_id = b.video_id AND d.frame = b.frame
-                         AND d.track_id = b.det_track_id
-        JOIN frames f ON f.video_id = b.video_id AND f.frame = b.frame
-        WHERE b.video_id = ? AND d.dropped IS NULL AND d.centroid_x IS NOT NULL
-        ORDER BY b.track_id, b.frame""", [video_id])
+    rows = reads.box_detections(session, video_id)
     classes = reads.track_classes(session, video_id)
     by_track: dict[int, list[dict]] = {}
     for r in rows:
@@ -83,7 +74,7 @@ def stitch_input(session: Session, video_id: str) -> StitchInput:
     times = [f.t for f in video.frames]
     span = times[-1] - times[0] if len(times) > 1 else 0.0
     fps = (len(times) - 1) / span if span > 0 else video.fps  # the sampled frames' rate
-    return StitchInput(tracklets, float(fps), track_run.run_id, str(runs[0]["fit_run_id"]))
+    return StitchInput(tracklets, float(fps), track_run.run_id, str(runs[0][0]))
 
 
 def parted(session: Session, video_id: str) -> set[tuple[int, int]]:

@@ -119,17 +119,18 @@ class Link:
 
 
 def chains(links: list[Link]) -> list[Link]:
-    """``links`` as merges in order: a link whose kept track was itself merged goes to the
-    first track of its chain (A <- B, B <- C: A <- B, A <- C)."""
-    root = {link.merged: link.kept for link in links}
-
-    def first(track: int) -> int:
-        while track in root:
-            track = root[track]
-        return track
-
-    ordered = sorted(links, key=lambda link: (first(link.kept), link.merged))
-    return [dataclasses.replace(link, kept=first(link.kept)) for link in ordered]
+    """``links`` as merges in order: each chain from its first track, in the order its
+    tracks follow one another, every link going to that first track (A <- B, B <- C:
+    A <- B, A <- C). An undo of the merges then parts them last first."""
+    after = {link.kept: link for link in links}
+    merged = {link.merged for link in links}
+    out = []
+    for root in sorted(k for k in after if k not in merged):
+        link = after.get(root)
+        while link is not None:
+            out.append(dataclasses.replace(link, kept=root))
+            link = after.get(link.merged)
+    return out
 
 
 def _weighted(diff: np.ndarray, rays: np.ndarray, weight: float) -> np.ndarray:

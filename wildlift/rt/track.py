@@ -333,12 +333,10 @@ class Tracker:
         matched_ids = set()
         for i, obs in enumerate(observations):
             if i in matches:
-                track, cost = matches[i]
+                track, cost, distance = matches[i]
                 out.append(Assignment(obs.frame, obs.det_index, track.track_id, track.dormant,
                                       cost))
                 if not track.confirmed:
-                    distance = float(self._distances(centroids[i:i + 1], [obs],
-                                                     track.kalman.position[None])[0, 0])
                     track.hits += 1
                     track.evidence += obs.score * max(0.0, 1.0 - distance / delta)
                     track.confirmed = track.evidence >= cfg.birth_evidence
@@ -405,8 +403,10 @@ class Tracker:
         return cfg.lambda_3d * distance / delta + cfg.lambda_2d * (1.0 - iou), iou
 
     def _associate(self, observations: Sequence[Observation], masks: list[_Mask],
-                   centroids: np.ndarray, delta: float) -> dict[int, tuple[_Track, float]]:
-        """Hungarian assignment of observations to active tracks over the valid pairs."""
+                   centroids: np.ndarray, delta: float
+                   ) -> dict[int, tuple[_Track, float, float]]:
+        """Hungarian assignment of observations to active tracks over the valid pairs:
+        observation -> (track, the pair's cost, its distance)."""
         active = [t for t in self._tracks.values() if not t.dormant]
         if not observations or not active:
             return {}
@@ -421,12 +421,12 @@ class Tracker:
             if iou >= self.config.iou_threshold or distance[i, j] < soft_gate:
                 cost[i, j] = pair_cost
         rows, cols = linear_sum_assignment(cost)
-        return {int(i): (active[j], float(cost[i, j]))
+        return {int(i): (active[j], float(cost[i, j]), float(distance[i, j]))
                 for i, j in zip(rows, cols, strict=True) if cost[i, j] < _INVALID}
 
     def _reidentify(self, observations: Sequence[Observation], masks: list[_Mask],
                     centroids: np.ndarray, delta: float, taken: set[int]
-                    ) -> dict[int, tuple[_Track, float]]:
+                    ) -> dict[int, tuple[_Track, float, float]]:
         """Left-over observations to dormant tracks of their class within reid_factor *
         delta, nearest pair first, each track at most once."""
         dormant = [t for t in self._tracks.values() if t.dormant]
@@ -440,13 +440,13 @@ class Tracker:
         near = zip(*np.nonzero(distance <= limit), strict=True)
         pairs = sorted((distance[a, b], free[a], b) for a, b in near
                        if observations[free[a]].class_name == dormant[b].class_name)
-        out: dict[int, tuple[_Track, float]] = {}
+        out: dict[int, tuple[_Track, float, float]] = {}
         used: set[int] = set()
         for d, i, b in pairs:
             if i in out or b in used:
                 continue
             used.add(b)
-            out[i] = (dormant[b], self._cost(masks[i], dormant[b], d, delta)[0])
+            out[i] = (dormant[b], self._cost(masks[i], dormant[b], d, delta)[0], float(d))
         return out
 
     def _age(self, matched_ids: set[int]) -> None:
