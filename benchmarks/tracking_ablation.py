@@ -55,6 +55,8 @@ def configurations() -> dict[str, tuple[Any, Any]]:
     out["the defaults: pools 10 and 1, stitched"] = (TrackerConfig(), StitchConfig())
     out["the same without the shared displacement"] = (TrackerConfig(),
                                                        StitchConfig(group=False))
+    out["the same without appearance"] = (TrackerConfig(),
+                                          StitchConfig(appearance_weight=0.0))
     return out
 
 
@@ -76,25 +78,41 @@ def _truth(store: Path, flight: Path) -> tuple[list[tuple], int]:
     return [tuple(r) for r in rows], int(frames)
 
 
-def _predicted(store: Path, config: Any, stitching: Any) -> list[tuple]:
+_FITTED: dict[tuple[Path, Any], Path] = {}
+"""(store, tracker settings) -> a scratch copy tracked and fitted with them, so that rows
+that differ only in the stitching track and fit each flight once."""
+
+
+def _fitted(store: Path, config: Any, scratch: Path) -> Path:
     from wildlift.annotate.service import fit_video
-    from wildlift.annotate.stitching import stitch_video
-    from wildlift.eval import baselines as bl
     from wildlift.eval.report import scratch_copy
-    from wildlift.reads import detection_identities, latest_run
+    from wildlift.reads import latest_run
     from wildlift.rt.lift import LiftConfig
     from wildlift.rt.service import track_video
 
-    run = latest_run(store, "v", "track")
-    with tempfile.TemporaryDirectory(prefix="wildlift-ablation-") as tmp:
-        copy = scratch_copy(store, Path(tmp))
+    if (store, config) not in _FITTED:
+        run = latest_run(store, "v", "track")
+        copy = scratch_copy(store, Path(tempfile.mkdtemp(dir=scratch)))
         track_video(copy, "v", tracker_config=config,
                     lift_config=LiftConfig(**run.settings["lift"]))
-        d = bl.load_detections(copy, "v")
-        ids = {(int(f), int(k)): int(t) for f, k, t in zip(d.frame, d.det_id, d.track_id,
-                                                         strict=True) if t >= 0}
-        if stitching is not None:
-            fit_video(copy, "v")
+        fit_video(copy, "v")
+        _FITTED[store, config] = copy
+    return _FITTED[store, config]
+
+
+def _predicted(store: Path, config: Any, stitching: Any, scratch: Path) -> list[tuple]:
+    from wildlift.annotate.stitching import stitch_video
+    from wildlift.eval import baselines as bl
+    from wildlift.eval.report import scratch_copy
+    from wildlift.reads import detection_identities
+
+    fitted = _fitted(store, config, scratch)
+    d = bl.load_detections(fitted, "v")
+    ids = {(int(f), int(k)): int(t) for f, k, t in zip(d.frame, d.det_id, d.track_id,
+                                                     strict=True) if t >= 0}
+    if stitching is not None:
+        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+            copy = scratch_copy(fitted, Path(tmp))
             stitch_video(copy, "v", stitching)
             ids = detection_identities(copy, "v")
     return [(int(d.frame[i]), ids[(int(d.frame[i]), int(d.det_id[i]))], *map(float, d.xyxy[i]))
@@ -108,17 +126,18 @@ def score(work: Path, presets: list[str] | None = None, only: list[str] | None =
 
     stores = sorted(p for p in (work / "stores").iterdir() if (p / "done").is_file())
     out: dict[str, dict[str, dict[str, float]]] = {}
+    scratch = Path(tempfile.mkdtemp(prefix="wildlift-ablation-"))
     for preset in presets or sorted({p.name.split("-")[0] for p in stores}):
         mine = [p for p in stores if p.name.startswith(preset + "-")]
         truths = {p.name: _truth(p, Path(json.loads((p / "done").read_text())["flight"]))
                   for p in mine}
         out[preset] = {}
-        rows = {**configurations(), **{k: (c, None) for k, c in (extra or {}).items()}}
+        rows = {**configurations(), **(extra or {})}
         for name, (config, stitching) in rows.items():
             if only and not any(o in name for o in only) and name not in (extra or {}):
                 continue
             began = time.perf_counter()
-            predicted = {p.name: _predicted(p, config, stitching) for p in mine}
+            predicted = {p.name: _predicted(p, config, stitching, scratch) for p in mine}
             per_seq = evaluate({k: t for k, (t, _) in truths.items()}, predicted,
                                {k: n for k, (_, n) in truths.items()})
             figures = per_seq["COMBINED_SEQ"]
@@ -153,19 +172,34 @@ def markdown(results: dict[str, dict[str, dict[str, float]]]) -> str:
     return "\n".join(lines)
 
 
-def _extra(specs: list[str]) -> dict[str, Any]:
+def _extra(specs: list[str]) -> dict[str, tuple[Any, Any]]:
+    """Rows from ``NAME:KEY=V,...``: the default tracker with those settings, unstitched;
+    with any ``stitch.KEY=V`` (``stitch.on=1`` for none other), stitched by the default
+    stitching with those."""
+    from wildlift.rt.stitch import StitchConfig
     from wildlift.rt.track import TrackerConfig
 
-    fields = {f.name: f.type for f in dataclasses.fields(TrackerConfig)}
+    def parsed(kind: type, key: str, value: str) -> Any:
+        types = {f.name: str(f.type) for f in dataclasses.fields(kind)}
+        if value == "none":
+            return None
+        return {"int": int, "str": str, "bool": lambda v: v == "1"}.get(types[key], float)(value)
+
     out = {}
     for spec in specs:
         name, _, settings = spec.partition(":")
-        values: dict[str, Any] = {}
+        tracker: dict[str, Any] = {}
+        stitching: dict[str, Any] | None = None
         for item in filter(None, settings.split(",")):
             key, _, value = item.partition("=")
-            kind = {"int": int, "str": str}.get(str(fields[key]), float)
-            values[key] = kind(value)
-        out[name] = TrackerConfig(**values)
+            if key.startswith("stitch."):
+                stitching = stitching or {}
+                if key != "stitch.on":
+                    stitching[key[7:]] = parsed(StitchConfig, key[7:], value)
+            else:
+                tracker[key] = parsed(TrackerConfig, key, value)
+        out[name] = (TrackerConfig(**tracker),
+                     None if stitching is None else StitchConfig(**stitching))
     return out
 
 
@@ -176,7 +210,8 @@ def main() -> None:
     p.add_argument("--preset", action="append", help="only these presets (repeatable)")
     p.add_argument("--only", action="append", help="only the rows whose name holds this")
     p.add_argument("--set", action="append", default=[], metavar="NAME:KEY=V,KEY=V",
-                   help="an extra row: the defaults with these settings (repeatable)")
+                   help="an extra row: the defaults with these settings, stitch.KEY for the "
+                        "stitching's (repeatable)")
     p.add_argument("--per-flight", action="store_true", help="print each flight's figures")
     args = p.parse_args()
     results = score(args.work, args.preset, args.only, _extra(args.set), args.per_flight)

@@ -427,7 +427,7 @@ class TracksMerged(DomainEvent):
     or the stitching pass (``evidence`` then says on what)."""
 
     EVENT_TYPE: ClassVar[str] = "TracksMerged"
-    SCHEMA_VERSION: ClassVar[int] = 3
+    SCHEMA_VERSION: ClassVar[int] = 4
 
     video_id: str
     track_id: int
@@ -451,8 +451,14 @@ def _merged_v2_v3(payload: dict[str, Any]) -> dict[str, Any]:
     return {**payload, "evidence": None}  # before v3 only people merged
 
 
+def _merged_v3_v4(payload: dict[str, Any]) -> dict[str, Any]:
+    evidence = payload.get("evidence")  # v3's stitching did not look at appearance
+    return {**payload, "evidence": evidence and {**evidence, "appearance_change": None}}
+
+
 UPCASTERS["TracksMerged", 1] = _merged_v1_v2
 UPCASTERS["TracksMerged", 2] = _merged_v2_v3
+UPCASTERS["TracksMerged", 3] = _merged_v3_v4
 
 
 @register

@@ -426,11 +426,11 @@ def fitted_runs(store: SessionLike, video_id: str) -> list[tuple[str, str]]:
 
 def box_detections(store: SessionLike, video_id: str) -> list[dict[str, Any]]:
     """Each box that has its (lifted) detection, by track and frame: ``track_id, frame``,
-    the detection's centroid ``x, y, z``, the box's largest dimension ``size`` and the
-    frame's ``cam2world`` (16 values)."""
+    the detection's centroid ``x, y, z`` and mask ``rle`` (COCO counts), the box's largest
+    dimension ``size`` and the frame's ``cam2world`` (16 values)."""
     return as_session(store).rows("""
         SELECT b.track_id, b.frame, d.centroid_x AS x, d.centroid_y AS y, d.centroid_z AS z,
-               greatest(b.l, b.w, b.h) AS size, f.cam2world
+               d.rle, greatest(b.l, b.w, b.h) AS size, f.cam2world
         FROM boxes b
         JOIN detections d ON d.video_id = b.video_id AND d.frame = b.frame
                          AND d.track_id = b.det_track_id

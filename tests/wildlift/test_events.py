@@ -64,7 +64,8 @@ EXAMPLES = {
                                     prefer="merged", evidence={
                                         "gap_frames": 27, "distance_lengths": 3.1,
                                         "residual_lengths": 0.4, "allowed_lengths": 1.9,
-                                        "shared_by": 6, "size_ratio": 1.1}),
+                                        "shared_by": 6, "size_ratio": 1.1,
+                                        "appearance_change": 0.7}),
     "StitchingRan": ev.StitchingRan(video_id="v1", run_id=RUN, track_run_id=RUN,
                                     fit_run_id=RUN, settings={"max_gap": 300}, n_tracks=9,
                                     n_links=2),
@@ -127,6 +128,21 @@ def test_a_v1_merge_reads_as_v2_keeping_the_first_tracks_boxes():
     stored = recorder.read()[0]
     assert ev.TracksMerged.from_recorded(stored) == ev.TracksMerged(
         video_id="v1", track_id=1, merged_track_id=4, prefer="kept")
+
+
+def test_a_v3_stitched_merge_reads_as_v4_with_its_appearance_unseen():
+    evidence = {"gap_frames": 27, "distance_lengths": 3.1, "residual_lengths": 0.4,
+                "allowed_lengths": 1.9, "shared_by": 6, "size_ratio": 1.1}
+    recorder = MemoryRecorder(schema_registry())
+    recorder.append(track_stream("v1", 1), [NewEvent(
+        event_type="TracksMerged", schema_version=3, actor="pipeline:stitch@0.1.0",
+        payload={"video_id": "v1", "track_id": 1, "merged_track_id": 4, "prefer": "kept",
+                 "evidence": evidence}), NewEvent(
+        event_type="TracksMerged", schema_version=3, actor="user:ana",
+        payload={"video_id": "v1", "track_id": 1, "merged_track_id": 5, "prefer": "kept"})])
+    automatic, person = (ev.TracksMerged.from_recorded(e) for e in recorder.read())
+    assert automatic.evidence == {**evidence, "appearance_change": None}
+    assert person.evidence is None
 
 
 def test_a_v2_fit_reads_as_v3_without_a_silhouette_and_a_size_may_be_cleared():

@@ -5,6 +5,10 @@ included), because it compares the tracks' sizes and the fit gives each track on
 link is a `TracksMerged` of the later track into the earlier, appended by the stage's
 actor with its evidence, so it is in the history like a person's merge and is undone the
 same way (`wildlift edit undo` on the kept track).
+
+Where the settings weigh appearance, it decodes the frames of each track's first and last
+detections (only those) to describe how the animal looks there
+(`wildlift.rt.appearance`); a video whose file has moved is stitched without.
 """
 
 from __future__ import annotations
@@ -19,8 +23,10 @@ from wildlift import reads
 from wildlift.annotate.effective import merge_changes, plan_merge
 from wildlift.errors import InputError, number_ranges
 from wildlift.events import StitchingRan, TracksMerged, track_stream, video_stream
+from wildlift.rt.appearance import colour_descriptor
 from wildlift.rt.service import stage_actor
 from wildlift.rt.stitch import Link, StitchConfig, Tracklet, chains, stitch
+from wildlift.rt.video import read_frames
 from wildlift.session import Session, SessionLike, as_session
 from wildlift.views.annotate import box_frames, store_reads, track_state
 
@@ -44,13 +50,17 @@ class StitchInput:
     fps: float
     track_run_id: str
     fit_run_id: str
+    warnings: tuple[str, ...] = ()
 
 
-def stitch_input(session: Session, video_id: str) -> StitchInput:
+def stitch_input(session: Session, video_id: str, config: StitchConfig | None = None
+                 ) -> StitchInput:
     """The video's tracks as the stitching reads them: each box that has a detection
     gives the detection's centroid and the frame's camera centre; a track's size is the
-    median of its boxes' largest dimension."""
-    video = reads.video(session, video_id)
+    median of its boxes' largest dimension; its appearance (where ``config`` weighs it)
+    the median descriptor of its first and of its last ``end_detections`` masks."""
+    config = config or StitchConfig()
+    video = reads.video(session, video_id, need_file=False)
     track_run = reads.latest_run(session, video_id, "track")
     runs = reads.fitted_runs(session, video_id)
     if track_run is None or not runs:
@@ -63,6 +73,14 @@ def stitch_input(session: Session, video_id: str) -> StitchInput:
     by_track: dict[int, list[dict]] = {}
     for r in rows:
         by_track.setdefault(r["track_id"], []).append(r)
+    warnings: list[str] = []
+    seen: dict[int, np.ndarray | None] = {}
+    if config.appearance_weight > 0 or config.appearance_gate is not None:
+        if video.path.is_file():
+            seen = _appearances(video, by_track, config.end_detections)
+        else:
+            warnings.append(f"{video.path}: the video has moved, so tracks are linked "
+                            "without their appearance")
     tracklets = []
     for track_id, rs in by_track.items():
         cam2world = np.array([r["cam2world"] for r in rs], dtype=float).reshape(-1, 4, 4)
@@ -70,11 +88,38 @@ def stitch_input(session: Session, video_id: str) -> StitchInput:
             track_id=int(track_id), class_name=classes.get(track_id) or "",
             frames=np.array([r["frame"] for r in rs], dtype=int),
             positions=np.array([[r["x"], r["y"], r["z"]] for r in rs], dtype=float),
-            eyes=cam2world[:, :3, 3], size=float(np.median([r["size"] for r in rs]))))
+            eyes=cam2world[:, :3, 3], size=float(np.median([r["size"] for r in rs])),
+            appearance=seen.get(track_id)))
     times = [f.t for f in video.frames]
     span = times[-1] - times[0] if len(times) > 1 else 0.0
     fps = (len(times) - 1) / span if span > 0 else video.fps  # the sampled frames' rate
-    return StitchInput(tracklets, float(fps), track_run.run_id, str(runs[0][0]))
+    return StitchInput(tracklets, float(fps), track_run.run_id, str(runs[0][0]),
+                       tuple(warnings))
+
+
+def _appearances(video: reads.VideoRecord, by_track: dict[int, list[dict]], k: int
+                 ) -> dict[int, np.ndarray | None]:
+    """Each track's appearance (2, 2): the median descriptor of its first ``k`` masks,
+    then of its last; None where either end has no usable mask."""
+    wanted: dict[int, list[tuple[int, str]]] = {}  # frame -> (track, rle)
+    for track_id, rs in by_track.items():
+        for r in {id(r): r for r in rs[:k] + rs[-k:]}.values():
+            wanted.setdefault(r["frame"], []).append((track_id, r["rle"]))
+    size = [video.height, video.width]
+    described: dict[tuple[int, int], np.ndarray | None] = {}
+    frames = [f for f in video.frames if f.frame in wanted]
+    for decoded in read_frames(video.path, frames):
+        for track_id, counts in wanted[decoded.frame]:
+            described[(track_id, decoded.frame)] = colour_descriptor(
+                decoded.rgb, {"size": size, "counts": counts})
+    out: dict[int, np.ndarray | None] = {}
+    for track_id, rs in by_track.items():
+        ends = []
+        for part in (rs[:k], rs[-k:]):
+            found = [d for r in part if (d := described.get((track_id, r["frame"]))) is not None]
+            ends.append(np.median(found, axis=0) if found else None)
+        out[track_id] = None if any(e is None for e in ends) else np.stack(ends)
+    return out
 
 
 def parted(session: Session, video_id: str) -> set[tuple[int, int]]:
@@ -108,9 +153,9 @@ def stitch_video(store: SessionLike, video_id: str, config: StitchConfig | None 
     Tracks a person split apart, or whose merge was undone, are not linked again."""
     session = as_session(store)
     config = config or StitchConfig()
-    warnings = []
     with session.reading() as opened:
-        given = stitch_input(session, video_id)
+        given = stitch_input(session, video_id, config)
+        warnings = list(given.warnings)
         versions = {t.track_id: session.stream_version(track_stream(video_id, t.track_id))
                     for t in given.tracklets}
         found = stitch(given.tracklets, given.fps, config, exclude=parted(session, video_id))

@@ -19,9 +19,16 @@ one offset that the most of them agree on within ``group_tolerance`` body length
 one, when at least two do. A herd that walks on while out of view, or a reconstruction
 that moved it, then links by its formation, not by where each animal was last.
 
-One Hungarian assignment over (ends x starts) on the normalised residual picks the
-links: each track continues into at most one later track and follows at most one; a
-chain A, B, C is two links.
+Where the tracks carry an appearance descriptor of their ends (`wildlift.rt.appearance`),
+a pair's cost gains ``appearance_weight`` times its appearance change: the distance from
+A's last descriptor to B's first over the video's typical change, the median over its
+tracks of the distance from a track's own first descriptor to its last (how much one
+animal's look drifts in this light). Two neighbours whose ends are equally near then
+link by which looks like which; ``appearance_gate`` can also refuse a pair outright.
+
+One Hungarian assignment over (ends x starts) on the cost (the residual over its
+allowance, plus the appearance term) picks the links: each track continues into at most
+one later track and follows at most one; a chain A, B, C is two links.
 """
 
 from __future__ import annotations
@@ -62,17 +69,24 @@ class StitchConfig:
     """Body lengths within which pairs agree on one shared displacement."""
     max_offset: float = 10.0
     """Body lengths a shared displacement may have."""
+    appearance_weight: float = 0.25
+    """Cost per typical change of appearance; 0 ignores appearance."""
+    appearance_gate: float | None = None
+    """Appearance changes beyond which a pair is never linked; None: no such limit."""
 
     def __post_init__(self) -> None:
         if self.max_gap < 1 or self.end_detections < 1 or self.window < 0:
             raise InputError("max_gap and end_detections must be >= 1, window >= 0")
         if not 0 < self.along_ray_weight <= 1:
             raise InputError(f"along_ray_weight must be in (0, 1], got {self.along_ray_weight}")
-        for name in ("speed", "tolerance", "group_tolerance", "max_offset"):
+        for name in ("speed", "tolerance", "group_tolerance", "max_offset",
+                     "appearance_weight"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.size_ratio >= 1:
             raise InputError(f"size_ratio must be >= 1, got {self.size_ratio}")
+        if self.appearance_gate is not None and not self.appearance_gate > 0:
+            raise InputError(f"appearance_gate must be > 0, got {self.appearance_gate}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -84,7 +98,9 @@ class Tracklet:
 
     ``frames (N,)`` ascending sampled frames of its detections; ``positions (N, 3)`` their
     centroids and ``eyes (N, 3)`` the cameras' centres, world frame, reconstruction units;
-    ``size`` its body length (the track-level box's largest dimension), same units.
+    ``size`` its body length (the track-level box's largest dimension), same units;
+    ``appearance (2, D)`` the descriptor of its first and of its last detections (row 0
+    the start, row 1 the end), or None where they could not be seen.
     """
 
     track_id: int
@@ -93,6 +109,7 @@ class Tracklet:
     positions: np.ndarray
     eyes: np.ndarray
     size: float
+    appearance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.frames)
@@ -106,6 +123,11 @@ class Tracklet:
             raise InputError(f"track {self.track_id}: size must be > 0, got {self.size}")
         if not (np.isfinite(self.positions).all() and np.isfinite(self.eyes).all()):
             raise InputError(f"track {self.track_id}: positions and eyes must be finite")
+        if self.appearance is not None and (
+                np.ndim(self.appearance) != 2 or np.shape(self.appearance)[0] != 2
+                or not np.isfinite(self.appearance).all()):
+            raise InputError(f"track {self.track_id}: appearance must be finite (2, D), got "
+                             f"shape {np.shape(self.appearance)}")
 
 
 @dataclass(frozen=True)
@@ -181,8 +203,13 @@ def stitch(tracklets: Sequence[Tracklet], fps: float,
         offset, shared = _shared_offsets(pa, pb, disp, rays[pb], length, last, first, config)
     residual = _weighted(disp - offset, rays[pb], w) / length
     ok = residual <= allowance
+    change = _appearance_change(tracklets, pa, pb, config)  # (P,), NaN where unknown
+    if config.appearance_gate is not None:
+        ok &= ~(change > config.appearance_gate)
     cost = np.full((len(tracklets), len(tracklets)), _INVALID)
-    cost[pa[ok], pb[ok]] = residual[ok] / allowance[ok]
+    # An unseen pair counts one typical change: neutral when no pair is seen.
+    cost[pa[ok], pb[ok]] = (residual[ok] / allowance[ok] + config.appearance_weight
+                            * np.where(np.isnan(change[ok]), 1.0, change[ok]))
     rows, cols = linear_sum_assignment(cost)
     index = {(a, b): i for i, (a, b) in enumerate(pairs)}
     links = []
@@ -198,9 +225,32 @@ def stitch(tracklets: Sequence[Tracklet], fps: float,
                       "residual_lengths": round(float(residual[i]), 3),
                       "allowed_lengths": round(float(allowance[i]), 3),
                       "shared_by": int(shared[i]),
+                      "appearance_change": (None if np.isnan(change[i])
+                                            else round(float(change[i]), 3)),
                       "size_ratio": round(float(max(size[a], size[b])
                                                 / min(size[a], size[b])), 3)}))
     return sorted(links, key=lambda link: (link.kept, link.merged))
+
+
+def _appearance_change(tracklets: Sequence[Tracklet], pa: np.ndarray, pb: np.ndarray,
+                       config: StitchConfig) -> np.ndarray:
+    """Each pair's appearance change (P,): A's end to B's start over the video's typical
+    change along one track; NaN where either is unseen, or where fewer than two tracks
+    long enough to have two distinct ends give that scale."""
+    change = np.full(len(pa), np.nan)
+    if config.appearance_weight == 0 and config.appearance_gate is None:
+        return change
+    own = [np.linalg.norm(t.appearance[1] - t.appearance[0]) for t in tracklets
+           if t.appearance is not None and len(t.frames) >= 2 * config.end_detections]
+    if len(own) < 2:
+        return change
+    # Floored: a video whose tracks never change colour would make any change infinite.
+    scale = max(float(np.median(own)), 1e-3)
+    for i, (a, b) in enumerate(zip(pa, pb, strict=True)):
+        ta, tb = tracklets[a], tracklets[b]
+        if ta.appearance is not None and tb.appearance is not None:
+            change[i] = np.linalg.norm(tb.appearance[0] - ta.appearance[1]) / scale
+    return change
 
 
 def _shared_offsets(pa: np.ndarray, pb: np.ndarray, disp: np.ndarray, rays: np.ndarray,
