@@ -53,10 +53,11 @@ def configurations() -> dict[str, tuple[Any, Any]]:
     out["the paper's pools, stitched"] = (rows["all three"], StitchConfig())
     out["pools 10 and 1, no stitching"] = (TrackerConfig(), None)
     out["the defaults: pools 10 and 1, stitched"] = (TrackerConfig(), StitchConfig())
-    out["the same without the shared displacement"] = (TrackerConfig(),
-                                                       StitchConfig(group=False))
     out["the same without appearance"] = (TrackerConfig(),
                                           StitchConfig(appearance_weight=0.0))
+    out["the same with the shared displacement"] = (TrackerConfig(), StitchConfig(group=True))
+    out["the same with the shared displacement, without appearance"] = (
+        TrackerConfig(), StitchConfig(group=True, appearance_weight=0.0))
     return out
 
 

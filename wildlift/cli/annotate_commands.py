@@ -93,12 +93,16 @@ def fit(store_path: Path, video_id: str, depth_median: int, options: tuple[str, 
               help="Body lengths per second a hidden animal may have walked.")
 @click.option("--tolerance", type=click.FloatRange(min=0.0), default=1.0, show_default=True,
               help="Body lengths a link may be off beyond that walk.")
-@click.option("--no-group", is_flag=True,
-              help="Do not look for a displacement that several animals leaving and "
-                   "coming back together share.")
+@click.option("--appearance-weight", type=click.FloatRange(min=0.0), default=2.0,
+              show_default=True,
+              help="How much a change of colour across the gap counts against a link, per "
+                   "typical difference between two animals of this video; 0 ignores it.")
+@click.option("--group/--no-group", default=False, show_default=True,
+              help="Look for a displacement that several animals leaving and coming back "
+                   "together share (a herd whose reconstruction moved while out of view).")
 @click.option("--dry-run", is_flag=True, help="Print the links; append nothing.")
 def stitch(store_path: Path, video_id: str, max_gap: int, speed: float, tolerance: float,
-           no_group: bool, dry_run: bool) -> None:
+           appearance_weight: float, group: bool, dry_run: bool) -> None:
     """Link the fitted tracks of VIDEO_ID across gaps (one animal hidden, out of view or
     missed for a while): each link merges the later track into the earlier, with the
     evidence in the history (`wildlift history`); `wildlift edit undo` on the kept track
@@ -115,14 +119,16 @@ def stitch(store_path: Path, video_id: str, max_gap: int, speed: float, toleranc
     from wildlift.rt.stitch import StitchConfig
 
     config = StitchConfig(max_gap=max_gap, speed=speed, tolerance=tolerance,
-                          group=not no_group)
+                          appearance_weight=appearance_weight, group=group)
     r = stitch_video(store_path, video_id, config, dry_run=dry_run)
     for link in r.links:
         e = link.evidence
         shared = f", shared by {e['shared_by']}" if e["shared_by"] else ""
+        looks = ("" if e["appearance_change"] is None
+                 else f", appearance change {e['appearance_change']:.2f}")
         click.echo(f"track {link.merged} continues track {link.kept}: gap {e['gap_frames']} "
                    f"frames, {e['residual_lengths']:.2f} of {e['allowed_lengths']:.2f} body "
-                   f"lengths allowed{shared}")
+                   f"lengths allowed{shared}{looks}")
     for warning in r.warnings:
         click.echo(f"warning: {warning}", err=True)
     if dry_run:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import cv2
 import numpy as np
 
 from wildlift.errors import InputError
@@ -20,6 +21,9 @@ from wildlift.rt.lift import mask_crop
 
 MIN_PIXELS = 20
 """Masks smaller than this give no descriptor: a few pixels' mean is the codec's noise."""
+ERODE = 1
+"""Pixels taken off the mask's edge, where it bleeds onto the ground (unless that leaves
+fewer than `MIN_PIXELS`)."""
 
 
 def colour_descriptor(rgb: np.ndarray, mask: np.ndarray | Mapping) -> np.ndarray | None:
@@ -34,7 +38,9 @@ def colour_descriptor(rgb: np.ndarray, mask: np.ndarray | Mapping) -> np.ndarray
     (y0, y1, x0, x1), inside = crop
     if y1 > rgb.shape[0] or x1 > rgb.shape[1]:
         raise InputError(f"mask reaches ({y1}, {x1}) beyond the image {rgb.shape[:2]}")
-    pixels = rgb[y0:y1, x0:x1][inside]
+    core = cv2.erode(inside.astype(np.uint8), np.ones((2 * ERODE + 1,) * 2, np.uint8),
+                     borderValue=0).astype(bool)
+    pixels = rgb[y0:y1, x0:x1][core if core.sum() >= MIN_PIXELS else inside]
     if len(pixels) < MIN_PIXELS:
         return None
     # +1 keeps a black channel finite; the mean before the log keeps a striped coat's

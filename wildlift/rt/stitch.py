@@ -21,10 +21,10 @@ that moved it, then links by its formation, not by where each animal was last.
 
 Where the tracks carry an appearance descriptor of their ends (`wildlift.rt.appearance`),
 a pair's cost gains ``appearance_weight`` times its appearance change: the distance from
-A's last descriptor to B's first over the video's typical change, the median over its
-tracks of the distance from a track's own first descriptor to its last (how much one
-animal's look drifts in this light). Two neighbours whose ends are equally near then
-link by which looks like which; ``appearance_gate`` can also refuse a pair outright.
+A's last descriptor to B's first over the video's typical difference between two animals
+(the median distance between two tracks seen in one frame). Two neighbours whose ends are
+equally near then link by which looks like which; ``appearance_gate`` can also refuse a
+pair outright.
 
 One Hungarian assignment over (ends x starts) on the cost (the residual over its
 allowance, plus the appearance term) picks the links: each track continues into at most
@@ -61,18 +61,20 @@ class StitchConfig:
     end_detections: int = 5
     size_ratio: float = 1.6
     """The larger track's size over the smaller's, at most."""
-    group: bool = True
-    """Look for a displacement several animals share."""
+    group: bool = False
+    """Look for a displacement several animals share (off: with appearance weighed it
+    helped no flight measured, docs/architecture.md §5.7)."""
     window: int = 15
     """Frames within which ends (starts) belong to one exit (return)."""
     group_tolerance: float = 0.75
     """Body lengths within which pairs agree on one shared displacement."""
     max_offset: float = 10.0
     """Body lengths a shared displacement may have."""
-    appearance_weight: float = 0.25
-    """Cost per typical change of appearance; 0 ignores appearance."""
+    appearance_weight: float = 2.0
+    """Cost per typical difference between two animals' looks; 0 ignores appearance."""
     appearance_gate: float | None = None
-    """Appearance changes beyond which a pair is never linked; None: no such limit."""
+    """An appearance change (in those differences) beyond which a pair is never linked;
+    None: no such limit."""
 
     def __post_init__(self) -> None:
         if self.max_gap < 1 or self.end_detections < 1 or self.window < 0:
@@ -235,17 +237,21 @@ def stitch(tracklets: Sequence[Tracklet], fps: float,
 def _appearance_change(tracklets: Sequence[Tracklet], pa: np.ndarray, pb: np.ndarray,
                        config: StitchConfig) -> np.ndarray:
     """Each pair's appearance change (P,): A's end to B's start over the video's typical
-    change along one track; NaN where either is unseen, or where fewer than two tracks
-    long enough to have two distinct ends give that scale."""
+    difference between two animals, the median distance between the descriptors of two
+    tracks seen in one frame (two animals, whatever the tracker did). NaN where either
+    end is unseen, or where no two seen tracks share a frame."""
     change = np.full(len(pa), np.nan)
     if config.appearance_weight == 0 and config.appearance_gate is None:
         return change
-    own = [np.linalg.norm(t.appearance[1] - t.appearance[0]) for t in tracklets
-           if t.appearance is not None and len(t.frames) >= 2 * config.end_detections]
-    if len(own) < 2:
+    seen = [t for t in tracklets if t.appearance is not None]
+    apart = [np.linalg.norm(np.mean(s.appearance, axis=0) - np.mean(t.appearance, axis=0))
+             for i, s in enumerate(seen) for t in seen[i + 1:]
+             if s.frames[0] <= t.frames[-1] and t.frames[0] <= s.frames[-1]
+             and len(np.intersect1d(s.frames, t.frames))]
+    if not apart:
         return change
-    # Floored: a video whose tracks never change colour would make any change infinite.
-    scale = max(float(np.median(own)), 1e-3)
+    # Floored: a video whose animals all look alike would make any change infinite.
+    scale = max(float(np.median(apart)), 1e-3)
     for i, (a, b) in enumerate(zip(pa, pb, strict=True)):
         ta, tb = tracklets[a], tracklets[b]
         if ta.appearance is not None and tb.appearance is not None:

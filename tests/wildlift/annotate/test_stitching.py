@@ -39,9 +39,9 @@ def flight(tmp_path_factory):
     return out
 
 
-def _store(flight, path, detections: str, *, fit: bool = True):
+def _store(flight, path, detections: str, *, fit: bool = True, video: Path | None = None):
     store_service.init_store(path)
-    service.ingest(path, flight / "video.mp4", telemetry=flight / "video.SRT",
+    service.ingest(path, video or flight / "video.mp4", telemetry=flight / "video.SRT",
                    prompt=["zebra"], video_id="v")
     service.reconstruct(path, "v", reconstruction_backend("synthetic", input_dir=flight))
     service.segment(path, "v", segmentation_backend("precomputed", input_dir=flight / detections))
@@ -89,6 +89,21 @@ def test_each_piece_joins_its_own_animal(stores):
         _partition(detection_identities(whole, "v"), skip=GAP)
     # The gap and, where a piece's first or last detection has no fitted box, a frame more.
     assert all(len(GAP) + 1 <= x.evidence["gap_frames"] <= len(GAP) + 3 for x in result.links)
+    # Each piece's look was read from the video's frames.
+    assert all(x.evidence["appearance_change"] >= 0 for x in result.links)
+
+
+def test_a_video_that_moved_is_stitched_without_appearance(flight, stores, tmp_path):
+    _, gapped = stores
+    copy = tmp_path / "video.mp4"
+    shutil.copy(flight / "video.mp4", copy)
+    moved = _store(flight, tmp_path / "moved", "gsam2-gap", video=copy)
+    copy.unlink()
+    result = stitch_video(moved, "v")
+    assert len(result.warnings) == 1 and "has moved" in result.warnings[0]
+    assert [x.evidence["appearance_change"] for x in result.links] == [None] * 3
+    seen = stitch_video(gapped, "v", dry_run=True)
+    assert [(x.kept, x.merged) for x in result.links] == [(x.kept, x.merged) for x in seen.links]
 
 
 def test_a_link_is_in_the_history_and_undone_like_a_merge(stores):

@@ -13,10 +13,11 @@ EYE = np.array([0.0, -40.0, 30.0])  # the drone, looking at the origin from the 
 
 
 def _walk(track_id: int, frames: range, start, velocity=(0.0, 0.0, 0.0), *,
-          cls: str = "zebra", size: float = 2.0) -> Tracklet:
+          cls: str = "zebra", size: float = 2.0, colour=None) -> Tracklet:
     f = np.array(frames)
     positions = np.asarray(start, float) + np.outer(f - f[0], velocity)
-    return Tracklet(track_id, cls, f, positions, np.tile(EYE, (len(f), 1)), size)
+    looks = None if colour is None else np.tile(np.asarray(colour, float), (2, 1))
+    return Tracklet(track_id, cls, f, positions, np.tile(EYE, (len(f), 1)), size, looks)
 
 
 def test_an_animal_hidden_for_a_while_is_one_animal():
@@ -82,7 +83,7 @@ _TRUTH = {(k + 1, 5 + i) for i, k in enumerate(_ORDER)}
 
 def test_a_herd_that_moved_together_links_by_its_formation():
     shift = np.array([3.0, 0.0, 0.0])  # one spacing: each lands where a neighbour was
-    links = stitch(_herd(shift), FPS)
+    links = stitch(_herd(shift), FPS, StitchConfig(group=True))
     assert {(x.kept, x.merged) for x in links} == _TRUTH
     assert all(x.evidence["shared_by"] == 4 for x in links)
     assert all(x.evidence["residual_lengths"] < 0.01 for x in links)
@@ -93,7 +94,8 @@ def test_a_herd_that_moved_together_links_by_its_formation():
 
 
 def test_a_shared_displacement_beyond_max_offset_is_not_used():
-    links = stitch(_herd(np.array([40.0, 0.0, 0.0])), FPS, StitchConfig(max_offset=10.0))
+    links = stitch(_herd(np.array([40.0, 0.0, 0.0])), FPS,
+                   StitchConfig(group=True, max_offset=10.0))
     assert links == []
 
 
@@ -108,6 +110,48 @@ def test_a_chain_is_two_links_and_merges_into_its_first_track():
     assert [(x.kept, x.merged) for x in stitch(tracks, FPS, exclude={(1, 2)})] == [(2, 3)]
 
 
+def _neighbours(looks_first, looks_second) -> list[Tracklet]:
+    """Two zebras side by side (0.75 body lengths apart) hidden from frame 19 to 40, back
+    where the other was, so that by position alone the swap and the truth cost alike
+    within 0.05 lengths; tracks 1 and 2 before, 3 (the first zebra) and 4 after."""
+    return [_walk(1, range(0, 20), (0.0, 0.0, 0.0), colour=looks_first),
+            _walk(2, range(0, 20), (1.5, 0.0, 0.0), colour=looks_second),
+            _walk(3, range(40, 60), (0.8, 0.0, 0.0), colour=looks_first),
+            _walk(4, range(40, 60), (0.7, 0.0, 0.0), colour=looks_second)]
+
+
+def test_two_neighbours_link_by_how_they_look():
+    pale, dark = (0.05, -0.10), (-0.05, -0.20)
+    by_place = stitch(_neighbours(None, None), FPS)
+    assert {(x.kept, x.merged) for x in by_place} == {(1, 4), (2, 3)}  # nearer, wrongly
+    assert all(x.evidence["appearance_change"] is None for x in by_place)
+    links = stitch(_neighbours(pale, dark), FPS)
+    assert {(x.kept, x.merged) for x in links} == {(1, 3), (2, 4)}
+    # Each look is the same at both ends, so each link's change is zero; a swap would
+    # have changed by the one difference there is between two animals here.
+    assert [x.evidence["appearance_change"] for x in links] == [0.0, 0.0]
+    ignored = stitch(_neighbours(pale, dark), FPS, StitchConfig(appearance_weight=0.0))
+    assert {(x.kept, x.merged) for x in ignored} == {(1, 4), (2, 3)}
+
+
+def test_appearance_needs_two_animals_seen_at_once_to_set_its_scale():
+    alone = [_walk(1, range(0, 20), (0.0, 0.0, 0.0), colour=(0.0, 0.0)),
+             _walk(2, range(40, 60), (0.5, 0.0, 0.0), colour=(0.3, 0.3))]
+    links = stitch(alone, FPS)
+    assert len(links) == 1 and links[0].evidence["appearance_change"] is None
+
+
+def test_a_gate_refuses_a_pair_that_looks_like_another_animal():
+    pale, dark = (0.05, -0.10), (-0.05, -0.20)
+    tracks = [_walk(1, range(0, 20), (0.0, 0.0, 0.0), colour=dark),
+              _walk(2, range(0, 20), (9.0, 0.0, 0.0), colour=pale),  # too far to be 3
+              _walk(3, range(40, 60), (0.5, 0.0, 0.0), colour=pale)]
+    links = stitch(tracks, FPS)
+    assert [(x.kept, x.merged) for x in links] == [(1, 3)]  # appearance costs, no more
+    assert links[0].evidence["appearance_change"] == 1.0  # as unlike as 1 and 2
+    assert stitch(tracks, FPS, StitchConfig(appearance_gate=0.5)) == []
+
+
 def test_chains_order_each_group_by_the_merged_track():
     links = [Link(5, 9, {}), Link(1, 5, {}), Link(9, 12, {}), Link(2, 3, {})]
     assert [(x.kept, x.merged) for x in chains(links)] == [(1, 5), (1, 9), (1, 12), (2, 3)]
@@ -120,8 +164,18 @@ def test_bad_input_is_refused():
         Tracklet(1, "zebra", np.array([2, 1]), np.zeros((2, 3)), np.zeros((2, 3)), 1.0)
     with pytest.raises(InputError, match="size"):
         Tracklet(1, "zebra", np.arange(2), np.zeros((2, 3)), np.zeros((2, 3)), 0.0)
+    with pytest.raises(InputError, match="appearance"):
+        Tracklet(1, "zebra", np.arange(2), np.zeros((2, 3)), np.zeros((2, 3)), 1.0,
+                 np.zeros(2))
+    with pytest.raises(InputError, match="appearance"):
+        Tracklet(1, "zebra", np.arange(2), np.zeros((2, 3)), np.zeros((2, 3)), 1.0,
+                 np.array([[0.0, np.nan], [0.0, 0.0]]))
     with pytest.raises(InputError, match="along_ray_weight"):
         StitchConfig(along_ray_weight=0.0)
+    with pytest.raises(InputError, match="appearance_weight"):
+        StitchConfig(appearance_weight=-1.0)
+    with pytest.raises(InputError, match="appearance_gate"):
+        StitchConfig(appearance_gate=0.0)
     a = _walk(1, range(0, 5), (0.0, 0.0, 0.0))
     with pytest.raises(InputError, match="own track id"):
         stitch([a, a], FPS)
