@@ -12,12 +12,13 @@ link is valid while
     ||D - offset|| <= (tolerance + speed * gap_s) * size,
 
 ``size`` the larger of the two tracks' sizes (their track-level dimensions). ``offset``
-is zero, or, where several animals leave and come back together (a camera that pans
-away from a herd, a reconstruction whose scale changed in the gap), the displacement they
-share: among the candidates that end and start within ``window`` frames of a pair's, the
-one offset that the most of them agree on within ``group_tolerance`` body lengths, one to
-one, when at least two do. A herd that walks on while out of view, or a reconstruction
-that moved it, then links by its formation, not by where each animal was last.
+is zero, or (with ``group``) where several animals leave and come back together (a
+camera that pans away from a herd, a reconstruction whose scale changed in the gap), the
+displacement they share: among the candidates that end and start within ``window``
+frames of a pair's, the one offset that the most of them agree on within
+``group_tolerance`` body lengths, one to one, when at least two do. A herd that walks
+on while out of view, or a reconstruction that moved it, then links by its formation,
+not by where each animal was last.
 
 Where the tracks carry an appearance descriptor of their ends (`wildlift.rt.appearance`),
 a pair's cost gains ``appearance_weight`` times its appearance change: the distance from
