@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from wildlift.cli import CONTEXT_SETTINGS
-from wildlift.cli.store_commands import store_option
+from wildlift.cli.options import store_option
 
 _out = click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
 _videos = click.option("--video", "videos", multiple=True, metavar="VIDEO_ID",

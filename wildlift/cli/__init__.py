@@ -1,10 +1,15 @@
 """The ``wildlift`` command: a thin click layer, one service call per command.
 
 Errors of the WildLIFT and store families become one line on stderr and exit 1.
+
+Commands are listed by name and summary (`LazyCommand`) and imported when used, so
+`wildlift --help` starts without the numeric stack, DuckDB or viser, and a command
+imports only what it needs.
 """
 
 from __future__ import annotations
 
+import importlib
 from importlib.metadata import entry_points
 
 import click
@@ -31,9 +36,29 @@ def load_plugins() -> None:
         main.add_command(entry.load(), entry.name)
 
 
+class LazyCommand(click.Command):
+    """A command known by its name and summary until it is used.
+
+    ``target`` is ``"module:attribute"`` of the real command and ``summary`` the first
+    sentence of its help, which the listing shows; tests/wildlift/test_cli_lazy.py checks
+    that the two agree.
+    """
+
+    def __init__(self, name: str, target: str, summary: str) -> None:
+        super().__init__(name, help=summary)
+        self.target = target
+
+    def load(self) -> click.Command:
+        module, _, attribute = self.target.partition(":")
+        command = getattr(importlib.import_module(module), attribute)
+        if not isinstance(command, click.Command):
+            raise TypeError(f"{self.target} is not a click command")
+        return command
+
+
 class WildliftGroup(click.Group):
-    """A group that maps WildLIFT and store errors to one clear line and lists the
-    plug-in commands with its own."""
+    """A group that maps WildLIFT and store errors to one clear line, lists the plug-in
+    commands with its own, and imports a `LazyCommand` only when it is used."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         load_plugins()
@@ -41,7 +66,22 @@ class WildliftGroup(click.Group):
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
         load_plugins()
-        return super().get_command(ctx, name)
+        command = super().get_command(ctx, name)
+        if isinstance(command, LazyCommand):
+            command = command.load()
+            self.add_command(command, name)
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        # click's own listing asks `get_command` for each command, which would import them
+        # all; the summaries are enough.
+        rows = [(name, self.commands[name]) for name in self.list_commands(ctx)
+                if not self.commands[name].hidden]
+        if rows:
+            limit = formatter.width - 6 - max(len(name) for name, _ in rows)
+            with formatter.section("Commands"):
+                formatter.write_dl([(name, command.get_short_help_str(limit))
+                                    for name, command in rows])
 
     def add_command(self, cmd: click.Command, name: str | None = None) -> None:
         _settle(cmd)
@@ -79,32 +119,69 @@ def main() -> None:
     """
 
 
-def _register() -> None:
-    from wildlift.cli import (
-        annotate_commands,
-        app_commands,
-        batch_commands,
-        eval_commands,
-        rt_commands,
-        run_commands,
-        sim_commands,
-        store_commands,
-        telemetry_commands,
-        viewpoint_commands,
-    )
+COMMANDS: dict[str, tuple[str, str]] = {
+    "store": ("wildlift.cli.store_commands:store",
+              "The event store: create, append, read, check and export it."),
+    "query": ("wildlift.cli.store_commands:query",
+              "Run one read-only SQL statement over the log and the views."),
+    "sim": ("wildlift.cli.sim_commands:sim",
+            "Render a synthetic drone flight over wildlife into OUT_DIR (new or empty)."),
+    "telemetry": ("wildlift.cli.telemetry_commands:telemetry",
+                  "Drone telemetry: DJI SRT sidecars of every known family and AirData "
+                  "flight logs."),
+    "ingest": ("wildlift.cli.rt_commands:ingest",
+               "Register VIDEO: its hash, frame rate, size and frames; sample frames and "
+               "match the telemetry to them by timestamp (never by frame counter)."),
+    "reconstruct": ("wildlift.cli.rt_commands:reconstruct",
+                    "Reconstruct VIDEO_ID: per frame a camera pose, intrinsics and a depth "
+                    "map (stored as artifacts, from which the pointmap follows)."),
+    "segment": ("wildlift.cli.rt_commands:segment",
+                "Segment VIDEO_ID: instance masks (COCO RLE) with class, box and score per "
+                "frame."),
+    "track": ("wildlift.cli.rt_commands:track",
+              "Lift every mask of VIDEO_ID to a 3D cluster and track the clusters (Kalman "
+              "filter, Hungarian assignment, dormant pool for re-identification)."),
+    "fit": ("wildlift.cli.annotate_commands:fit",
+            "Fit an oriented 3D box to every track of VIDEO_ID from all of its frames: the "
+            "vertical from the gimbal telemetry when there is some, one size per track, the "
+            "centre behind the visible surface, the yaw chosen over the whole track, the "
+            "heading from the track's motion, and a confidence per box (boxes.confidence)."),
+    "stitch": ("wildlift.cli.annotate_commands:stitch",
+               "Link the fitted tracks of VIDEO_ID across gaps (one animal hidden, out of "
+               "view or missed for a while): each link merges the later track into the "
+               "earlier, with the evidence in the history (`wildlift history`); `wildlift "
+               "edit undo` on the kept track takes out the links this made into it."),
+    "edit": ("wildlift.cli.annotate_commands:edit",
+             "Refine boxes: every edit is an event on the track's stream."),
+    "history": ("wildlift.cli.annotate_commands:history",
+                "Print every event that touched a box: who, when, before and after (JSON "
+                "lines)."),
+    "viewpoints": ("wildlift.cli.viewpoint_commands:viewpoints",
+                   "Score which faces of every animal the flight saw, how well and how "
+                   "occluded; fill the face_visibility, coverage, face_summary, exemplars, "
+                   "frame_viewpoints and viewpoint_suggestions views from the current boxes "
+                   "and face labels."),
+    "annotate": ("wildlift.cli.app_commands:annotate",
+                 "Serve the box tool for VIDEO_ID in the browser: the frame's point cloud, "
+                 "every box with its provenance, a gizmo on the selected box, keyframes, face "
+                 "labels, snapping, review, merge and split, undo and notes."),
+    "run": ("wildlift.cli.run_commands:run",
+            "Run VIDEO through every stage: ingest, reconstruct, segment, track, fit, stitch "
+            "and viewpoints."),
+    "batch": ("wildlift.cli.batch_commands:batch",
+              "Run every video of MANIFEST (CSV with a header) through every stage into the "
+              "store, several at once."),
+    "eval": ("wildlift.cli.eval_commands:eval_command",
+             "Score a video's tracks, boxes and viewpoints against the simulated flight it "
+             "came from: TrackEval's CLEAR, Identity, HOTA and Count, geometric acceptance "
+             "and heading flips, per-face visibility accuracy, F1 and ROC AUC, occlusion "
+             "error."),
+    "eval-suite": ("wildlift.cli.eval_commands:eval_suite",
+                   "Run the simulator suite (scenarios x seeds) through every stage, score it "
+                   "with the baselines and the simulated annotator, and write the paper's "
+                   "Figure 2 tables, ours beside the paper's, into EVALUATION.md."),
+}
+"""WildLIFT's own commands: ``{name: (target, summary)}`` (see `LazyCommand`)."""
 
-    main.add_command(store_commands.store)
-    main.add_command(store_commands.query)
-    main.add_command(sim_commands.sim)
-    main.add_command(telemetry_commands.telemetry)
-    for command in (rt_commands.ingest, rt_commands.reconstruct, rt_commands.segment,
-                    rt_commands.track, annotate_commands.fit, annotate_commands.stitch,
-                    annotate_commands.edit,
-                    annotate_commands.history, viewpoint_commands.viewpoints,
-                    app_commands.annotate, run_commands.run,
-                    batch_commands.batch, eval_commands.eval_command,
-                    eval_commands.eval_suite):
-        main.add_command(command)
-
-
-_register()
+for _name, (_target, _summary) in COMMANDS.items():
+    main.add_command(LazyCommand(_name, _target, _summary))

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from wildlift.cli import CONTEXT_SETTINGS
-from wildlift.cli.store_commands import store_option
+from wildlift.cli.options import store_option
 
 
 def _numbers(count: int):

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from wildlift.cli.store_commands import store_option
+from wildlift.cli.options import store_option
 
 if TYPE_CHECKING:
     from wildlift.annotate.gate import TokenGate

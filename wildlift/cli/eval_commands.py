@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from wildlift.cli.store_commands import store_option
+from wildlift.cli.options import store_option
 
 
 @click.command("eval")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from wildlift.cli.store_commands import store_option
+from wildlift.cli.options import store_option
 
 
 def cut3r_options(command: Callable) -> Callable:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
+from wildlift.cli.options import store_option
 from wildlift.cli.rt_commands import cut3r_options
-from wildlift.cli.store_commands import store_option
 from wildlift.errors import USER_ERRORS
 
 STAGE_NAMES = ("ingest", "reconstruct", "segment", "track", "fit", "stitch", "viewpoints")

@@ -16,16 +16,7 @@ from rich.table import Table
 
 from wildlift import service
 from wildlift.cli import CONTEXT_SETTINGS, WildliftGroup
-
-store_option = click.option(
-    "--store",
-    "store_path",
-    type=click.Path(path_type=Path, file_okay=False),
-    envvar="WILDLIFT_STORE",
-    default="./wildlift-store",
-    show_default=True,
-    help="The store folder (or $WILDLIFT_STORE).",
-)
+from wildlift.cli.options import store_option
 
 
 def _json_default(value: Any) -> str:
