@@ -4,6 +4,11 @@ A backend supplies storage primitives (look up ids and stream heads, insert rows
 read rows) inside its own transaction; the decisions — idempotency, optimistic
 concurrency, global positions, timestamps — are made once, here, by ``plan_commit``,
 so the memory and DuckDB backends cannot drift apart.
+
+Commits are grouped: appends that arrive while a commit is in flight wait, and the next
+one commits all of them in one transaction (one fsync). Each caller's batches are still
+planned on their own, in arrival order, so a conflict fails that caller alone
+(``plan_group``; docs/architecture.md §2).
 """
 
 from __future__ import annotations
@@ -348,6 +353,106 @@ def _retried(batch: PreparedBatch, hits: list[StoredRef]) -> AppendResult:
     )
 
 
+@dataclasses.dataclass(eq=False, slots=True)
+class CommitRequest:
+    """One caller's batches (atomic together) waiting for a commit, then its outcome."""
+
+    batches: Sequence[PreparedBatch]
+    hook: Callable[[Any, list[AppendResult]], None] | None = None
+    """Runs in the commit's transaction with this request's results (the inbox's
+    bookkeeping); not run when the request fails."""
+    results: list[AppendResult] | None = None
+    error: BaseException | None = None
+    done: bool = False
+
+    def finish(self, outcome: list[AppendResult] | BaseException) -> None:
+        if isinstance(outcome, BaseException):
+            self.error = outcome
+        else:
+            self.results = outcome
+        self.done = True
+
+
+def plan_group(
+    requests: Sequence[CommitRequest],
+    *,
+    existing: dict[int, StoredRef],
+    stream_versions: dict[str, int],
+    head_position: int,
+    last_recorded_at: dt.datetime | None,
+    now: dt.datetime,
+) -> tuple[CommitPlan, list[list[AppendResult] | Exception]]:
+    """Plan one transaction for several callers: each request is planned by
+    ``plan_commit`` against the state the requests before it leave, in order, so positions
+    stay contiguous in arrival order; a request that conflicts (or repeats ids wrongly)
+    gets its error and leaves the state as it was. A request repeating an earlier one of
+    the same group is a retry, as if that one were stored.
+
+    Returns the combined plan (the rows of every request that succeeded) and each
+    request's results or error.
+    """
+    known = dict(existing)
+    versions = dict(stream_versions)
+    position = head_position
+    recorded_at = now if last_recorded_at is None or now > last_recorded_at else last_recorded_at
+    chunks: list[RowChunk] = []
+    heads: dict[str, tuple[int, int]] = {}
+    outcomes: list[list[AppendResult] | Exception] = []
+    for request in requests:
+        try:
+            plan = plan_commit(request.batches, existing=known, stream_versions=versions,
+                               head_position=position, last_recorded_at=recorded_at,
+                               now=recorded_at)
+        except (ConcurrencyError, DuplicateEventError) as error:
+            outcomes.append(error)
+            continue
+        outcomes.append(plan.results)
+        for chunk in plan.chunks:
+            b = chunk.batch
+            for i, event_id in enumerate(b.event_ids):
+                known[event_id] = StoredRef(b.stream_id, chunk.first_version + i,
+                                            chunk.first_position + i, b.event_types[i],
+                                            b.schema_versions[i], b.payloads[i])
+        chunks.extend(plan.chunks)
+        heads.update(plan.stream_heads)
+        versions.update({stream: version for stream, (version, _) in plan.stream_heads.items()})
+        position = plan.head_position
+    return CommitPlan(chunks, [], heads, position, recorded_at), outcomes
+
+
+class OwnedLock:
+    """A reentrant lock that knows whether the calling thread holds it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._owner: int | None = None
+        self._depth = 0
+
+    def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
+        if not self._lock.acquire(blocking, timeout):
+            return False
+        self._owner = threading.get_ident()
+        self._depth += 1
+        return True
+
+    def release(self) -> None:
+        self._depth -= 1
+        if not self._depth:
+            self._owner = None
+        self._lock.release()
+
+    def held(self) -> bool:
+        """Whether this thread holds the lock."""
+        return self._owner == threading.get_ident()
+
+    def __enter__(self) -> OwnedLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True, slots=True)
 class ReadFilter:
     """Which slice of the log to read."""
@@ -375,9 +480,21 @@ class Recorder(abc.ABC):
     def __init__(self, schemas: SchemaRegistry, *, default_actor: str = "system") -> None:
         self.schemas = schemas
         self.default_actor = default_actor
-        self._write_lock = threading.RLock()
+        self._write_lock = OwnedLock()
+        self._queue: list[CommitRequest] = []
+        self._queue_lock = threading.Lock()
         self._test_pause_before_commit: Callable[[], None] | None = None
         """Test seam: called inside the transaction, after positions are assigned."""
+        self.commit_counts = [0, 0]
+        """``[transactions, requests]`` committed so far: their ratio is the mean group
+        size (benchmarks report it)."""
+
+    @property
+    def write_lock(self) -> OwnedLock:
+        """Held for every write of this process; hold it to make check-then-commit atomic
+        (a commit made while holding it is committed alone, so no other caller's events
+        come between the check and it)."""
+        return self._write_lock
 
     # -- writing ---------------------------------------------------------------
     def append(
@@ -401,9 +518,66 @@ class Recorder(abc.ABC):
         prepared = [prepare_batch(b, self.schemas, self.default_actor) for b in batches]
         return self.commit(prepared)
 
+    def commit(
+        self,
+        batches: Sequence[PreparedBatch],
+        *,
+        hook: Callable[[Any, list[AppendResult]], None] | None = None,
+    ) -> list[AppendResult]:
+        """Commit prepared batches atomically (see ``plan_commit`` for the rules), in one
+        transaction with the other callers' that arrive while a commit is in flight.
+
+        ``hook(transaction, results)`` runs in the transaction before it commits.
+        """
+        request = CommitRequest(list(batches), hook)
+        if self._write_lock.held():
+            # Inside a check-then-commit section: this commit alone, now.
+            self._commit_group([request])
+        else:
+            with self._queue_lock:
+                self._queue.append(request)
+            while not request.done:
+                with self._write_lock:
+                    if request.done:
+                        break
+                    with self._queue_lock:
+                        group, self._queue = self._queue, []
+                    self._commit_group(group)
+        if request.error is not None:
+            raise request.error
+        assert request.results is not None
+        return request.results
+
+    def waiting(self) -> int:
+        """How many appends wait for the commit in flight (they share the next one)."""
+        with self._queue_lock:
+            return len(self._queue)
+
+    def _commit_group(self, group: list[CommitRequest]) -> None:
+        """Commit ``group`` in one transaction; if it fails as a whole (a hook or the
+        database raising), commit each request alone, so only the one at fault fails."""
+        try:
+            self._commit_requests(group)
+            self.commit_counts[0] += 1
+            self.commit_counts[1] += len(group)
+        except BaseException as error:
+            if len(group) == 1 or not isinstance(error, Exception):
+                for request in group:
+                    if not request.done:
+                        request.finish(error)
+                if not isinstance(error, Exception):
+                    raise
+                return
+            for request in group:
+                try:
+                    self._commit_requests([request])
+                except Exception as alone:  # noqa: BLE001 - the caller gets it
+                    request.finish(alone)
+
     @abc.abstractmethod
-    def commit(self, batches: Sequence[PreparedBatch]) -> list[AppendResult]:
-        """Commit prepared batches atomically (see ``plan_commit`` for the rules)."""
+    def _commit_requests(self, group: list[CommitRequest]) -> None:
+        """Plan (``plan_group``) and write ``group`` in one transaction, then ``finish``
+        each request; raise, finishing none, when the transaction fails."""
 
     # -- reading ---------------------------------------------------------------
     @abc.abstractmethod

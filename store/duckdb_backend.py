@@ -9,7 +9,8 @@ How each guarantee is kept (docs/architecture.md §2):
   ``meta.log_head``, so two transactions that both assign positions conflict in the
   database itself, and this process serialises its own commits with a lock; positions
   are therefore assigned in commit order and a reader can never skip one;
-- durability: DuckDB fsyncs its write-ahead log at every commit.
+- durability: DuckDB fsyncs its write-ahead log at every commit; appends that arrive
+  while a commit is in flight share the next one (``Recorder.commit``).
 
 The log table carries no index: a unique index on random UUIDs would double the cost
 of an append (BENCHMARKS.md), and the checks above already cover what it would catch.
@@ -36,12 +37,13 @@ from store import failpoints
 from store.base import (
     UTC,
     CommitPlan,
+    CommitRequest,
     PreparedBatch,
     ReadFilter,
     Recorder,
     StoredRef,
     packed_uuid_array,
-    plan_commit,
+    plan_group,
 )
 from store.errors import (
     AlreadyOpenError,
@@ -289,6 +291,9 @@ class DuckDBRecorder(SqlRecorder):
                 migrate(self._con)
             self._cursor_root = self._con.cursor()
             self._cursor_lock = threading.Lock()
+            self.on_write: Callable[[duckdb.DuckDBPyConnection, CommitPlan], None] | None = None
+            """Runs in every commit's transaction after its rows are written (the store's
+            projections); raising aborts the commit."""
         except BaseException:
             self._release()
             raise
@@ -312,11 +317,6 @@ class DuckDBRecorder(SqlRecorder):
         if not self.read_only:
             with _open_writers_lock:
                 _open_writers.discard(self._key)
-
-    @property
-    def write_lock(self) -> threading.RLock:
-        """Held for every write of this process; hold it to make check-then-commit atomic."""
-        return self._write_lock
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
@@ -352,25 +352,26 @@ class DuckDBRecorder(SqlRecorder):
         with self._cursor_lock:
             return self._cursor_root.cursor()
 
-    def commit(
-        self,
-        batches: Sequence[PreparedBatch],
-        *,
-        hook: Callable[[duckdb.DuckDBPyConnection, list[AppendResult]], None] | None = None,
-    ) -> list[AppendResult]:
-        """Commit batches atomically; ``hook`` runs in the same transaction before COMMIT."""
+    def _commit_requests(self, group: list[CommitRequest]) -> None:
         with self.transaction() as con:
-            plan = self._plan(con, batches)
+            plan, outcomes = self._plan(con, group)
             self._write(con, plan)
-            if hook is not None:
-                hook(con, plan.results)
+            for request, outcome in zip(group, outcomes, strict=True):
+                if request.hook is not None and not isinstance(outcome, Exception):
+                    request.hook(con, outcome)
+            if self.on_write is not None and plan.chunks:
+                self.on_write(con, plan)
             if self._test_pause_before_commit is not None:
                 self._test_pause_before_commit()
             failpoints.hit("append.before-commit")
         failpoints.hit("append.after-commit")
-        return plan.results
+        for request, outcome in zip(group, outcomes, strict=True):
+            request.finish(outcome)
 
-    def _plan(self, con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch]) -> CommitPlan:
+    def _plan(
+        self, con: duckdb.DuckDBPyConnection, group: list[CommitRequest]
+    ) -> tuple[CommitPlan, list[list[AppendResult] | Exception]]:
+        batches = [batch for request in group for batch in request.batches]
         ids = [event_id for batch in batches for event_id in batch.event_ids]
         existing = {row[0].int: StoredRef(*row[1:]) for row in self._stored(con, batches, ids)}
         streams = sorted({batch.stream_id for batch in batches})
@@ -381,8 +382,8 @@ class DuckDBRecorder(SqlRecorder):
             [streams],
         ).fetchall()
         (head, last_time) = next((r[1], r[2]) for r in rows if r[0] is None)
-        return plan_commit(
-            batches,
+        return plan_group(
+            group,
             existing=existing,
             stream_versions={r[0]: r[1] for r in rows if r[0] is not None},
             head_position=head,

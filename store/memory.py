@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import datetime as dt
 import threading
-from collections.abc import Sequence
 
 import pyarrow as pa
 import pyarrow.compute as pc
 
 from store.base import (
     UTC,
-    PreparedBatch,
+    CommitRequest,
     ReadFilter,
     Recorder,
     StoredRef,
-    plan_commit,
+    plan_group,
 )
-from store.events import LOG_SCHEMA, AppendResult
+from store.events import LOG_SCHEMA
 from store.schemas import SchemaRegistry
 
 
@@ -35,40 +34,43 @@ class MemoryRecorder(Recorder):
         # never wait behind a commit in flight (and never see half of one).
         self._publish_lock = threading.Lock()
 
-    def commit(self, batches: Sequence[PreparedBatch]) -> list[AppendResult]:
-        with self._write_lock:
-            ids = [event_id for batch in batches for event_id in batch.event_ids]
-            existing = {i: self._by_id[i] for i in ids if i in self._by_id}
-            plan = plan_commit(
-                batches,
-                existing=existing,
-                stream_versions={b.stream_id: self._versions.get(b.stream_id, 0) for b in batches},
-                head_position=self._head,
-                last_recorded_at=self._last_time,
-                now=dt.datetime.now(UTC),
-            )
-            if self._test_pause_before_commit is not None:
-                self._test_pause_before_commit()
-            if plan.chunks:
-                table = plan.to_arrow()
-                for chunk in plan.chunks:
-                    b = chunk.batch
-                    for i, event_id in enumerate(b.event_ids):
-                        self._by_id[event_id] = StoredRef(
-                            b.stream_id,
-                            chunk.first_version + i,
-                            chunk.first_position + i,
-                            b.event_types[i],
-                            b.schema_versions[i],
-                            b.payloads[i],
-                        )
-                with self._publish_lock:
-                    self._tables.append(table)
-                    for stream, (version, _) in plan.stream_heads.items():
-                        self._versions[stream] = version
-                    self._head = plan.head_position
-                self._last_time = plan.recorded_at
-            return plan.results
+    def _commit_requests(self, group: list[CommitRequest]) -> None:
+        ids = [i for request in group for batch in request.batches for i in batch.event_ids]
+        streams = {b.stream_id for request in group for b in request.batches}
+        plan, outcomes = plan_group(
+            group,
+            existing={i: self._by_id[i] for i in ids if i in self._by_id},
+            stream_versions={s: self._versions.get(s, 0) for s in streams},
+            head_position=self._head,
+            last_recorded_at=self._last_time,
+            now=dt.datetime.now(UTC),
+        )
+        for request, outcome in zip(group, outcomes, strict=True):
+            if request.hook is not None and not isinstance(outcome, Exception):
+                request.hook(None, outcome)
+        if self._test_pause_before_commit is not None:
+            self._test_pause_before_commit()
+        if plan.chunks:
+            table = plan.to_arrow()
+            for chunk in plan.chunks:
+                b = chunk.batch
+                for i, event_id in enumerate(b.event_ids):
+                    self._by_id[event_id] = StoredRef(
+                        b.stream_id,
+                        chunk.first_version + i,
+                        chunk.first_position + i,
+                        b.event_types[i],
+                        b.schema_versions[i],
+                        b.payloads[i],
+                    )
+            with self._publish_lock:
+                self._tables.append(table)
+                for stream, (version, _) in plan.stream_heads.items():
+                    self._versions[stream] = version
+                self._head = plan.head_position
+            self._last_time = plan.recorded_at
+        for request, outcome in zip(group, outcomes, strict=True):
+            request.finish(outcome)
 
     def stream_version(self, stream_id: str) -> int:
         return self._versions.get(stream_id, 0)

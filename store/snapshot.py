@@ -20,10 +20,9 @@ from typing import Any
 
 import duckdb
 
-from store.base import UTC, PreparedBatch
+from store.base import UTC, CommitRequest
 from store.duckdb_backend import DuckDBRecorder, SqlRecorder
 from store.errors import StoreError, StoreFormatError
-from store.events import AppendResult
 from store.fsutil import atomic_writer, fsync_dir
 from store.schemas import SchemaRegistry
 
@@ -204,7 +203,7 @@ class SnapshotReader(SqlRecorder):
         with self._write_lock:
             return self._con.cursor()
 
-    def commit(self, batches: list[PreparedBatch]) -> list[AppendResult]:  # type: ignore[override]
+    def _commit_requests(self, group: list[CommitRequest]) -> None:
         raise StoreError("a snapshot is read-only")
 
     def head_position(self) -> int:

@@ -23,6 +23,7 @@ from store import (
     NewEvent,
     SchemaError,
 )
+from store.base import prepare_batch
 
 
 def test_append_assigns_positions_versions_and_envelope(recorder):
@@ -344,3 +345,126 @@ def _compare(reference, recorder, ops) -> None:
         ]
 
     assert log(recorder) == log(reference)
+
+
+# --- group commit --------------------------------------------------------------------------
+
+
+def _grouped(recorder, calls):
+    """Hold one commit in flight, queue ``calls`` (functions of the recorder) behind it one
+    after another, release: returns each call's outcome (results or the error) and the
+    transactions the queued calls took."""
+    paused, release = threading.Event(), threading.Event()
+
+    def pause() -> None:
+        recorder._test_pause_before_commit = None
+        paused.set()
+        assert release.wait(10)
+
+    recorder._test_pause_before_commit = pause
+    first = threading.Thread(target=lambda: recorder.append("chat:first", messages(1)))
+    first.start()
+    assert paused.wait(10)
+    outcomes: list = [None] * len(calls)
+
+    def run(i: int) -> None:
+        try:
+            outcomes[i] = calls[i](recorder)
+        except Exception as error:  # noqa: BLE001 - compared below
+            outcomes[i] = error
+
+    threads = []
+    for i in range(len(calls)):  # queued one by one: arrival order is the list's order
+        threads.append(threading.Thread(target=run, args=(i,)))
+        threads[-1].start()
+        deadline = time.monotonic() + 10
+        while recorder.waiting() < i + 1:
+            assert time.monotonic() < deadline, "an append did not queue"
+            time.sleep(0.002)
+    before = list(recorder.commit_counts)
+    release.set()
+    first.join()
+    for t in threads:
+        t.join()
+    transactions = recorder.commit_counts[0] - before[0] - 1  # less the first one's
+    return outcomes, transactions
+
+
+def test_appends_waiting_for_a_commit_share_the_next_one(recorder):
+    calls = [lambda r, i=i: r.append(f"chat:w{i}", messages(2, f"w{i}-")) for i in range(5)]
+    outcomes, transactions = _grouped(recorder, calls)
+    assert transactions == 1
+    # Each caller learns its own positions: contiguous, in arrival order, after the first.
+    assert [(o.first_position, o.last_position) for o in outcomes] == [
+        (2, 3), (4, 5), (6, 7), (8, 9), (10, 11)]
+    assert all(o.stream_version == 2 for o in outcomes)
+    events = recorder.read()
+    assert [e.global_position for e in events] == list(range(1, 12))
+    assert [e.stream_id for e in events] == ["chat:first", *[f"chat:w{i}" for i in range(5)
+                                                             for _ in range(2)]]
+
+
+def test_a_conflicting_append_fails_alone_in_its_group(recorder):
+    recorder.append("chat:x", messages(1, "x"))
+    calls = [
+        lambda r: r.append("chat:a", messages(1, "a"), expected_version=0),
+        lambda r: r.append("chat:x", messages(1, "stale"), expected_version=0),  # x is at 1
+        lambda r: r.append("chat:b", messages(1, "b")),
+    ]
+    outcomes, transactions = _grouped(recorder, calls)
+    assert transactions == 1
+    assert isinstance(outcomes[1], ConcurrencyError)
+    assert (outcomes[0].first_position, outcomes[2].first_position) == (3, 4)
+    texts = [e.payload["text"] for e in recorder.read()]
+    assert texts == ["x0", "m0", "a0", "b0"]  # positions stay contiguous past the refusal
+
+
+def test_versions_chain_within_a_group_and_a_retry_in_it_is_a_noop(recorder):
+    batch = messages(2, "r")
+    calls = [
+        lambda r: r.append("chat:a", batch, expected_version=0),
+        lambda r: r.append("chat:a", messages(1, "next"), expected_version=2),  # after it
+        lambda r: r.append("chat:a", batch, expected_version=0),  # the first one, again
+    ]
+    outcomes, transactions = _grouped(recorder, calls)
+    assert transactions == 1
+    assert not outcomes[0].duplicate and outcomes[1].stream_version == 3
+    assert outcomes[2].duplicate
+    assert (outcomes[2].first_position, outcomes[2].last_position) == (
+        outcomes[0].first_position, outcomes[0].last_position)
+    assert [e.payload["text"] for e in recorder.read(stream_id="chat:a")] == ["r0", "r1", "next0"]
+
+
+def test_a_batch_whose_commit_fails_fails_alone_in_its_group(recorder):
+    def failing(r):
+        def hook(con, results):
+            raise RuntimeError("bookkeeping failed")
+
+        prepared = [prepare_batch(AppendBatch(stream_id="chat:bad", events=messages(1, "bad")),
+                                  r.schemas, r.default_actor)]
+        return r.commit(prepared, hook=hook)
+
+    calls = [
+        lambda r: r.append("chat:a", messages(1, "a")),
+        failing,
+        lambda r: r.append("chat:b", messages(1, "b")),
+    ]
+    outcomes, _ = _grouped(recorder, calls)
+    assert isinstance(outcomes[1], RuntimeError)
+    assert [e.payload["text"] for e in recorder.read()] == ["m0", "a0", "b0"]
+    assert [e.global_position for e in recorder.read()] == [1, 2, 3]
+
+
+def test_a_commit_inside_the_write_lock_is_committed_alone(recorder):
+    """Check-then-commit: no other caller's events come between the check and the commit."""
+    other = threading.Thread(target=lambda: recorder.append("chat:other", messages(1, "o")))
+    with recorder.write_lock:
+        other.start()
+        deadline = time.monotonic() + 10
+        while recorder.waiting() < 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.002)
+        result = recorder.append("chat:a", messages(1, "a"))
+        assert (result.first_position, recorder.head_position()) == (1, 1)
+    other.join()
+    assert [e.stream_id for e in recorder.read()] == ["chat:a", "chat:other"]

@@ -1,24 +1,26 @@
 """Appends batches forever, printing "ack CYCLE BATCH SIZE" after each append returns.
 
-The durability test kills it with SIGKILL at random moments.
-Usage: python crash_writer.py STORE CYCLE
+The durability test kills it with SIGKILL at random moments. With THREADS > 1, that many
+threads append at once, so their commits are grouped; each ack then also says how many
+requests the store's transactions have carried ("ack ... REQUESTS TRANSACTIONS").
+Usage: python crash_writer.py STORE CYCLE [THREADS]
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 from pathlib import Path
 
-from store import AppendBatch
+from store import AppendBatch, Store
 from wildlift import service
 from wildlift.events import NoteAdded, track_stream, video_stream
 
+_print_lock = threading.Lock()
 
-def main() -> None:
-    store_path, cycle = Path(sys.argv[1]), int(sys.argv[2])
-    store = service.open_store(store_path, wait_s=10)
-    print("ready", flush=True)
-    batch = 0
+
+def _write(store: Store, cycle: int, first: int, step: int, grouped: bool) -> None:
+    batch = first
     while True:
         size = 1 + batch % 7
         notes = [
@@ -34,10 +36,28 @@ def main() -> None:
             )
         else:
             store.append(video_stream("v1"), notes)
-        print(f"ack {cycle} {batch} {size}", flush=True)
-        if batch % 10 == 9:
+        with _print_lock:
+            counts = store.recorder.commit_counts
+            extra = f" {counts[1]} {counts[0]}" if grouped else ""
+            print(f"ack {cycle} {batch} {size}{extra}", flush=True)
+        if not grouped and batch % 10 == 9:
             store.write_snapshot()
-        batch += 1
+        batch += step
+
+
+def main() -> None:
+    store_path, cycle = Path(sys.argv[1]), int(sys.argv[2])
+    threads = int(sys.argv[3]) if len(sys.argv) > 3 else 1
+    store = service.open_store(store_path, wait_s=10)
+    print("ready", flush=True)
+    if threads == 1:
+        _write(store, cycle, 0, 1, grouped=False)
+    workers = [threading.Thread(target=_write, args=(store, cycle, t, threads, True),
+                                daemon=True) for t in range(threads)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
 
 
 if __name__ == "__main__":
