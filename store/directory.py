@@ -121,6 +121,9 @@ class Store:
             if isinstance(recorder, DuckDBRecorder) and not recorder.read_only
             else None
         )
+        if self._runner is not None:
+            assert isinstance(recorder, DuckDBRecorder)
+            recorder.on_write = self._runner.project_commit
         self._snapshot_position = -1
         self._snapshot_lock = threading.Lock()
         # One ingest pass at a time: a pass unlinks its segments after the snapshot, so a
@@ -230,13 +233,10 @@ class Store:
         assert isinstance(self.recorder, DuckDBRecorder)
         return self.recorder
 
-    def exclusive(self) -> contextlib.AbstractContextManager[object]:
-        """Hold this process's write lock: while inside, no other thread of this process
-        (the background ingest, another caller) commits, so reads see one position. A no-op
-        for a read-only or snapshot store, which nothing in this process writes."""
-        if self._runner is None:
-            return contextlib.nullcontext()
-        return self._writer().write_lock
+    def read_transaction(self) -> contextlib.AbstractContextManager[None]:
+        """Every read of this thread inside the block (queries, versions, the head) sees one
+        committed state, while other threads go on committing."""
+        return self.recorder.read_transaction()
 
     # -- writing ----------------------------------------------------------------
     def append(
@@ -328,6 +328,11 @@ class Store:
         """Bring every projection up to the log's head."""
         return self._runner.catch_up() if self._runner else {}
 
+    def _current(self) -> None:
+        """Catch up only if a projection may be behind (commits fold their own events)."""
+        if self._runner is not None and self._runner.lagging:
+            self._runner.catch_up()
+
     def rebuild(self, name: str | None = None) -> dict[str, int]:
         """Refold one projection (or all) from position 0."""
         if self._runner is None:
@@ -367,17 +372,17 @@ class Store:
         that position or time (rebuilt in memory from the log).
         """
         if until is None and until_time is None:
-            self.catch_up()
-            cur = self.recorder.cursor()
-        else:
-            cur = self.project_as_of(until=until, until_time=until_time)
-            cur.register(
-                "events", self.recorder.read_raw(ReadFilter(until=until, until_time=until_time))
-            )
-            cur.execute(
-                "CREATE VIEW streams AS SELECT stream_id, max(stream_version) AS version, "
-                "max(global_position) AS last_position FROM events GROUP BY stream_id"
-            )
+            self._current()
+            with self.recorder.reading() as cur:
+                return run_query(cur, sql, params)
+        cur = self.project_as_of(until=until, until_time=until_time)
+        cur.register(
+            "events", self.recorder.read_raw(ReadFilter(until=until, until_time=until_time))
+        )
+        cur.execute(
+            "CREATE VIEW streams AS SELECT stream_id, max(stream_version) AS version, "
+            "max(global_position) AS last_position FROM events GROUP BY stream_id"
+        )
         try:
             return run_query(cur, sql, params)
         finally:
@@ -385,7 +390,7 @@ class Store:
 
     def stats(self) -> dict[str, Any]:
         """Counts a person wants to see first."""
-        self.catch_up()
+        self._current()
         with self.recorder.reading() as cur:
             n, streams, first, last = cur.execute(
                 "SELECT count(*), count(DISTINCT stream_id), min(recorded_at), max(recorded_at) "

@@ -227,17 +227,47 @@ def fetch_log(con: duckdb.DuckDBPyConnection, sql: str, params: list[Any]) -> pa
 class SqlRecorder(Recorder):
     """A recorder whose log is the SQL table ``events``: the database, or its snapshot."""
 
+    def __init__(self, schemas: SchemaRegistry, *, default_actor: str = "system") -> None:
+        super().__init__(schemas, default_actor=default_actor)
+        self._pinned = threading.local()
+        """The thread's cursor inside `read_transaction`."""
+
     @abc.abstractmethod
     def cursor(self) -> duckdb.DuckDBPyConnection:
         """A connection of its own for reading from any thread; close it after use."""
 
     @contextlib.contextmanager
     def reading(self) -> Iterator[duckdb.DuckDBPyConnection]:
-        """A cursor for the block, closed after it."""
+        """A cursor for the block, closed after it (inside `read_transaction`, that one's)."""
+        pinned = getattr(self._pinned, "cursor", None)
+        if pinned is not None:
+            yield pinned
+            return
         cur = self.cursor()
         try:
             yield cur
         finally:
+            cur.close()
+
+    @contextlib.contextmanager
+    def read_transaction(self) -> Iterator[None]:
+        """Every read of this thread inside the block sees one committed state, while other
+        threads go on committing (a DuckDB transaction is a snapshot). Nested blocks share
+        the outer one."""
+        if getattr(self._pinned, "cursor", None) is not None:
+            yield
+            return
+        cur = self.cursor()
+        try:
+            cur.execute("BEGIN TRANSACTION")
+            # The snapshot is taken at the transaction's first statement, not at BEGIN.
+            cur.execute("SELECT count(*) FROM streams WHERE false").fetchall()
+            self._pinned.cursor = cur
+            yield
+        finally:
+            self._pinned.cursor = None
+            with contextlib.suppress(duckdb.Error):
+                cur.execute("ROLLBACK")
             cur.close()
 
     def stream_version(self, stream_id: str) -> int:

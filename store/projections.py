@@ -3,7 +3,9 @@
 A projector consumes events in global order and owns some tables. The runner keeps,
 per projector, the last global position it applied (``meta.projections``), in the same
 transaction as the rows it wrote, so a crash never leaves a projection ahead of or
-behind its bookkeeping. A projector whose ``version`` changes is rebuilt from zero,
+behind its bookkeeping. Once caught up, the projections fold each commit's events in that
+commit's own transaction (`ProjectionRunner.project_commit`): a committed state never
+has its views behind its log. A projector whose ``version`` changes is rebuilt from zero,
 and a rebuild gives exactly the tables that incremental updates gave (tested).
 """
 
@@ -19,7 +21,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from store.base import UTC, Recorder
+from store.base import UTC, CommitPlan, Recorder, upcast_table
 from store.duckdb_backend import DuckDBRecorder
 from store.errors import StoreError
 
@@ -104,6 +106,9 @@ class ProjectionRunner:
         self.recorder = recorder
         self.projectors = {p.name: p for p in projectors}
         self.chunk = chunk
+        self.lagging = True
+        """Whether a projection may be behind the log (until `catch_up` has run; again when
+        a commit found one that was not current)."""
 
     def positions(self) -> dict[str, tuple[int, int]]:
         """``{name: (version, position)}`` as recorded."""
@@ -116,7 +121,28 @@ class ProjectionRunner:
         # Serialised with all writes of this process: two threads catching up at once
         # would otherwise both fold the same events.
         with self.recorder.write_lock:
-            return self._catch_up()
+            reached = self._catch_up()
+            self.lagging = False
+            return reached
+
+    def project_commit(self, con: duckdb.DuckDBPyConnection, plan: CommitPlan) -> None:
+        """Fold a commit's new events, in its transaction, into every projection that was
+        at the log's head before it; one that was not is left to `catch_up`."""
+        before = plan.chunks[0].first_position - 1
+        state = {name: (version, position) for name, version, position in con.execute(
+            "SELECT name, version, position FROM meta.projections").fetchall()}
+        current = [p for name, p in self.projectors.items()
+                   if state.get(name) == (p.version, before)]
+        if len(current) < len(self.projectors):
+            self.lagging = True
+        if not current:
+            return
+        events = upcast_table(plan.to_arrow(), self.recorder.schemas)
+        for projector in current:
+            mine = _select(events, projector, before)
+            if mine.num_rows:
+                projector.apply(con, mine)
+        self._record_many(con, [(p, plan.head_position) for p in current])
 
     def _catch_up(self) -> dict[str, int]:
         head = self.recorder.head_position()

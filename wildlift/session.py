@@ -15,8 +15,10 @@ batch worker, and passed down to every service call of that operation (docs/arch
 A plain session opens the database only for the length of a read or an append, so a long
 stage (a model over a video) never keeps other processes from writing. A held session
 (`Session.hold`, the box tool and the pipeline) keeps it open for writing until closed:
-its calls, from any thread, run one at a time on that store while its background thread
-ingests other processes' inbox segments and refreshes their snapshot.
+its calls run on that store from any thread at once — each read in a transaction of its
+own, so it sees one commit while others commit; appends that meet share a commit — while
+its background thread ingests other processes' inbox segments and refreshes their
+snapshot.
 """
 
 from __future__ import annotations
@@ -165,7 +167,7 @@ class Session:
             yield current
             return
         if self._held is not None:
-            with self._lock, self._held.exclusive():
+            with self._held.read_transaction():
                 self._local.store = self._held
                 try:
                     yield self._held
@@ -201,8 +203,7 @@ class Session:
         up to ``wait_s`` for that (a `SegmentRejectedError` when the holder sets it aside,
         e.g. a stream moved past the expected version)."""
         if self._held is not None:
-            with self._lock:
-                return AppendOutcome(self._held.append_batches(batches))
+            return AppendOutcome(self._held.append_batches(batches))
         current = getattr(self._local, "store", None)
         if current is not None and current.writable:
             return AppendOutcome(current.append_batches(batches))

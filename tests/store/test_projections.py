@@ -100,18 +100,30 @@ def test_a_new_projector_version_rebuilds(store_dir, registry):
         assert store._runner.positions()["totals"] == (2, 2)
 
 
-def test_a_failing_projector_leaves_its_tables_and_position_untouched(store_dir, registry):
+def test_an_event_its_projector_fails_on_is_refused_and_nothing_changes(store_dir, registry):
+    """Commits fold their own events: a projector that fails refuses the append."""
     store = Store.init(store_dir, registry, projectors=[Exploding()])
-    store.append("count:x", [counter(1)])
     with pytest.raises(RuntimeError, match="bug"):
-        store.catch_up()
+        store.append("count:x", [counter(1)])
+    assert store.head_position() == 0
     assert store._runner.positions()["exploding"][1] == 0
-    cur = store.recorder.cursor()
-    assert cur.execute("SELECT count(*) FROM exploding_totals").fetchall() == [(0,)]
-    cur.close()
-    with pytest.raises(RuntimeError, match="bug"):
-        store.close()  # its snapshot needs the projection; the file is released anyway
+    assert store.query("SELECT count(*) AS n FROM exploding_totals").to_pylist() == [{"n": 0}]
+    store.close()
     Store.open(store_dir, registry).close()
+
+
+def test_a_failing_catch_up_leaves_its_tables_and_position_untouched(store_dir, registry):
+    with Store.init(store_dir, registry) as store:  # written before the projector existed
+        store.append("count:x", [counter(1)])
+    with pytest.raises(RuntimeError, match="bug"):
+        Store.open(store_dir, registry, projectors=[Exploding()])
+    with Store.open(store_dir, registry) as store:
+        assert store.query("SELECT count(*) AS n FROM events").to_pylist() == [{"n": 1}]
+        assert store.query("SELECT count(*) AS n FROM exploding_totals").to_pylist() == [{"n": 0}]
+        cur = store.recorder.cursor()
+        assert cur.execute("SELECT position FROM meta.projections WHERE name = 'exploding'"
+                           ).fetchall() == [(0,)]
+        cur.close()
 
 
 def test_projection_as_of_a_position_and_a_time(store_dir, registry):
