@@ -59,10 +59,18 @@ INBOX_WAIT_S = 5.0
 
 
 def default_actor() -> str:
+    """``user:<name>``: this process's user, the actor of what it appends."""
     try:
         return f"user:{getpass.getuser()}"
     except (KeyError, OSError):
         return "user:unknown"
+
+
+def client_actor(client: str, user: str | None = None) -> str:
+    """``user:<name>@<client>``: the actor of an edit made from one client (a browser tab)
+    of a user (default this process's), so the history tells two tabs apart."""
+    name = default_actor() if user is None else f"user:{user}"
+    return f"{name}@{client}"
 
 
 def init_store(path: Path) -> bool:

@@ -256,17 +256,18 @@ def _box(opened: Store, video_id: str, track_id: int, frame: int, *,
 
 def _commit(session: Session, stream: str, events: Sequence[DomainEvent],
             expected_version: int | None, read_version: int, *,
-            checks: Sequence[tuple[str, int]] = (), new_track_id: int | None = None
-            ) -> EditResult:
+            checks: Sequence[tuple[str, int]] = (), new_track_id: int | None = None,
+            actor: str | None = None) -> EditResult:
     """Append ``events`` to ``stream`` at the version the caller saw (``expected_version``)
     or, without one, the version the edit read what it checked at, with the version
     ``checks`` of other streams in the same transaction; through the holder's inbox while
-    the store is held."""
+    the store is held. ``actor`` is who made the edit (default: this process's user)."""
     expected = read_version if expected_version is None else expected_version
+    who = actor or default_actor()
     batches = [AppendBatch(stream_id=stream, expected_version=expected,
-                           events=[e.to_new_event(actor=default_actor()) for e in events])]
+                           events=[e.to_new_event(actor=who) for e in events])]
     batches += [AppendBatch(stream_id=s, events=[], expected_version=v) for s, v in checks]
-    outcome = session.append(batches, wait_s=INBOX_WAIT_S)
+    outcome = session.append(batches, wait_s=INBOX_WAIT_S, actor=who)
     if outcome.results is not None:
         return EditResult(stream, outcome.results[0].stream_version,
                           new_track_id=new_track_id)
@@ -276,15 +277,16 @@ def _commit(session: Session, stream: str, events: Sequence[DomainEvent],
 
 
 def _edit(session: Session, video_id: str, track_id: int, event: DomainEvent,
-          expected_version: int | None, read_version: int) -> EditResult:
+          expected_version: int | None, read_version: int, actor: str | None) -> EditResult:
     """One event on the track's stream (see `_commit`)."""
     return _commit(session, track_stream(video_id, track_id), [event], expected_version,
-                   read_version)
+                   read_version, actor=actor)
 
 
 def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
             center: Sequence[float] | None = None, dims: Sequence[float] | None = None,
             quat: Sequence[float] | None = None, expected_version: int | None = None,
+        actor: str | None = None,
             source: str = "edited", track_wide: bool = True) -> EditResult:
     """Set any of the box's centre, dims and rotation (wxyz) at a frame (6-DOF); in a gap
     of the track, what is not given comes from the nearest box.
@@ -325,11 +327,12 @@ def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                    for r in others]
         events.append(TrackDimsSet(video_id=video_id, track_id=track_id, frame=frame, dims=d))
     return _commit(session, track_stream(video_id, track_id), events, expected_version,
-                   version)
+                   version, actor=actor)
 
 
 def set_boxes(store: SessionLike, video_id: str, track_id: int, boxes: Sequence[dict[str, Any]],
-              *, expected_version: int) -> EditResult:
+              *, expected_version: int,
+        actor: str | None = None) -> EditResult:
     """Several boxes (``{frame, center, dims, quat}``) of one track set as one atomic
     batch of edits, at the version the caller saw (the undo of a propagate)."""
     session = as_session(store)
@@ -337,7 +340,7 @@ def set_boxes(store: SessionLike, video_id: str, track_id: int, boxes: Sequence[
                      center=list(b["center"]), dims=list(b["dims"]), quat=list(b["quat"]),
                      source="edited") for b in boxes]
     return _commit(session, track_stream(video_id, track_id), events, expected_version,
-                   expected_version)
+                   expected_version, actor=actor)
 
 
 def _checked(session: Session, video_id: str, track_id: int, frame: int) -> int:
@@ -348,7 +351,8 @@ def _checked(session: Session, video_id: str, track_id: int, frame: int) -> int:
 
 
 def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode: str, *,
-             expected_version: int | None = None) -> EditResult:
+             expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Mark (``full``, ``semantic``) or unmark (``none``) a keyframe."""
     session = as_session(store)
     if mode not in ("full", "semantic", "none"):
@@ -356,11 +360,12 @@ def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode:
     version = _checked(session, video_id, track_id, frame)
     return _edit(session, video_id, track_id,
                  KeyframeSet(video_id=video_id, track_id=track_id, frame=frame, mode=mode),
-                 expected_version, version)
+                 expected_version, version, actor)
 
 
 def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *, front: str,
-                top: str, left: str, expected_version: int | None = None) -> EditResult:
+                top: str, left: str, expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Say which of the frame's box axes are the front, top and left faces; back, bottom
     and right follow as the opposite ones."""
     session = as_session(store)
@@ -368,11 +373,12 @@ def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *,
     version = _checked(session, video_id, track_id, frame)
     return _edit(session, video_id, track_id,
                  FacesLabelled(video_id=video_id, track_id=track_id, frame=frame, front=front,
-                               top=top, left=left), expected_version, version)
+                               top=top, left=left), expected_version, version, actor)
 
 
 def review(store: SessionLike, video_id: str, track_id: int, frame: int, verdict: str, *,
-           expected_version: int | None = None) -> EditResult:
+           expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Accept a box as it is, or reject it (not an animal)."""
     session = as_session(store)
     if verdict not in ("accepted", "rejected"):
@@ -380,7 +386,7 @@ def review(store: SessionLike, video_id: str, track_id: int, frame: int, verdict
     version = _checked(session, video_id, track_id, frame)
     return _edit(session, video_id, track_id,
                  BoxReviewed(video_id=video_id, track_id=track_id, frame=frame,
-                             verdict=verdict), expected_version, version)
+                             verdict=verdict), expected_version, version, actor)
 
 
 def history(store: SessionLike, *, video_id: str | None = None, track_id: int | None = None,
@@ -453,7 +459,8 @@ def _frame_points(session: Session, video_id: str, box: dict[str, Any], frame: i
 
 
 def snap_ground(store: SessionLike, video_id: str, track_id: int, frame: int, method: str, *,
-                expected_version: int | None = None) -> EditResult:
+                expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Stand the box on the ground: ``ransac`` (a plane through nearby scene points),
     ``percentile`` (the low percentile of nearby points) or ``track`` (the animal's own
     lowest points, its feet)."""
@@ -476,7 +483,7 @@ def snap_ground(store: SessionLike, video_id: str, track_id: int, frame: int, me
             around = around[~box_contains(box, around)]
         center = snap_ransac(box, around) if method == "ransac" else snap_percentile(box, around)
     return set_box(session, video_id, track_id, frame, center=[float(v) for v in center],
-                   expected_version=expected, source="snapped")
+                   expected_version=expected, source="snapped", actor=actor)
 
 
 def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
@@ -486,7 +493,8 @@ def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
 
 
 def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
-                species: str | None = None, expected_version: int | None = None
+                species: str | None = None, expected_version: int | None = None,
+        actor: str | None = None
                 ) -> EditResult:
     """Give the box the species' l : w : h ratios, keeping its scale (see
     `apply_proportions`); the species defaults to the track's class."""
@@ -498,11 +506,12 @@ def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
         expected = _seen(opened, video_id, track_id, expected_version)
     dims = apply_proportions(np.array([box["l"], box["w"], box["h"]]), species_ratios(species))
     return set_box(session, video_id, track_id, frame, dims=[float(v) for v in dims],
-                   expected_version=expected, source="proportions")
+                   expected_version=expected, source="proportions", actor=actor)
 
 
 def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direction: str, *,
-             expected_version: int | None = None) -> EditResult:
+             expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Copy the box of the previous or next frame that has one onto ``frame``."""
     session = as_session(store)
     if direction not in ("prev", "next"):
@@ -520,11 +529,13 @@ def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direc
     r = rows[0]
     return set_box(session, video_id, track_id, frame, center=[r["cx"], r["cy"], r["cz"]],
                    dims=[r["l"], r["w"], r["h"]], quat=[r["qw"], r["qx"], r["qy"], r["qz"]],
-                   expected_version=expected, source="copied", track_wide=False)
+                   expected_version=expected, source="copied", track_wide=False,
+                   actor=actor)
 
 
 def propagate(store: SessionLike, video_id: str, track_id: int, from_frame: int, *,
-              expected_version: int | None = None) -> EditResult:
+              expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Give every frame of the track the dims and orientation of ``from_frame``'s box,
     keeping each frame's centre: one atomic batch of edits."""
     session = as_session(store)
@@ -539,7 +550,7 @@ def propagate(store: SessionLike, video_id: str, track_id: int, from_frame: int,
                      center=[r["cx"], r["cy"], r["cz"]], dims=dims, quat=quat,
                      source="propagated") for r in rows]
     return _commit(session, track_stream(video_id, track_id), events, expected_version,
-                   version)
+                   version, actor=actor)
 
 
 def _tracks(opened: Store, video_id: str) -> list[int]:
@@ -549,7 +560,8 @@ def _tracks(opened: Store, video_id: str) -> list[int]:
 
 
 def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int, *,
-          prefer: int | None = None, expected_version: int | None = None) -> EditResult:
+          prefer: int | None = None, expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Join ``other_track_id`` into ``track_id``: they are one animal.
 
     Two boxes in one frame are two animals, so where both tracks have a box the merge is
@@ -594,11 +606,12 @@ def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int,
     return _commit(session, stream, [TracksMerged(
         video_id=video_id, track_id=track_id, merged_track_id=other_track_id,
         prefer=choice or "kept")], expected_version, versions[0],
-        checks=[(other, versions[1])])
+        checks=[(other, versions[1])], actor=actor)
 
 
 def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
-          expected_version: int | None = None) -> EditResult:
+          expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """From ``frame`` on, the track is a new animal with a new track id (in the result)."""
     session = as_session(store)
     with session.reading() as opened:
@@ -623,7 +636,7 @@ def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
     return _commit(session, track_stream(video_id, track_id),
                    [TrackSplit(video_id=video_id, track_id=track_id, frame=frame,
                                new_track_id=new)], expected_version, version,
-                   new_track_id=new)
+                   new_track_id=new, actor=actor)
 
 
 # --- undo ----------------------------------------------------------------------------------
@@ -726,15 +739,17 @@ def _unmerge(video_id: str, kept: int, before: dict[str, Any] | None) -> list[Do
 
 
 def apply_undo(store: SessionLike, video_id: str, track_id: int,
-               events: Sequence[DomainEvent], *, expected_version: int) -> EditResult:
+               events: Sequence[DomainEvent], *, expected_version: int,
+        actor: str | None = None) -> EditResult:
     """Append `plan_undo`'s events, refused (`ConcurrencyError`) when the track moved past
     ``expected_version``: only a track's last edit is undone."""
     return _commit(as_session(store), track_stream(video_id, track_id), events,
-                   expected_version, expected_version)
+                   expected_version, expected_version, actor=actor)
 
 
 def undo(store: SessionLike, video_id: str, track_id: int, *,
-         expected_version: int | None = None) -> EditResult:
+         expected_version: int | None = None,
+        actor: str | None = None) -> EditResult:
     """Undo the track's last edit (`last_commit`) with compensating events."""
     session = as_session(store)
     with session.reading() as opened:
@@ -744,7 +759,8 @@ def undo(store: SessionLike, video_id: str, track_id: int, *,
         before, after = last_commit(session, video_id, track_id)
         events = plan_undo(session, video_id, track_id, before, after)
     return apply_undo(session, video_id, track_id, events,
-                      expected_version=after if expected_version is None else expected_version)
+                      expected_version=after if expected_version is None else expected_version,
+                      actor=actor)
 
 
 def add_note(store: SessionLike, video_id: str, text: str, *, track_id: int | None = None,

@@ -29,7 +29,7 @@ from wildlift.annotate.app.scene import box_edges
 from wildlift.cli import app_commands, main
 from wildlift.events import NoteAdded, track_stream, video_stream
 from wildlift.registry import schema_registry
-from wildlift.session import Session
+from wildlift.session import Session, default_actor
 from wildlift.sim import simulate
 
 VIDEO = "herd"
@@ -369,6 +369,23 @@ def test_stale_version_is_refused_and_refreshed(app, session):
 
 
 @pytest.mark.slow
+def test_two_tabs_edits_carry_their_own_actors(app, session):
+    other = app.session_for_tests()
+    try:
+        for tab, track in ((session, 1), (other, 2)):
+            tab.select_track(track)
+            tab.set_frame(_frames_of(app, track)[0])
+            assert tab.review("accepted") is not None
+        rows = _query(app, "SELECT track_id, actor FROM history WHERE event_type = "
+                      "'BoxReviewed' ORDER BY global_position DESC LIMIT 2")
+        actors = {r["track_id"]: r["actor"] for r in rows}
+        assert actors == {1: session.actor, 2: other.actor}
+        assert session.actor != other.actor
+        assert session.actor == f"{default_actor()}@{session.name}"
+    finally:
+        other.close()
+
+
 def test_note(app, session):
     session.select_track(1)
     session.set_frame(app.frames[2])

@@ -15,6 +15,7 @@ from wildlift.annotate.interpolate import interpolate_boxes
 from wildlift.errors import ConcurrencyError, InputError
 from wildlift.events import BoxesFitted, FittingRan, video_stream
 from wildlift.geometry import axis_angle_to_matrix, matrix_to_quat
+from wildlift.session import client_actor, default_actor
 
 VIDEO, TRACK, N = "v1", 1, 40
 
@@ -162,6 +163,37 @@ def test_history_records_who_changed_what_and_the_state_before(store):
     assert '"source":"auto"' in rows[0]["before"] and '2.0' in rows[0]["after"]
     earlier = service.history(store, track_id=TRACK, as_of=str(rows[0]["global_position"]))
     assert len(earlier) == 1
+
+
+def test_every_edit_records_the_actor_it_is_given(store):
+    tab = client_actor("tab-1", user="ana")
+    assert tab == "user:ana@tab-1"
+    version = service.set_box(store, VIDEO, TRACK, 3, center=[0.3, 0.1, 1.0], actor=tab).version
+    version = service.keyframe(store, VIDEO, TRACK, 3, "full", expected_version=version,
+                               actor=tab).version
+    version = service.label_faces(store, VIDEO, TRACK, 3, front="+x", top="+z", left="+y",
+                                  expected_version=version, actor=tab).version
+    version = service.review(store, VIDEO, TRACK, 4, "accepted", expected_version=version,
+                             actor=tab).version
+    version = service.copy_box(store, VIDEO, TRACK, 5, "prev", expected_version=version,
+                               actor=tab).version
+    version = service.proportions(store, VIDEO, TRACK, 6, expected_version=version,
+                                  actor=tab).version
+    version = service.propagate(store, VIDEO, TRACK, 6, expected_version=version,
+                                actor=tab).version
+    service.undo(store, VIDEO, TRACK, actor="user:ana@tab-2")
+    split = service.split(store, VIDEO, TRACK, 20, actor=tab)
+    service.merge(store, VIDEO, TRACK, split.new_track_id, actor=tab)
+    service.set_box(store, VIDEO, 2, 3, center=[0.3, 0.1, 1.0])  # no actor: the process's
+    with store_service.open_for_reading(store) as opened:
+        actors = opened.query("SELECT stream_id, actor, count(*) AS n FROM events WHERE "
+                              "stream_id LIKE 'track:%' GROUP BY ALL ORDER BY ALL").to_pylist()
+        history = {r["actor"] for r in opened.query("SELECT DISTINCT actor FROM history WHERE "
+                                                    "track_id = ?", [TRACK]).to_pylist()}
+    by_stream = {(r["stream_id"], r["actor"]) for r in actors}
+    assert by_stream == {("track:v1:1", tab), ("track:v1:1", "user:ana@tab-2"),
+                         ("track:v1:2", default_actor())}
+    assert history == {tab, "user:ana@tab-2"}
 
 
 def test_refused_edits_write_nothing(store):

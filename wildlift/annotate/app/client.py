@@ -44,7 +44,7 @@ from wildlift.annotate.faces import AXES
 from wildlift.annotate.service import EditResult
 from wildlift.errors import ConcurrencyError, InputError, StoreError, WildliftError
 from wildlift.geometry import matrix_to_quat, quat_normalize
-from wildlift.session import Session, default_actor
+from wildlift.session import Session, client_actor
 
 if TYPE_CHECKING:
     from wildlift.annotate.app.server import AnnotationApp
@@ -60,9 +60,9 @@ class ClientSession:
         self.app = app
         self.client = client
         self.client_id: int | None = getattr(client, "client_id", None)
-        self.name = (f"client-{self.client_id}" if self.client_id is not None
+        self.name = (f"tab-{app.run_id}-{self.client_id}" if self.client_id is not None
                      else f"test-{root.strip('/') or 'server'}")
-        """How notes name the client (``client-<viser client id>``)."""
+        """How the history names this client: ``tab-<server run>-<viser client id>``."""
         self.gui = client.gui
         self.scene = client.scene
         self.root = root
@@ -107,8 +107,9 @@ class ClientSession:
 
     @property
     def actor(self) -> str:
-        """Who the session's notes are by: the user and the browser client."""
-        return f"{default_actor()}:{self.name}"
+        """Who this client's edits and notes are by: the user and the browser tab
+        (`wildlift.session.client_actor`)."""
+        return client_actor(self.name)
 
     def notify(self, title: str, body: str) -> None:
         self.notices.append((title, body))
@@ -548,7 +549,8 @@ class ClientSession:
         store, video = self._service()
         frame = self.frame
         return self._edit("Move box", lambda t, v: edits.set_box(
-            store, video, t, frame, center=center, quat=quat, expected_version=v))
+            store, video, t, frame, center=center, quat=quat, expected_version=v,
+            actor=self.actor))
 
     def set_dimensions(self, length: float | None = None, width: float | None = None,
                        height: float | None = None) -> EditResult | None:
@@ -560,7 +562,8 @@ class ClientSession:
         frame = self.frame
         whole = bool(h["Whole track"].value)
         return self._edit("Set dimensions", lambda t, v: edits.set_box(
-            store, video, t, frame, dims=dims, expected_version=v, track_wide=whole))
+            store, video, t, frame, dims=dims, expected_version=v, track_wide=whole,
+            actor=self.actor))
 
     def label_faces(self, front: str | None = None, top: str | None = None,
                     left: str | None = None) -> EditResult | None:
@@ -571,14 +574,16 @@ class ClientSession:
         store, video = self._service()
         frame = self.frame
         return self._edit("Label faces", lambda t, v: edits.label_faces(
-            store, video, t, frame, front=front, top=top, left=left, expected_version=v))
+            store, video, t, frame, front=front, top=top, left=left, expected_version=v,
+            actor=self.actor))
 
     def keyframe(self, mode: str) -> EditResult | None:
         """``full``, ``semantic`` or ``none`` (unset)."""
         store, video = self._service()
         frame = self.frame
         return self._edit(f"Keyframe ({mode})", lambda t, v: edits.keyframe(
-            store, video, t, frame, mode, expected_version=v))
+            store, video, t, frame, mode, expected_version=v,
+            actor=self.actor))
 
     def keyframe_full(self) -> EditResult | None:
         return self.keyframe("full")
@@ -617,32 +622,37 @@ class ClientSession:
         store, video = self._service()
         frame = self.frame
         return self._edit(f"Copy from {direction}", lambda t, v: edits.copy_box(
-            store, video, t, frame, direction, expected_version=v))
+            store, video, t, frame, direction, expected_version=v,
+            actor=self.actor))
 
     def snap(self, method: str | None = None) -> EditResult | None:
         method = method or self.handles["Snap method"].value
         store, video = self._service()
         frame = self.frame
         return self._edit(f"Snap to ground ({method})", lambda t, v: edits.snap_ground(
-            store, video, t, frame, method, expected_version=v))
+            store, video, t, frame, method, expected_version=v,
+            actor=self.actor))
 
     def proportions(self) -> EditResult | None:
         store, video = self._service()
         frame = self.frame
         return self._edit("Species proportions", lambda t, v: edits.proportions(
-            store, video, t, frame, expected_version=v))
+            store, video, t, frame, expected_version=v,
+            actor=self.actor))
 
     def propagate(self) -> EditResult | None:
         store, video = self._service()
         frame = self.frame
         return self._edit("Propagate dims and orientation", lambda t, v: edits.propagate(
-            store, video, t, frame, expected_version=v))
+            store, video, t, frame, expected_version=v,
+            actor=self.actor))
 
     def review(self, verdict: str) -> EditResult | None:
         store, video = self._service()
         frame = self.frame
         return self._edit(verdict.capitalize(), lambda t, v: edits.review(
-            store, video, t, frame, verdict, expected_version=v))
+            store, video, t, frame, verdict, expected_version=v,
+            actor=self.actor))
 
     def accept(self) -> EditResult | None:
         return self.review("accepted")
@@ -665,7 +675,8 @@ class ClientSession:
         store, video = self._service()
         frame = self.frame
         result = self._edit("Split here", lambda t, v: edits.split(
-            store, video, t, frame, expected_version=v))
+            store, video, t, frame, expected_version=v,
+            actor=self.actor))
         if result is not None:
             self.notify("Split", f"from frame {frame} on, the animal is track "
                         f"{result.new_track_id}")
@@ -689,7 +700,8 @@ class ClientSession:
                 return None
             try:
                 result = edits.apply_undo(session, video, own.track_id, events,
-                                          expected_version=own.version_after)
+                                          expected_version=own.version_after,
+                                          actor=self.actor)
             except ConcurrencyError:
                 self.notify("Undo refused", f"{own.what}: track {own.track_id} changed since "
                             "your edit; undo only the track's last edit (the view is "

@@ -6,6 +6,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import secrets
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -61,6 +62,9 @@ class AnnotationApp:
         self.cache_frames = max(1, int(cache_frames))
         self.lock = threading.RLock()
         """Serialises edits, reloads and redraws of every session."""
+        self.run_id = secrets.token_hex(2)
+        """Tells this server's tabs from another run's in the history (viser numbers its
+        clients from 0 each run)."""
         with session.reading():
             self.record = reads.video(session, video_id)
             self._recon = reads.reconstruction(session, self.record)
