@@ -43,7 +43,7 @@ from store.export import ExportReport, export_log
 from store.fsutil import atomic_writer, fsync_dir
 from store.inbox import pending_segments, read_segment
 from store.projections import ProjectionRunner, Projector, project_as_of
-from store.query import run_query
+from store.query import run_query, run_rows
 from store.schemas import SchemaRegistry
 from store.snapshot import Manifest, SnapshotReader, write_snapshot
 from store.verify import VerifyReport, verify_store
@@ -387,6 +387,13 @@ class Store:
             return run_query(cur, sql, params)
         finally:
             cur.close()
+
+    def rows(self, sql: str, params: Sequence[Any] | None = None) -> list[dict[str, Any]]:
+        """`query`'s rows as dicts of DuckDB's Python values, for reads of a few rows (no
+        time travel)."""
+        self._current()
+        with self.recorder.reading() as cur:
+            return run_rows(cur, sql, params)
 
     def stats(self) -> dict[str, Any]:
         """Counts a person wants to see first."""

@@ -10,6 +10,7 @@ and call only the table functions that make rows out of nothing.
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 from collections.abc import Iterator, Sequence
@@ -27,8 +28,12 @@ _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _PARSER = duckdb.connect()  # an in-memory database, only ever used to parse
 
 
+@functools.lru_cache(maxsize=512)
 def check_read_only(sql: str) -> str:
     """Return ``sql`` if it is one statement that only reads, else raise.
+
+    The verdict depends on the text alone, so it is kept for the texts seen last: the
+    services ask the same parameterised statements over and over.
 
     Raises:
         ReadOnlyQueryError: several statements, or one that writes or changes settings.
@@ -116,5 +121,19 @@ def run_query(
     check_read_only(sql)
     try:
         return con.sql(sql, params=list(params) if params else None).to_arrow_table()
+    except duckdb.Error as error:
+        raise QueryError(str(error).splitlines()[0]) from None
+
+
+def run_rows(
+    con: duckdb.DuckDBPyConnection, sql: str, params: Sequence[Any] | None = None
+) -> list[dict[str, Any]]:
+    """Run a read-only query and return its rows as dicts of DuckDB's Python values: for a
+    few rows, several times cheaper than Arrow."""
+    check_read_only(sql)
+    try:
+        cur = con.execute(sql, list(params) if params else [])
+        names = [column[0] for column in cur.description]
+        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
     except duckdb.Error as error:
         raise QueryError(str(error).splitlines()[0]) from None

@@ -241,15 +241,15 @@ def _box(opened: Store, video_id: str, track_id: int, frame: int, *,
          nearest: bool = False) -> dict[str, Any]:
     """The effective box of the track at ``frame``; with ``nearest``, the box of the
     nearest frame that has one (to start a box in a gap of the track)."""
-    order = "abs(frame - ?)" if nearest else "frame"
-    condition = "TRUE" if nearest else "frame = ?"
-    rows = opened.query(f"SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
-                        f"{condition} ORDER BY {order} LIMIT 1",
-                        [video_id, track_id, frame]).to_pylist()
+    rows = opened.rows("SELECT * FROM boxes WHERE video_id = ? AND track_id = ? AND "
+                       "frame = ?", [video_id, track_id, frame])
+    if not rows and nearest:
+        rows = opened.rows("SELECT * FROM boxes WHERE video_id = ? AND track_id = ? ORDER BY "
+                           "abs(frame - ?) LIMIT 1", [video_id, track_id, frame])
     if rows:
         return rows[0]
-    if not opened.query("SELECT count(*) AS n FROM boxes WHERE video_id = ? AND track_id = ?",
-                        [video_id, track_id]).to_pylist()[0]["n"]:
+    if not opened.rows("SELECT count(*) AS n FROM boxes WHERE video_id = ? AND track_id = ?",
+                       [video_id, track_id])[0]["n"]:
         raise _missing_track(opened, video_id, track_id)
     raise InputError(f"track {track_id} of {video_id!r} has no box at frame {frame}")
 
@@ -298,9 +298,9 @@ def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
     session = as_session(store)
     with session.reading() as opened:
         box = _box(opened, video_id, track_id, frame, nearest=True)
-        if box["frame"] != frame and not opened.query(
+        if box["frame"] != frame and not opened.rows(
                 "SELECT count(*) AS n FROM frames WHERE video_id = ? AND frame = ?",
-                [video_id, frame]).to_pylist()[0]["n"]:
+                [video_id, frame])[0]["n"]:
             raise InputError(f"video {video_id!r} has no frame {frame}")
         version = opened.stream_version(track_stream(video_id, track_id))
         resized = dims is not None and track_wide and list(dims) != [box["l"], box["w"], box["h"]]

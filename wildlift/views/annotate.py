@@ -18,7 +18,7 @@ identities and go to their own track ids.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import duckdb
@@ -40,6 +40,7 @@ from wildlift.annotate.effective import (
 from wildlift.annotate.faces import complete_labels
 
 _LIST = pa.list_(pa.float64())
+_FEW_ROWS = 16
 _FACE_COLUMNS = ("front", "back", "left", "right", "top", "bottom")
 # LEFT and RIGHT are SQL keywords: face columns are always quoted.
 _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
@@ -90,11 +91,20 @@ class AnnotateProjector(Projector):
         columns = {name: events.column(name).to_pylist()
                    for name in ("event_type", "global_position", "actor", "recorded_at",
                                 "payload")}
+        run: list[tuple[dict[str, Any], tuple]] = []
         for i, event_type in enumerate(columns["event_type"]):
             payload = orjson.loads(columns["payload"][i])
             meta = (columns["global_position"][i], columns["actor"][i],
                     columns["recorded_at"][i])
+            if event_type == "BoxSet":
+                run.append((payload, meta))
+                continue
+            if run:
+                _box_sets(con, run)
+                run = []
             _HANDLERS[event_type](con, payload, meta)
+        if run:
+            _box_sets(con, run)
 
 
 # --- reading a track's state -------------------------------------------------------------
@@ -243,9 +253,16 @@ def _replace(con: duckdb.DuckDBPyConnection, table: str, video: str, track: int,
     else:
         con.execute(f"DELETE FROM {table} WHERE video_id = ? AND track_id = ? AND frame "
                     "BETWEEN ? AND ?", [video, track, *frames])
-    if rows.num_rows:
+    names = ", ".join(f'"{c}"' for c in rows.column_names)
+    if 0 < rows.num_rows <= _FEW_ROWS:
+        # A few rows bind as parameters faster than a registered Arrow table scans.
+        marks = "(" + ", ".join("?" * rows.num_columns) + ")"
+        con.execute(f"INSERT INTO {table} ({names}) VALUES "
+                    + ", ".join([marks] * rows.num_rows),
+                    [v for row in zip(*(c.to_pylist() for c in rows.columns), strict=True)
+                     for v in row])
+    elif rows.num_rows:
         with registered(con, "_annotate_batch", rows):
-            names = ", ".join(f'"{c}"' for c in rows.column_names)
             con.execute(f"INSERT INTO {table} ({names}) SELECT {names} FROM _annotate_batch")
 
 
@@ -360,6 +377,135 @@ def _box_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> 
         state = _state(con, video, track, labels)
     _rewrite(con, video, track, state, span, labels, meta[0])
     _history(con, p, meta, "BoxSet", before_box, _box_json(con, video, track, frame))
+
+
+def _box_sets(con: duckdb.DuckDBPyConnection, run: list[tuple[dict[str, Any], tuple]]) -> None:
+    """Consecutive `BoxSet` events (a commit's, often several annotators'): each as
+    `_box_set` folds it, with the statements shared. An edit that changes only its own
+    frame (not a full keyframe, not a labelled frame) is folded here with one read and one
+    write of each table for the whole run; a track with any other edit in the run takes
+    `_box_set`, event by event. Tracks do not affect one another, so the order between
+    them does not matter; within a track it is kept."""
+    video_runs: dict[str, dict[int, list[tuple[dict[str, Any], tuple]]]] = {}
+    for p, meta in run:
+        video_runs.setdefault(p["video_id"], {}).setdefault(p["track_id"], []).append((p, meta))
+    for video, by_track in video_runs.items():
+        frames = {t: {p["frame"] for p, _ in events} for t, events in by_track.items()}
+        states = _states_at(con, video, frames)
+        simple = {t for t, st in states.items()
+                  if not any(st.keyframes.get(f) == "full" or f in st.labels
+                             for f in frames[t])}
+        for track in sorted(set(by_track) - simple):
+            for p, meta in by_track[track]:
+                _box_set(con, p, meta)
+        if simple:
+            _simple_box_sets(con, video, {t: by_track[t] for t in sorted(simple)},
+                             {t: states[t] for t in simple})
+
+
+def _simple_box_sets(con: duckdb.DuckDBPyConnection, video: str,
+                     by_track: dict[int, list[tuple[dict[str, Any], tuple]]],
+                     states: dict[int, TrackState]) -> None:
+    keys = sorted({(t, p["frame"]) for t, events in by_track.items() for p, _ in events})
+    tracks, frames = [k[0] for k in keys], [k[1] for k in keys]
+    in_keys = ("video_id = ? AND (track_id, frame) IN (SELECT unnest(?::BIGINT[]), "
+               "unnest(?::BIGINT[]))")
+    args = [video, tracks, frames]
+    shown: dict[tuple[int, int], dict[str, Any] | None] = dict.fromkeys(keys)
+    for t, f, *r in con.execute(f"SELECT track_id, frame, cx, cy, cz, l, w, h, qw, qx, qy, qz, "
+                                f"source FROM boxes WHERE {in_keys}", args).fetchall():
+        shown[(t, f)] = {"center": r[0:3], "dims": r[3:6], "quat": r[6:10], "source": r[10]}
+    reviews = {(t, f): v for t, f, v in con.execute(
+        f"SELECT track_id, frame, verdict FROM reviews WHERE {in_keys}", args).fetchall()}
+    edits: dict[tuple[int, int], list[Any]] = {}
+    boxes: dict[tuple[int, int], EffectiveBox] = {}
+    labels: dict[tuple[int, int], tuple[dict[str, str], str]] = {}
+    last: dict[tuple[int, int], int] = {}
+    history: list[list[Any]] = []
+    for track, events in by_track.items():
+        state = states[track]
+        for p, (position, actor, recorded_at) in events:
+            frame = p["frame"]
+            key = (track, frame)
+            state.edits[frame] = ((np.array(p["center"]), np.array(p["dims"]),
+                                   np.array(p["quat"])), p["source"])
+            edits[key] = [video, track, frame, p["center"], p["dims"], p["quat"], p["source"],
+                          position]
+            (box,) = effective_boxes(state, [frame])
+            ((_, lab, source),) = effective_labels(state, [box])
+            boxes[key], labels[key], last[key] = box, (lab, source), position
+            after = {"center": box.center.tolist(), "dims": box.dims.tolist(),
+                     "quat": box.quat_wxyz.tolist(), "source": box.source}
+            before, shown[key] = shown[key], after
+            history.append([video, track, frame, position, actor, "BoxSet",
+                            None if before is None else orjson.dumps(before).decode(),
+                            orjson.dumps(after).decode(), recorded_at])
+    for table in ("box_edits", "boxes", "face_labels"):
+        con.execute(f"DELETE FROM {table} WHERE {in_keys}", args)
+    _insert_rows(con, "box_edits", None, [edits[k] for k in keys])
+    box_rows = []
+    for key in keys:
+        b, state = boxes[key], states[key[0]]
+        auto = b.source == "auto"
+        box_rows.append([video, key[0], key[1], *b.center.tolist(), *b.dims.tolist(),
+                         *b.quat_wxyz.tolist(), b.source, b.keyframe, reviews.get(key),
+                         last[key], state.detected.get(key[1]),
+                         state.confidence.get(key[1]) if auto else None,
+                         state.silhouette.get(key[1]) if auto else None])
+    _insert_rows(con, "boxes", None, box_rows)
+    _insert_rows(con, "face_labels", ("video_id", "track_id", "frame", *_FACE_COLUMNS, "source"),
+                 [[video, k[0], k[1], *(labels[k][0][c] for c in _FACE_COLUMNS), labels[k][1]]
+                  for k in keys])
+    _insert_rows(con, "history", None, history)
+
+
+def _insert_rows(con: duckdb.DuckDBPyConnection, table: str, columns: Sequence[str] | None,
+                 rows: list[list[Any]]) -> None:
+    """Insert rows given as value lists (in ``columns``' order, else the table's)."""
+    if not rows:
+        return
+    names = "" if columns is None else "(" + ", ".join(f'"{c}"' for c in columns) + ")"
+    marks = "(" + ", ".join("?" * len(rows[0])) + ")"
+    con.execute(f"INSERT INTO {table} {names} VALUES " + ", ".join([marks] * len(rows)),
+                [v for row in rows for v in row])
+
+
+def _states_at(con: duckdb.DuckDBPyConnection, video: str, frames: dict[int, set[int]]
+               ) -> dict[int, TrackState]:
+    """Several tracks' inputs at once, with their fits and edits only at ``frames`` and at
+    the tracks' keyframes and labelled frames (what one-frame edits read)."""
+    tracks = sorted(frames)
+    args = [video, tracks]
+    where = "video_id = ? AND list_contains(?, track_id)"
+    states = {t: TrackState() for t in tracks}
+    for t, f, mode in con.execute(f"SELECT track_id, frame, mode FROM keyframes WHERE {where}",
+                                  args).fetchall():
+        states[t].keyframes[f] = mode
+    for t, f, *faces in con.execute(f"SELECT track_id, frame, {_FACES_SQL} FROM face_keys "
+                                    f"WHERE {where}", args).fetchall():
+        states[t].labels[f] = dict(zip(_FACE_COLUMNS, faces, strict=True))
+    for t, dims in con.execute(f"SELECT track_id, dims FROM track_dims WHERE {where}",
+                               args).fetchall():
+        states[t].dims = np.array(dims, dtype=float)
+    keys = sorted({(t, f) for t in tracks
+                   for f in frames[t] | set(states[t].keyframes) | set(states[t].labels)})
+    at = ("video_id = ? AND (track_id, frame) IN (SELECT unnest(?::BIGINT[]), "
+          "unnest(?::BIGINT[]))")
+    at_args = [video, [k[0] for k in keys], [k[1] for k in keys]]
+    for t, f, c, d, q, source in con.execute(f"SELECT track_id, frame, center, dims, quat, "
+                                             f"source FROM box_edits WHERE {at}",
+                                             at_args).fetchall():
+        states[t].edits[f] = ((np.array(c), np.array(d), np.array(q)), source)
+    for t, f, c, d, q, detected, confidence, silhouette in con.execute(
+            f"SELECT track_id, frame, center, dims, quat, det_track_id, confidence, silhouette "
+            f"FROM box_fits WHERE {at}", at_args).fetchall():
+        state = states[t]
+        state.fits[f] = (np.array(c, dtype=float), np.array(d, dtype=float),
+                         np.array(q, dtype=float))
+        state.detected[f] = detected
+        state.confidence[f] = confidence
+        state.silhouette[f] = silhouette
+    return states
 
 
 def _track_dims_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:

@@ -81,12 +81,18 @@ class ViewpointProjector(Projector):
         columns = {name: events.column(name).to_pylist()
                    for name in ("event_type", "global_position", "recorded_at", "payload",
                                 "stream_id")}
+        # A run of box events changes each video once: from its first to its last.
+        changes: dict[str, list[int]] = {}
         for i, event_type in enumerate(columns["event_type"]):
             position = columns["global_position"][i]
             if event_type in BOX_EVENTS:
                 # Box events are on video:<id> or track:<id>:<track>: no payload to parse.
-                _boxes_changed(con, columns["stream_id"][i].split(":")[1], position)
+                video = columns["stream_id"][i].split(":")[1]
+                changes.setdefault(video, [position, position])[1] = position
                 continue
+            for video, (first, last) in changes.items():
+                _boxes_changed(con, video, first, last)
+            changes.clear()
             p = orjson.loads(columns["payload"][i])
             if event_type == "ViewpointsRan":
                 changed = con.execute("SELECT position FROM box_changes WHERE video_id = ? "
@@ -100,14 +106,17 @@ class ViewpointProjector(Projector):
                             [bool(changed), p["video_id"]])
             else:
                 _scored(con, p)
+        for video, (first, last) in changes.items():
+            _boxes_changed(con, video, first, last)
 
 
-def _boxes_changed(con: duckdb.DuckDBPyConnection, video: str, position: int) -> None:
+def _boxes_changed(con: duckdb.DuckDBPyConnection, video: str, first: int, last: int) -> None:
+    """The video's boxes changed at positions ``first`` to ``last``."""
     con.execute("INSERT INTO box_changes VALUES (?, ?) ON CONFLICT (video_id) DO UPDATE SET "
-                "position = excluded.position", [video, position])
+                "position = excluded.position", [video, last])
     # The first change after a run is the one that makes it stale.
     con.execute("UPDATE viewpoint_runs SET boxes_changed_at = ? WHERE video_id = ? AND "
-                "boxes_changed_at IS NULL", [position, video])
+                "boxes_changed_at IS NULL", [first, video])
     con.execute("UPDATE coverage SET stale = TRUE WHERE video_id = ? AND NOT stale", [video])
 
 
