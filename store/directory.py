@@ -212,11 +212,26 @@ class Store:
                 raise locked from None  # held, and no snapshot to read instead
         store = cls(root, recorder, projectors)
         try:
+            store._since_snapshot()
             store.catch_up()
         except BaseException:
             recorder.close()
             raise
         return store
+
+    def _since_snapshot(self) -> None:
+        """What the snapshot lacks, known at open: nothing when it is at the log's head
+        (its tables are then the database's, a catch-up aside), else every table."""
+        if self._runner is None:
+            return
+        try:
+            manifest = Manifest.load(self.views)
+        except StoreError:
+            manifest = None
+        if manifest is not None and manifest.position == self.head_position():
+            self._snapshot_position = manifest.position
+        else:
+            self._runner.mark_changed()
 
     @property
     def writable(self) -> bool:
@@ -451,11 +466,25 @@ class Store:
 
     # -- snapshots and background work ----------------------------------------
     def write_snapshot(self) -> Manifest:
-        """Refresh ``views/`` for readers in other processes."""
+        """Refresh ``views/`` for readers in other processes: the log's new rows, and the
+        tables that changed since the last refresh."""
         writer = self._writer()
+        runner = self._runner
+        assert runner is not None
         with self._snapshot_lock:
             tables = [t for p in self.projectors for t in p.tables]
-            manifest = write_snapshot(self.views, writer, tables, self.catch_up())
+            taken: set[str] = set()
+
+            def changed() -> set[str]:
+                taken.update(runner.take_changed())
+                return taken
+
+            try:
+                manifest = write_snapshot(self.views, writer, tables, self.catch_up(),
+                                          changed=changed)
+            except BaseException:
+                runner.mark_changed(sorted(taken))  # not written: the next refresh does
+                raise
             self._snapshot_position = manifest.position
             return manifest
 

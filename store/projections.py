@@ -60,6 +60,11 @@ class Projector(abc.ABC):
         for table in self.tables:
             con.execute(f"DROP TABLE IF EXISTS {table}")
 
+    def tables_changed(self, event_types: set[str]) -> tuple[str, ...]:
+        """The tables that folding events of these types can change: the snapshot
+        rewrites only those (default: all of the projector's)."""
+        return self.tables
+
 
 def _check_unique(projectors: Sequence[Projector]) -> None:
     names = [p.name for p in projectors]
@@ -109,6 +114,21 @@ class ProjectionRunner:
         self.lagging = True
         """Whether a projection may be behind the log (until `catch_up` has run; again when
         a commit found one that was not current)."""
+        self._changed: set[str] = set()
+
+    def take_changed(self) -> set[str]:
+        """The tables folded into (or rebuilt) since the last call."""
+        changed, self._changed = self._changed, set()
+        return changed
+
+    def mark_changed(self, tables: Sequence[str] | None = None) -> None:
+        """Count ``tables`` (default: every projection's) as changed."""
+        self._changed.update(tables if tables is not None else
+                             [t for p in self.projectors.values() for t in p.tables])
+
+    def _folded(self, projector: Projector, events: pa.Table) -> None:
+        types = set(pc.unique(events.column("event_type")).to_pylist())
+        self._changed.update(projector.tables_changed(types))
 
     def positions(self) -> dict[str, tuple[int, int]]:
         """``{name: (version, position)}`` as recorded."""
@@ -142,6 +162,7 @@ class ProjectionRunner:
             mine = _select(events, projector, before)
             if mine.num_rows:
                 projector.apply(con, mine)
+                self._folded(projector, mine)
         self._record_many(con, [(p, plan.head_position) for p in current])
 
     def _catch_up(self) -> dict[str, int]:
@@ -170,6 +191,7 @@ class ProjectionRunner:
                     events = _select(backlog, projector, start)
                     if events.num_rows:
                         projector.apply(con, events)
+                        self._folded(projector, events)
                     reached[projector.name] = head
                 self._record_many(con, [(p, head) for p, _ in pending])
             return reached
@@ -180,6 +202,7 @@ class ProjectionRunner:
                 with self.recorder.transaction() as con:
                     if events.num_rows:
                         projector.apply(con, events)
+                        self._folded(projector, events)
                     self._record(con, projector, position)
                 reached[projector.name] = position
         return reached
@@ -199,6 +222,7 @@ class ProjectionRunner:
             projector.drop(con)
             projector.create(con)
             self._record(con, projector, 0)
+        self.mark_changed(projector.tables)
 
     @staticmethod
     def _record_many(

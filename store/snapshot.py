@@ -15,6 +15,7 @@ import json
 import os
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -92,15 +93,28 @@ def _copy_to(cur: duckdb.DuckDBPyConnection, sql: str, final: Path) -> None:
 
 
 def write_snapshot(
-    views: Path, recorder: DuckDBRecorder, tables: list[str], projections: dict[str, int]
+    views: Path,
+    recorder: DuckDBRecorder,
+    tables: list[str],
+    projections: dict[str, int],
+    *,
+    changed: Callable[[], set[str]] | None = None,
 ) -> Manifest:
-    """Bring ``views/`` up to the log's head; returns the new manifest."""
+    """Bring ``views/`` up to the log's head; returns the new manifest.
+
+    ``changed`` names the tables that changed since the previous snapshot; it is called
+    under the writer's lock as the snapshot's read transaction begins, so nothing can
+    change in between. The others keep their files, so a refresh costs what the commits
+    since the last one changed (None: rewrite every table).
+    """
     old = Manifest.load(views)
     cur = recorder.cursor()
     # One read transaction: the log part, streams and tables all see the same commit.
-    cur.execute("BEGIN TRANSACTION")
-    try:
+    with recorder.write_lock:
+        cur.execute("BEGIN TRANSACTION")
         head = cur.execute("SELECT position FROM meta.log_head WHERE id = 1").fetchall()[0][0]
+        fresh = None if changed is None else changed()
+    try:
         parts = list(old.log_parts) if old else []
         start = old.position if old else 0
         if head > start:
@@ -122,6 +136,12 @@ def write_snapshot(
             parts = [name]
         files = {}
         for table in ["streams", *tables]:
+            kept = old.tables.get(table) if old else None
+            unchanged = table != "streams" or head == (old.position if old else -1)
+            if (kept and fresh is not None and table not in fresh and unchanged
+                    and (views / kept).exists()):
+                files[table] = kept
+                continue
             # A fresh name each time: a reader may still have the previous file open.
             files[table] = f"tables/{table}-{head:012d}-{uuid.uuid4().hex[:8]}.parquet"
             _copy_to(cur, f"SELECT * FROM {table}", views / files[table])

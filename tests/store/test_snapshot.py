@@ -10,7 +10,7 @@ import pytest
 from support.events import counter, messages
 from support.holder import holding
 
-from store import Store, StoreLockedError
+from store import Projector, Store, StoreLockedError
 from store.snapshot import SUPERSEDED_GRACE_S, Manifest, SnapshotReader
 
 
@@ -100,3 +100,74 @@ def test_readers_fall_back_to_the_snapshot_while_another_process_writes(store_di
             assert reader.stats()["snapshot_age_s"] >= 0
     manifest = json.loads((store_dir / "views" / "manifest.json").read_text())
     assert Manifest.load(store_dir / "views").position == manifest["position"] == 3
+
+
+class _Count(Projector):
+    """Counts one event type into a table of its own."""
+
+    version = 1
+
+    def __init__(self, name: str, event_type: str) -> None:
+        self.name, self.tables, self.event_types = name, (f"{name}_n",), (event_type,)
+
+    def create(self, con):
+        con.execute(f"CREATE TABLE {self.tables[0]} (n BIGINT)")
+        con.execute(f"INSERT INTO {self.tables[0]} VALUES (0)")
+
+    def apply(self, con, events):
+        con.execute(f"UPDATE {self.tables[0]} SET n = n + ?", [events.num_rows])
+
+
+def _two_counts(store_dir, registry, *, init: bool = False) -> Store:
+    projectors = [_Count("messages", "MessagePosted"), _Count("counters", "CounterIncremented")]
+    opener = Store.init if init else Store.open
+    return opener(store_dir, registry, projectors=projectors)
+
+
+def test_a_refresh_rewrites_only_the_tables_that_changed(store_dir, registry):
+    with _two_counts(store_dir, registry, init=True) as store:
+        store.append("chat:a", messages(2))
+        store.append("count:c", [counter(1)])
+        first = store.write_snapshot()
+        store.append("chat:a", messages(1, "more"))
+        second = store.write_snapshot()
+        assert second.tables["counters_n"] == first.tables["counters_n"]  # kept
+        assert second.tables["messages_n"] != first.tables["messages_n"]
+        assert second.tables["streams"] != first.tables["streams"]
+        third = store.write_snapshot()  # nothing new: nothing rewritten
+        assert third.tables == second.tables and third.log_parts == second.log_parts
+    reader = SnapshotReader(store_dir / "views", registry)
+    try:
+        cur = reader.cursor()
+        assert cur.execute("SELECT n FROM messages_n").fetchall() == [(3,)]
+        assert cur.execute("SELECT n FROM counters_n").fetchall() == [(1,)]
+        cur.close()
+    finally:
+        reader.close()
+
+
+def test_opening_and_closing_a_store_at_its_snapshot_writes_nothing(store_dir, registry):
+    with _two_counts(store_dir, registry, init=True) as store:
+        store.append("chat:a", messages(2))
+    written = Manifest.load(store_dir / "views")
+    _two_counts(store_dir, registry).close()
+    assert Manifest.load(store_dir / "views") == written
+    with _two_counts(store_dir, registry) as store:  # an append after reopening
+        store.append("count:c", [counter(4)])
+    after = Manifest.load(store_dir / "views")
+    assert after.tables["messages_n"] == written.tables["messages_n"]
+    assert after.tables["counters_n"] != written.tables["counters_n"]
+
+
+def test_a_snapshot_behind_the_log_is_rewritten_whole(store_dir, registry):
+    with _two_counts(store_dir, registry, init=True) as store:
+        store.append("chat:a", messages(2))
+    written = Manifest.load(store_dir / "views")
+    store = _two_counts(store_dir, registry)
+    store.append("chat:a", messages(1, "lost-"))
+    store.recorder.close()  # as if killed before its snapshot: the views lag the log
+    with _two_counts(store_dir, registry) as store:
+        pass
+    after = Manifest.load(store_dir / "views")
+    assert after.position == 3
+    assert all(after.tables[t] != written.tables[t] for t in written.tables)

@@ -87,6 +87,11 @@ class AnnotateProjector(Projector):
             frame BIGINT, global_position BIGINT, actor VARCHAR, event_type VARCHAR,
             before VARCHAR, after VARCHAR, recorded_at TIMESTAMPTZ)""")
 
+    def tables_changed(self, event_types: set[str]) -> tuple[str, ...]:
+        if not event_types <= set(_WRITES):
+            return self.tables  # merges, splits: any of them
+        return tuple(sorted({t for e in event_types for t in _WRITES[e]}))
+
     def apply(self, con: duckdb.DuckDBPyConnection, events: pa.Table) -> None:
         columns = {name: events.column(name).to_pylist()
                    for name in ("event_type", "global_position", "actor", "recorded_at",
@@ -619,6 +624,17 @@ def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> No
         _rewrite(con, video, t, _state(con, video, t, None), None, None, meta[0])
     _history(con, p, meta, "TrackSplit", {"track": track}, {"tracks": [track, new]})
 
+
+_WRITES = {
+    "BoxesFitted": ("box_fits", "track_lineage", "boxes", "face_labels"),
+    "FittingRan": ("video_scale", "box_fits", "boxes", "face_labels"),
+    "BoxSet": ("box_edits", "boxes", "face_labels", "history"),
+    "TrackDimsSet": ("track_dims", "boxes", "face_labels", "history"),
+    "KeyframeSet": ("keyframes", "boxes", "face_labels", "history"),
+    "FacesLabelled": ("face_keys", "boxes", "face_labels", "history"),
+    "BoxReviewed": ("reviews", "boxes", "history"),
+}
+"""The tables each handler writes (the snapshot refreshes only those); tests check it."""
 
 _HANDLERS = {"BoxesFitted": _fitted, "FittingRan": _fitting_ran, "BoxSet": _box_set,
              "KeyframeSet": _keyframe_set, "FacesLabelled": _faces, "BoxReviewed": _reviewed,

@@ -77,6 +77,11 @@ class ViewpointProjector(Projector):
         con.execute("""CREATE TABLE box_changes (video_id VARCHAR PRIMARY KEY,
             position BIGINT)""")
 
+    def tables_changed(self, event_types: set[str]) -> tuple[str, ...]:
+        if event_types <= set(BOX_EVENTS):
+            return ("box_changes", "viewpoint_runs", "coverage")
+        return self.tables
+
     def apply(self, con: duckdb.DuckDBPyConnection, events: pa.Table) -> None:
         columns = {name: events.column(name).to_pylist()
                    for name in ("event_type", "global_position", "recorded_at", "payload",

@@ -15,7 +15,7 @@ from wildlift.annotate.interpolate import interpolate_boxes
 from wildlift.errors import ConcurrencyError, InputError
 from wildlift.events import BoxesFitted, FittingRan, video_stream
 from wildlift.geometry import axis_angle_to_matrix, matrix_to_quat
-from wildlift.session import client_actor, default_actor
+from wildlift.session import Session, client_actor, default_actor
 
 VIDEO, TRACK, N = "v1", 1, 40
 
@@ -194,6 +194,43 @@ def test_every_edit_records_the_actor_it_is_given(store):
     assert by_stream == {("track:v1:1", tab), ("track:v1:1", "user:ana@tab-2"),
                          ("track:v1:2", default_actor())}
     assert history == {tab, "user:ana@tab-2"}
+
+
+def _fingerprints(held, tables) -> dict[str, tuple]:
+    with held.reading() as opened:
+        return {t: tuple(opened.rows(f"SELECT count(*) AS n, sum(hash(r)) AS h FROM {t} r"
+                                     )[0].values()) for t in tables}
+
+
+def test_each_edit_changes_only_the_tables_it_declares(store):
+    """The snapshot refreshes only what `tables_changed` names: it must not miss one."""
+    edits = {
+        "BoxSet": lambda h: service.set_box(h, VIDEO, TRACK, 5, center=[0.5, 0.2, 1.0]),
+        "KeyframeSet": lambda h: service.keyframe(h, VIDEO, TRACK, 9, "full"),
+        "FacesLabelled": lambda h: service.label_faces(h, VIDEO, TRACK, 12, front="-x",
+                                                      top="+z", left="-y"),
+        "BoxReviewed": lambda h: service.review(h, VIDEO, TRACK, 14, "rejected"),
+        "TrackDimsSet": lambda h: service.set_box(h, VIDEO, TRACK, 3, dims=[2.0, 0.5, 1.0]),
+    }
+    with Session.hold(store) as held:
+        opened = held.store
+        by_name = {p.name: p for p in opened.projectors}
+        tables = [t for p in opened.projectors for t in p.tables]
+        for kind, edit in edits.items():
+            opened._runner.take_changed()
+            before = _fingerprints(held, tables)
+            edit(held)
+            after = _fingerprints(held, tables)
+            moved = {t for t in tables if before[t] != after[t]}
+            declared = opened._runner.take_changed()
+            assert moved, kind
+            assert moved <= declared, (kind, moved - declared)
+            types = {r["event_type"] for r in opened.rows(
+                "SELECT DISTINCT event_type FROM events WHERE global_position > ?",
+                [opened.head_position() - 3])}
+            assert kind in types
+            assert set(by_name["annotate"].tables_changed({kind})) < set(
+                by_name["annotate"].tables)
 
 
 def test_refused_edits_write_nothing(store):
