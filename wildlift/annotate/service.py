@@ -11,19 +11,13 @@ import dataclasses
 import json
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from store import AppendBatch, Store, uuid7
-from wildlift import reads
 from wildlift.annotate.effective import merge_changes, plan_merge
 from wildlift.annotate.faces import complete_labels
-from wildlift.annotate.fit import Box, ClusterFit, fit_clusters
-from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
-from wildlift.annotate.proportions import apply_proportions, species_ratios
-from wildlift.annotate.scale import MetricScale, camera_height, metric_scale
-from wildlift.annotate.track_fit import FitSettings, fit_track
 from wildlift.errors import InputError, number_ranges
 from wildlift.events import (
     BoxesFitted,
@@ -41,12 +35,20 @@ from wildlift.events import (
     video_stream,
 )
 from wildlift.geometry import quat_normalize
-from wildlift.rt.lift import LiftConfig, lift
-from wildlift.rt.service import append_run
-from wildlift.rt.types import Reconstruction
 from wildlift.service import parse_as_of
 from wildlift.session import INBOX_WAIT_S, Session, SessionLike, as_session, default_actor
 from wildlift.views.annotate import box_frames, store_reads, track_state
+
+if TYPE_CHECKING:
+    from wildlift import reads
+    from wildlift.annotate.fit import Box, ClusterFit
+    from wildlift.annotate.scale import MetricScale
+    from wildlift.annotate.track_fit import FitSettings
+    from wildlift.rt.lift import LiftConfig
+    from wildlift.rt.types import Reconstruction
+
+# The fitting and the tools that read points import the lift, the reads and the fit in
+# their bodies: an edit from the command line loads none of them (docs/cli.md).
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5
@@ -75,6 +77,11 @@ def fit_video(store: SessionLike, video_id: str, *, fit: FitSettings | None = No
     when the frames have telemetry, one size per track, the heading from the track's
     motion. The lift adds a masked depth median of ``depth_median`` pixels (`LiftConfig`;
     0 = off)."""
+    from wildlift import reads
+    from wildlift.annotate.track_fit import FitSettings, fit_track
+    from wildlift.rt.lift import LiftConfig
+    from wildlift.rt.service import append_run
+
     settings = fit or FitSettings()
     session = as_session(store)
     with session.reading():
@@ -121,6 +128,9 @@ def lift_tracks(given: FitInput, lift_config: LiftConfig, *, boxes: bool = False
     each cluster's per-frame PCA box, ``ground`` measures the ground around each mask),
     by track in frame order, and the video's metric scale measured on the same depth
     maps as they pass."""
+    from wildlift.annotate.fit import fit_clusters
+    from wildlift.annotate.scale import camera_height, metric_scale
+
     size = [given.record.height, given.record.width]
     heights: dict[int, float | None] = {}
 
@@ -162,6 +172,8 @@ class FitInput:
 
 def fit_input(session: Session, video_id: str) -> FitInput:
     """The video, its latest tracking run and its tracked detections by frame."""
+    from wildlift import reads
+
     with session.reading():
         record = reads.video(session, video_id)
         recon = reads.reconstruction(session, record)
@@ -286,7 +298,7 @@ def _edit(session: Session, video_id: str, track_id: int, event: DomainEvent,
 def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
             center: Sequence[float] | None = None, dims: Sequence[float] | None = None,
             quat: Sequence[float] | None = None, expected_version: int | None = None,
-        actor: str | None = None,
+            actor: str | None = None,
             source: str = "edited", track_wide: bool = True) -> EditResult:
     """Set any of the box's centre, dims and rotation (wxyz) at a frame (6-DOF); in a gap
     of the track, what is not given comes from the nearest box.
@@ -331,8 +343,7 @@ def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
 
 
 def set_boxes(store: SessionLike, video_id: str, track_id: int, boxes: Sequence[dict[str, Any]],
-              *, expected_version: int,
-        actor: str | None = None) -> EditResult:
+              *, expected_version: int, actor: str | None = None) -> EditResult:
     """Several boxes (``{frame, center, dims, quat}``) of one track set as one atomic
     batch of edits, at the version the caller saw (the undo of a propagate)."""
     session = as_session(store)
@@ -351,8 +362,7 @@ def _checked(session: Session, video_id: str, track_id: int, frame: int) -> int:
 
 
 def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode: str, *,
-             expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+             expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Mark (``full``, ``semantic``) or unmark (``none``) a keyframe."""
     session = as_session(store)
     if mode not in ("full", "semantic", "none"):
@@ -365,7 +375,7 @@ def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode:
 
 def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *, front: str,
                 top: str, left: str, expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+                actor: str | None = None) -> EditResult:
     """Say which of the frame's box axes are the front, top and left faces; back, bottom
     and right follow as the opposite ones."""
     session = as_session(store)
@@ -377,8 +387,7 @@ def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *,
 
 
 def review(store: SessionLike, video_id: str, track_id: int, frame: int, verdict: str, *,
-           expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+           expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Accept a box as it is, or reject it (not an animal)."""
     session = as_session(store)
     if verdict not in ("accepted", "rejected"):
@@ -434,6 +443,8 @@ def _seen(opened: Store, video_id: str, track_id: int, expected_version: int | N
 
 
 def _box_value(row: dict[str, Any]) -> Box:
+    from wildlift.annotate.fit import Box
+
     return Box.from_quat([row["cx"], row["cy"], row["cz"]], [row["l"], row["w"], row["h"]],
                          [row["qw"], row["qx"], row["qy"], row["qz"]])
 
@@ -442,6 +453,9 @@ def _frame_points(session: Session, video_id: str, box: dict[str, Any], frame: i
                   ) -> tuple[np.ndarray, np.ndarray | None]:
     """The frame's whole pointmap (M, 3) and the points of the detection that ``box`` (a
     ``boxes`` row) was fitted to (N, 3; None when it has none)."""
+    from wildlift import reads
+    from wildlift.rt.lift import LiftConfig, lift
+
     with session.reading():
         record = reads.video(session, video_id)
         recon_run = reads.reconstruction(session, record)
@@ -459,11 +473,12 @@ def _frame_points(session: Session, video_id: str, box: dict[str, Any], frame: i
 
 
 def snap_ground(store: SessionLike, video_id: str, track_id: int, frame: int, method: str, *,
-                expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+                expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Stand the box on the ground: ``ransac`` (a plane through nearby scene points),
     ``percentile`` (the low percentile of nearby points) or ``track`` (the animal's own
     lowest points, its feet)."""
+    from wildlift.annotate.ground import nearby, snap_percentile, snap_ransac, snap_track
+
     session = as_session(store)
     if method not in ("ransac", "percentile", "track"):
         raise InputError(f"snapping method must be ransac, percentile or track, got {method!r}")
@@ -494,10 +509,12 @@ def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
 
 def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                 species: str | None = None, expected_version: int | None = None,
-        actor: str | None = None
-                ) -> EditResult:
+                actor: str | None = None) -> EditResult:
     """Give the box the species' l : w : h ratios, keeping its scale (see
     `apply_proportions`); the species defaults to the track's class."""
+    from wildlift import reads
+    from wildlift.annotate.proportions import apply_proportions, species_ratios
+
     session = as_session(store)
     with session.reading() as opened:
         box = _box(opened, video_id, track_id, frame)
@@ -510,8 +527,7 @@ def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
 
 
 def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direction: str, *,
-             expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+             expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Copy the box of the previous or next frame that has one onto ``frame``."""
     session = as_session(store)
     if direction not in ("prev", "next"):
@@ -534,8 +550,7 @@ def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direc
 
 
 def propagate(store: SessionLike, video_id: str, track_id: int, from_frame: int, *,
-              expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+              expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Give every frame of the track the dims and orientation of ``from_frame``'s box,
     keeping each frame's centre: one atomic batch of edits."""
     session = as_session(store)
@@ -561,7 +576,7 @@ def _tracks(opened: Store, video_id: str) -> list[int]:
 
 def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int, *,
           prefer: int | None = None, expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+          actor: str | None = None) -> EditResult:
     """Join ``other_track_id`` into ``track_id``: they are one animal.
 
     Two boxes in one frame are two animals, so where both tracks have a box the merge is
@@ -610,8 +625,7 @@ def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int,
 
 
 def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
-          expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+          expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """From ``frame`` on, the track is a new animal with a new track id (in the result)."""
     session = as_session(store)
     with session.reading() as opened:
@@ -740,7 +754,7 @@ def _unmerge(video_id: str, kept: int, before: dict[str, Any] | None) -> list[Do
 
 def apply_undo(store: SessionLike, video_id: str, track_id: int,
                events: Sequence[DomainEvent], *, expected_version: int,
-        actor: str | None = None) -> EditResult:
+               actor: str | None = None) -> EditResult:
     """Append `plan_undo`'s events, refused (`ConcurrencyError`) when the track moved past
     ``expected_version``: only a track's last edit is undone."""
     return _commit(as_session(store), track_stream(video_id, track_id), events,
@@ -748,8 +762,7 @@ def apply_undo(store: SessionLike, video_id: str, track_id: int,
 
 
 def undo(store: SessionLike, video_id: str, track_id: int, *,
-         expected_version: int | None = None,
-        actor: str | None = None) -> EditResult:
+         expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Undo the track's last edit (`last_commit`) with compensating events."""
     session = as_session(store)
     with session.reading() as opened:
