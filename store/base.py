@@ -129,6 +129,20 @@ class CommitPlan:
     """``{stream_id: (version, last_position)}`` for streams that grew."""
     head_position: int
     recorded_at: dt.datetime
+    known_streams: frozenset[str] = frozenset()
+    """Streams that had events before this commit (the others are new)."""
+
+    def rows(self) -> list[tuple[Any, ...]]:
+        """The new rows as tuples in ``LOG_SCHEMA``'s column order (event ids as text)."""
+        out = []
+        for chunk in self.chunks:
+            b = chunk.batch
+            for i, event_id in enumerate(b.event_ids):
+                out.append((chunk.first_position + i, str(uuid.UUID(int=event_id)),
+                            b.stream_id, chunk.first_version + i, b.event_types[i],
+                            b.schema_versions[i], b.payloads[i], b.actors[i], self.recorded_at,
+                            b.correlation_ids[i], b.causation_ids[i]))
+        return out
 
     def to_arrow(self, *, uuid_ids: bool = False) -> pa.Table:
         """The new rows as ``LOG_SCHEMA`` (event ids as text, or as Arrow UUIDs)."""
@@ -417,7 +431,8 @@ def plan_group(
         heads.update(plan.stream_heads)
         versions.update({stream: version for stream, (version, _) in plan.stream_heads.items()})
         position = plan.head_position
-    return CommitPlan(chunks, [], heads, position, recorded_at), outcomes
+    existed = frozenset(stream for stream, version in stream_versions.items() if version > 0)
+    return CommitPlan(chunks, [], heads, position, recorded_at, existed), outcomes
 
 
 class OwnedLock:

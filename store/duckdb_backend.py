@@ -259,9 +259,9 @@ class SqlRecorder(Recorder):
             return
         cur = self.cursor()
         try:
+            # The snapshot is taken at the transaction's first read, which every read in
+            # the block then shares.
             cur.execute("BEGIN TRANSACTION")
-            # The snapshot is taken at the transaction's first statement, not at BEGIN.
-            cur.execute("SELECT count(*) FROM streams WHERE false").fetchall()
             self._pinned.cursor = cur
             yield
         finally:
@@ -446,20 +446,42 @@ class DuckDBRecorder(SqlRecorder):
     def _write(con: duckdb.DuckDBPyConnection, plan: CommitPlan) -> None:
         if not plan.chunks:
             return
-        rows = plan.to_arrow(uuid_ids=True)
-        con.register("_wl_rows", rows)
-        try:
-            con.execute("INSERT INTO events SELECT * FROM _wl_rows")
-        finally:
-            con.unregister("_wl_rows")
-        heads = [(s, v, p) for s, (v, p) in plan.stream_heads.items()]
-        con.execute(
-            "INSERT INTO streams VALUES "
-            + ", ".join(["(?, ?, ?)"] * len(heads))
-            + " ON CONFLICT (stream_id) DO UPDATE SET version = excluded.version, "
-            "last_position = excluded.last_position",
-            [value for head in heads for value in head],
-        )
+        n = sum(len(chunk.batch) for chunk in plan.chunks)
+        if n <= _SMALL:
+            # An edit's few rows bind as parameters in half the time an Arrow scan takes.
+            marks = "(" + ", ".join("?" * len(LOG_SCHEMA)) + ")"
+            con.execute("INSERT INTO events VALUES " + ", ".join([marks] * n),
+                        [value for row in plan.rows() for value in row])
+        else:
+            con.register("_wl_rows", plan.to_arrow(uuid_ids=True))
+            try:
+                con.execute("INSERT INTO events SELECT * FROM _wl_rows")
+            finally:
+                con.unregister("_wl_rows")
+        # New streams are inserted and known ones updated: an upsert costs several times
+        # either (BENCHMARKS.md, concurrency).
+        grown = [(s, v, p) for s, (v, p) in plan.stream_heads.items() if s in plan.known_streams]
+        born = [(s, v, p) for s, (v, p) in plan.stream_heads.items()
+                if s not in plan.known_streams]
+        if born:
+            con.execute(
+                "INSERT INTO streams VALUES " + ", ".join(["(?, ?, ?)"] * len(born)),
+                [value for head in born for value in head],
+            )
+        if len(grown) == 1:
+            stream, version, position = grown[0]
+            con.execute(
+                "UPDATE streams SET version = ?, last_position = ? WHERE stream_id = ?",
+                [version, position, stream],
+            )
+        elif grown:
+            con.execute(
+                "UPDATE streams SET version = g.version, last_position = g.last_position "
+                "FROM (SELECT unnest(?::VARCHAR[]) AS stream_id, unnest(?::BIGINT[]) AS "
+                "version, unnest(?::BIGINT[]) AS last_position) g "
+                "WHERE streams.stream_id = g.stream_id",
+                [list(column) for column in zip(*grown, strict=True)],
+            )
         con.execute(
             "UPDATE meta.log_head SET position = ?, recorded_at = ? WHERE id = 1",
             [plan.head_position, plan.recorded_at],

@@ -163,7 +163,11 @@ class ProjectionRunner:
             if mine.num_rows:
                 projector.apply(con, mine)
                 self._folded(projector, mine)
-        self._record_many(con, [(p, plan.head_position) for p in current])
+        # Their rows exist (they were current): an update, several times cheaper than an
+        # upsert.
+        con.execute("UPDATE meta.projections SET position = ?, updated_at = ? WHERE "
+                    "list_contains(?, name)", [plan.head_position, dt.datetime.now(UTC),
+                                               [p.name for p in current]])
 
     def _catch_up(self) -> dict[str, int]:
         head = self.recorder.head_position()

@@ -468,3 +468,24 @@ def test_a_commit_inside_the_write_lock_is_committed_alone(recorder):
         assert (result.first_position, recorder.head_position()) == (1, 1)
     other.join()
     assert [e.stream_id for e in recorder.read()] == ["chat:a", "chat:other"]
+
+
+@pytest.mark.parametrize("n", [1, 300])
+def test_small_and_large_commits_store_the_same_rows(recorder, n):
+    """The DuckDB backend binds a few rows as parameters and inserts many through Arrow."""
+    cause = message("cause")
+    recorder.append("chat:a", [cause])
+    events = [NewEvent(event_type="MessagePosted", schema_version=1, payload={"text": f"{i}"},
+                       actor="user:ana@tab-1", correlation_id="run-1",
+                       causation_id=str(cause.event_id) if i % 2 else None) for i in range(n)]
+    recorder.append_batches([AppendBatch(stream_id="chat:b", events=events[: n // 2]),
+                             AppendBatch(stream_id="chat:a", events=events[n // 2:])])
+    stored = recorder.read(after=1)
+    assert [e.global_position for e in stored] == list(range(2, n + 2))
+    assert [e.event_id for e in stored] == [e.event_id for e in events]
+    assert [e.payload["text"] for e in stored] == [f"{i}" for i in range(n)]
+    assert {e.actor for e in stored} == {"user:ana@tab-1"}
+    assert [e.causation_id for e in stored] == [e.causation_id for e in events]
+    assert len({e.recorded_at for e in stored}) == 1
+    assert recorder.stream_version("chat:a") == 1 + n - n // 2
+    assert recorder.stream_version("chat:b") == n // 2

@@ -412,10 +412,7 @@ def _simple_box_sets(con: duckdb.DuckDBPyConnection, video: str,
                      by_track: dict[int, list[tuple[dict[str, Any], tuple]]],
                      states: dict[int, TrackState]) -> None:
     keys = sorted({(t, p["frame"]) for t, events in by_track.items() for p, _ in events})
-    tracks, frames = [k[0] for k in keys], [k[1] for k in keys]
-    in_keys = ("video_id = ? AND (track_id, frame) IN (SELECT unnest(?::BIGINT[]), "
-               "unnest(?::BIGINT[]))")
-    args = [video, tracks, frames]
+    in_keys, args = _at_keys(video, keys)
     shown: dict[tuple[int, int], dict[str, Any] | None] = dict.fromkeys(keys)
     for t, f, *r in con.execute(f"SELECT track_id, frame, cx, cy, cz, l, w, h, qw, qx, qy, qz, "
                                 f"source FROM boxes WHERE {in_keys}", args).fetchall():
@@ -475,6 +472,15 @@ def _insert_rows(con: duckdb.DuckDBPyConnection, table: str, columns: Sequence[s
                 [v for row in rows for v in row])
 
 
+def _at_keys(video: str, keys: list[tuple[int, int]]) -> tuple[str, list[Any]]:
+    """A WHERE clause (and its parameters) for rows of ``video`` at ``(track, frame)``
+    keys; one key as plain equalities, which DuckDB runs twice as fast."""
+    if len(keys) == 1:
+        return "video_id = ? AND track_id = ? AND frame = ?", [video, *keys[0]]
+    return ("video_id = ? AND (track_id, frame) IN (SELECT unnest(?::BIGINT[]), "
+            "unnest(?::BIGINT[]))", [video, [k[0] for k in keys], [k[1] for k in keys]])
+
+
 def _states_at(con: duckdb.DuckDBPyConnection, video: str, frames: dict[int, set[int]]
                ) -> dict[int, TrackState]:
     """Several tracks' inputs at once, with their fits and edits only at ``frames`` and at
@@ -494,9 +500,7 @@ def _states_at(con: duckdb.DuckDBPyConnection, video: str, frames: dict[int, set
         states[t].dims = np.array(dims, dtype=float)
     keys = sorted({(t, f) for t in tracks
                    for f in frames[t] | set(states[t].keyframes) | set(states[t].labels)})
-    at = ("video_id = ? AND (track_id, frame) IN (SELECT unnest(?::BIGINT[]), "
-          "unnest(?::BIGINT[]))")
-    at_args = [video, [k[0] for k in keys], [k[1] for k in keys]]
+    at, at_args = _at_keys(video, keys)
     for t, f, c, d, q, source in con.execute(f"SELECT track_id, frame, center, dims, quat, "
                                              f"source FROM box_edits WHERE {at}",
                                              at_args).fetchall():

@@ -117,12 +117,22 @@ class ViewpointProjector(Projector):
 
 def _boxes_changed(con: duckdb.DuckDBPyConnection, video: str, first: int, last: int) -> None:
     """The video's boxes changed at positions ``first`` to ``last``."""
-    con.execute("INSERT INTO box_changes VALUES (?, ?) ON CONFLICT (video_id) DO UPDATE SET "
-                "position = excluded.position", [video, last])
-    # The first change after a run is the one that makes it stale.
-    con.execute("UPDATE viewpoint_runs SET boxes_changed_at = ? WHERE video_id = ? AND "
-                "boxes_changed_at IS NULL", [first, video])
-    con.execute("UPDATE coverage SET stale = TRUE WHERE video_id = ? AND NOT stale", [video])
+    # One look first: during annotation the video is already stale, and only the position
+    # moves (statements, not rows, are what an edit pays for).
+    known, fresh_run, fresh_coverage = con.execute(
+        "SELECT EXISTS (SELECT 1 FROM box_changes WHERE video_id = ?), "
+        "EXISTS (SELECT 1 FROM viewpoint_runs WHERE video_id = ? AND boxes_changed_at IS NULL), "
+        "EXISTS (SELECT 1 FROM coverage WHERE video_id = ? AND NOT stale)",
+        [video] * 3).fetchall()[0]
+    if known:
+        con.execute("UPDATE box_changes SET position = ? WHERE video_id = ?", [last, video])
+    else:
+        con.execute("INSERT INTO box_changes VALUES (?, ?)", [video, last])
+    if fresh_run:  # the first change after a run is the one that makes it stale
+        con.execute("UPDATE viewpoint_runs SET boxes_changed_at = ? WHERE video_id = ? AND "
+                    "boxes_changed_at IS NULL", [first, video])
+    if fresh_coverage:
+        con.execute("UPDATE coverage SET stale = TRUE WHERE video_id = ? AND NOT stale", [video])
 
 
 def stale_videos(opened: Any) -> list[dict[str, Any]]:
