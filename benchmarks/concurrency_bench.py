@@ -7,7 +7,7 @@ Run: .venv/bin/python benchmarks/concurrency_bench.py BASE_COMMIT [ROUNDS [SECON
 (about 3 minutes a round with SECONDS = 60)
 
 Each measurement (`concurrency_probe.py`) runs in its own process with PYTHONPATH on one
-checkout (a git worktree of BASE_COMMIT, or this one), alternating base and this, so both
+checkout, with bytecode caches allowed (as an installed package has them) (a git worktree of BASE_COMMIT, or this one), alternating base and this, so both
 see the same machine. The stores are made once, by this checkout, and copied for each
 measurement: a herd of 8 frames tracked with the paper's tracker (more tracks than
 clients) for the load, and the demo's flight (`mixed`, 200 frames) for the CLI edit.
@@ -71,7 +71,8 @@ def _probe(tree: Path, what: str, work: Path, *extra: str) -> dict:
     out = work / "out.json"
     subprocess.run([sys.executable, str(ROOT / "benchmarks" / "concurrency_probe.py"), what,
                     str(out), str(work), *extra], check=True, cwd=work,
-                   env={**os.environ, "PYTHONPATH": str(tree)})
+                   env={**{k: v for k, v in os.environ.items()
+                           if k != "PYTHONDONTWRITEBYTECODE"}, "PYTHONPATH": str(tree)})
     return json.loads(out.read_text())
 
 
@@ -90,7 +91,8 @@ def main(base: str, rounds: int, seconds: float) -> None:
     runs: dict[str, dict[str, list[dict]]] = {k: {} for k in trees}
     try:
         load_store, demo_store = _templates(work / "templates")
-        plan = [("load", (str(load_store), str(seconds))), ("held", ()), ("help", ()),
+        plan = [("load", (str(load_store), str(seconds))),
+                ("spread", (str(load_store), str(seconds))), ("held", ()), ("help", ()),
                 ("cli", (str(demo_store),))]
         for r in range(rounds):
             for what, extra in plan:
@@ -105,22 +107,30 @@ def main(base: str, rounds: int, seconds: float) -> None:
     def pooled(name: str, what: str, key: str) -> list[float]:
         return [v for run in runs[name][what] for v in run[key]]
 
-    def served(name: str) -> float:
-        return statistics.median(run["served"] for run in runs[name]["load"])
+    def served(name: str, what: str) -> float:
+        return statistics.median(run["served"] for run in runs[name][what])
 
-    def count(name: str, key: str) -> int:
-        return sum(run[key] for run in runs[name]["load"])
+    def count(name: str, what: str, key: str) -> int:
+        return sum(run[key] for run in runs[name][what])
 
-    def group(name: str) -> str:
-        sizes = [run["group"] for run in runs[name]["load"] if run.get("group")]
+    def group(name: str, what: str) -> str:
+        sizes = [run["group"] for run in runs[name][what] if run.get("group")]
         return f"{statistics.median(sizes):.1f}" if sizes else "1 (no grouping)"
 
-    rows = []
-    for label, what, key, q in (
-            ("latency p50, ms", "load", "latency", 50), ("latency p95, ms", "load", "latency", 95),
-            ("latency max, ms", "load", "latency", 100)):
-        rows.append(f"| {label} | {_ms(pooled('before', what, key), q):.0f} | "
-                    f"{_ms(pooled('after', what, key), q):.0f} |")
+    def load_rows(what: str) -> str:
+        rows = [f"| served, edits/s (median of runs) | {served('before', what):.1f} | "
+                f"{served('after', what):.1f} |"]
+        for label, q in (("latency p50, ms", 50), ("latency p95, ms", 95),
+                         ("latency max, ms", 100)):
+            rows.append(f"| {label} | {_ms(pooled('before', what, 'latency'), q):.0f} | "
+                        f"{_ms(pooled('after', what, 'latency'), q):.0f} |")
+        rows.append(f"| lost / doubled | {count('before', what, 'lost')} / "
+                    f"{count('before', what, 'doubled')} | {count('after', what, 'lost')} / "
+                    f"{count('after', what, 'doubled')} |")
+        rows.append(f"| requests per transaction | {group('before', what)} | "
+                    f"{group('after', what)} |")
+        return "\n".join(rows)
+
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], check=True,
                           capture_output=True, text=True).stdout.strip()
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
@@ -132,16 +142,19 @@ rewrites this section. Machine: {cpu_model()}, {os.cpu_count()} cores. Date: {wh
 Before: {base}; after: {head} with the working tree. Each figure is a process of its own on
 its checkout, before and after alternating, {rounds} rounds.
 
-**8 clients x 10 edits/s for {seconds:.0f} s** through the held store's service calls (the
-box tool's edit path; each client on its own track), {n_load} runs each:
+**8 clients x 10 edits/s for {seconds:.0f} s** (80 offered) through the held store's service
+calls (the box tool's edit path; each client on its own track), {n_load} runs each. *On the
+beat*: the eight clients edit at the same instants, ten times a second (the reliability
+test's pattern, and the worst case); *spread*: each client's beat is offset by an eighth
+of a period, as people working independently would be.
 
-| measure | before | after |
+| on the beat | before | after |
 |---|---|---|
-| offered, edits/s | 80 | 80 |
-| served, edits/s (median of runs) | {served('before'):.1f} | {served('after'):.1f} |
-{chr(10).join(rows)}
-| lost / doubled | {count('before', 'lost')} / {count('before', 'doubled')} | {count('after', 'lost')} / {count('after', 'doubled')} |
-| requests per transaction | {group('before')} | {group('after')} |
+{load_rows('load')}
+
+| spread | before | after |
+|---|---|---|
+{load_rows('spread')}
 
 **Single operations**, ms (p50 / p95):
 

@@ -1,10 +1,13 @@
 """One measurement of `concurrency_bench.py`, run with PYTHONPATH set to the checkout being
 measured (an earlier commit, or this one); writes JSON.
 
-Usage: python concurrency_probe.py load|held|help|cli OUT.json WORK_DIR [STORE [SECONDS]]
+Usage: python concurrency_probe.py load|spread|held|help|cli OUT.json WORK_DIR [STORE [SECONDS]]
 
 - load: 8 clients, each offering 10 edits a second for SECONDS on its own track of STORE
-  (a copy), through the held store's service calls, as the box tool makes them;
+  (a copy), through the held store's service calls, as the box tool makes them, all on
+  the same beat (eight edits at once, ten times a second: as tests/reliability/test_load.py);
+- spread: the same, each client's beat offset by an eighth of a period (the edits evenly
+  spread, as independent people would make them);
 - held: 60 edits at random frames of a 10,000-frame track, through the held store;
 - help: ``wildlift --help``, process start to exit (8 runs);
 - cli: ``wildlift edit accept`` on STORE (a copy), process start to exit (8 runs).
@@ -25,7 +28,8 @@ CLIENTS, RATE = 8, 10.0
 CLI = "import sys; from wildlift.cli import main; sys.exit(main())"
 
 
-def load(out: Path, work: Path, template: Path, seconds: float) -> None:
+def load(out: Path, work: Path, template: Path, seconds: float, *, spread: bool = False
+         ) -> None:
     import numpy as np
 
     from wildlift import service
@@ -47,7 +51,7 @@ def load(out: Path, work: Path, template: Path, seconds: float) -> None:
         start.wait()
         t0, n = time.perf_counter(), 0
         while (now := time.perf_counter()) - t0 < seconds:
-            due = t0 + n / RATE
+            due = t0 + (n + (c / CLIENTS if spread else 0.0)) / RATE
             if due > now:
                 time.sleep(due - now)
             seq = c * 1_000_000 + n
@@ -58,6 +62,7 @@ def load(out: Path, work: Path, template: Path, seconds: float) -> None:
 
     with Session.hold(store) as held:
         recorder = held.store.recorder
+        first = held.store.head_position()
         counts = list(getattr(recorder, "commit_counts", (0, 0)))
         threads = [threading.Thread(target=client, args=(c,)) for c in range(CLIENTS)]
         for t in threads:
@@ -69,8 +74,8 @@ def load(out: Path, work: Path, template: Path, seconds: float) -> None:
         elapsed = time.perf_counter() - began
         after = list(getattr(recorder, "commit_counts", (0, 0)))
     with service.open_for_reading(store) as opened:
-        payloads = opened.query("SELECT payload FROM events WHERE event_type = 'BoxSet'"
-                                ).to_pylist()
+        payloads = opened.query("SELECT payload FROM events WHERE event_type = 'BoxSet' AND "
+                                "global_position > ?", [first]).to_pylist()
     stored: dict[int, int] = {}
     for p in payloads:
         seq = int(json.loads(p["payload"])["center"][0])
@@ -94,6 +99,8 @@ def held(out: Path, work: Path) -> None:
 
 
 def _runs(args: list[str], n: int = 8) -> list[float]:
+    # One run first, unmeasured: it writes the bytecode caches an installed package has.
+    subprocess.run([sys.executable, "-c", CLI, *args], check=True, capture_output=True)
     times = []
     for _ in range(n):
         began = time.perf_counter()
@@ -117,6 +124,9 @@ def cli(out: Path, work: Path, template: Path) -> None:
             "ORDER BY frame LIMIT 8").to_pylist()]
         track = opened.query("SELECT min(track_id) AS t FROM boxes").to_pylist()[0]["t"]
     times = []
+    subprocess.run([sys.executable, "-c", CLI, "--help"], check=True, capture_output=True)
+    subprocess.run([sys.executable, "-c", CLI, "edit", "accept", "--store", str(store), "v",
+                    str(track), str(frames[-1])], check=True, capture_output=True)  # caches
     for frame in frames:
         began = time.perf_counter()
         subprocess.run([sys.executable, "-c", CLI, "edit", "accept", "--store", str(store),
@@ -127,8 +137,8 @@ def cli(out: Path, work: Path, template: Path) -> None:
 
 if __name__ == "__main__":
     what, out_path, work_dir = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
-    if what == "load":
-        load(out_path, work_dir, Path(sys.argv[4]), float(sys.argv[5]))
+    if what in ("load", "spread"):
+        load(out_path, work_dir, Path(sys.argv[4]), float(sys.argv[5]), spread=what == "spread")
     elif what == "cli":
         cli(out_path, work_dir, Path(sys.argv[4]))
     else:

@@ -10,6 +10,8 @@ imports only what it needs.
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import sys
 from importlib.metadata import entry_points
 
 import click
@@ -92,6 +94,23 @@ class WildliftGroup(click.Group):
             return super().invoke(ctx)
         except USER_ERRORS as error:
             raise click.ClickException(str(error)) from None
+
+
+class _NoPandas(importlib.abc.MetaPathFinder):
+    """Finds pandas absent."""
+
+    def find_spec(self, name: str, path: object, target: object = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError("pandas is kept out of this command", name=name)
+
+
+def without_pandas() -> None:
+    """Keep pandas out of this process: pyarrow imports it the first time Python values meet
+    Arrow (a third of a second, more than the rest of a CLI edit's work), and no edit
+    command uses it; pyarrow then works as if pandas were not installed. For the commands
+    of one process only, never for a library caller."""
+    if "pandas" not in sys.modules and not any(isinstance(f, _NoPandas) for f in sys.meta_path):
+        sys.meta_path.insert(0, _NoPandas())
 
 
 def _settle(command: click.Command) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from wildlift.cli import CONTEXT_SETTINGS
+from wildlift.cli import CONTEXT_SETTINGS, without_pandas
 from wildlift.cli.options import store_option
 
 
@@ -150,6 +150,7 @@ def edit() -> None:
         wildlift edit set-box --store ./survey DJI_0068 3 120 --center 1.2,0.4,-8.1
         wildlift edit keyframe --store ./survey DJI_0068 3 120 --mode full
     """
+    without_pandas()
 
 
 @edit.command("set-box")
