@@ -140,10 +140,10 @@ def main(base: str, rounds: int, seconds: float) -> None:
 Run with `.venv/bin/python benchmarks/concurrency_bench.py {base} {rounds} {seconds:.0f}`; it
 rewrites this section. Machine: {cpu_model()}, {os.cpu_count()} cores. Date: {when}.
 Before: {base}; after: {head} with the working tree. Each figure is a process of its own on
-its checkout, before and after alternating, {rounds} rounds.
+its checkout, before and after alternating; rounds: {rounds}.
 
 **8 clients x 10 edits/s for {seconds:.0f} s** (80 offered) through the held store's service
-calls (the box tool's edit path; each client on its own track), {n_load} runs each. *On the
+calls (the box tool's edit path; each client on its own track), runs of each: {n_load}. *On the
 beat*: the eight clients edit at the same instants, ten times a second (the reliability
 test's pattern, and the worst case); *spread*: each client's beat is offset by an eighth
 of a period, as people working independently would be.

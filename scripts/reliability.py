@@ -117,14 +117,17 @@ def render(records: list[dict], *, seconds: float) -> str:
         lines += ["", "Where the commits fell: " + "; ".join(r["by_stage"]) + "."]
     lines += ["", "## Load", "",
               "Edits are acknowledged when the service call returns, as the server tells the "
-              "browser. They are served one at a time by the held store (one commit with its "
-              "fsync and one projection catch-up each), so when eight clients offer more than "
-              "it serves they queue, and the latency includes the wait. Nothing is lost or "
-              "doubled; raising the served rate needs group commit (several edits per "
-              "transaction), not yet built.", ""]
+              "browser. The held store reads each in a transaction of its own while others "
+              "commit, and edits that wait for a commit share the next one (group commit: one "
+              "transaction, one fsync and one fold of the views per group; "
+              "`per_transaction` is the mean number of edits a commit carried). When the "
+              "clients offer more than a commit a group serves, they queue, and the latency "
+              "includes the wait. Nothing is lost or doubled. BENCHMARKS.md (concurrency) has "
+              "the same load side by side with the version before group commit, and with the "
+              "clients' edits spread over the beat.", ""]
     lines += _table(by["load"], ["case", "acknowledged", "events", "lost", "duplicates",
                                  "offered_per_s", "served_per_s", "p50_ms", "p95_ms", "max_ms",
-                                 "seconds"])
+                                 "per_transaction", "seconds"])
     lines += ["", "## Security", "",
               "- `wildlift annotate` binds 127.0.0.1; any other host is served through a token "
               "gate (403 without the token), viser itself staying on loopback.",

@@ -2,8 +2,9 @@
 
 Each simulated client runs in its own thread and tries to make 10 edits a second on its
 own track, through the same service calls the annotation server makes for a browser
-(`wildlift.annotate.service` on a store the process holds). An edit is acknowledged when
-the call returns; afterwards every acknowledged edit must be in the log exactly once.
+(`wildlift.annotate.service` on a store the process holds), all on the same beat. An edit is
+acknowledged when the call returns; afterwards every acknowledged edit must be in the log
+exactly once, and edits that met must have shared commits.
 The figures (offered and served rate, latency percentiles) go to RELIABILITY.md.
 """
 
@@ -69,6 +70,7 @@ def test_eight_clients_editing_for_a_minute_lose_nothing(tmp_path):
             n += 1
 
     with Session.hold(store) as held:
+        counts = list(held.store.recorder.commit_counts)
         threads = [threading.Thread(target=client, args=(c,)) for c in range(CLIENTS)]
         for t in threads:
             t.start()
@@ -77,6 +79,8 @@ def test_eight_clients_editing_for_a_minute_lose_nothing(tmp_path):
         for t in threads:
             t.join()
         elapsed = time.perf_counter() - began
+        transactions, requests = (now - then for now, then in
+                                  zip(held.store.recorder.commit_counts, counts, strict=True))
     assert not failures, failures[:3]
     with service.open_for_reading(store) as opened:
         payloads = opened.query("SELECT payload FROM events WHERE event_type = 'BoxSet'"
@@ -89,10 +93,13 @@ def test_eight_clients_editing_for_a_minute_lose_nothing(tmp_path):
     latency = np.array([s for client_acks in acked for _, s in client_acks]) * 1e3
     result = service.verify(store)
     assert result.ok, result
+    # Edits that meet share a commit (eight clients on one beat always meet).
+    assert requests > transactions
     record("load", f"{CLIENTS} annotators x {RATE:.0f} edits/s for {SECONDS:.0f} s "
            "(held store, the server's edit path)", clients=CLIENTS,
            offered_per_s=CLIENTS * RATE, served_per_s=round(len(sent) / elapsed, 1),
            acknowledged=len(sent), lost=0, duplicates=0,
            p50_ms=round(float(np.percentile(latency, 50)), 1),
            p95_ms=round(float(np.percentile(latency, 95)), 1),
-           max_ms=round(float(latency.max()), 1))
+           max_ms=round(float(latency.max()), 1),
+           per_transaction=round(requests / transactions, 2))
