@@ -121,8 +121,8 @@ def render(records: list[dict], *, seconds: float) -> str:
               "commit, and edits that wait for a commit share the next one (group commit: one "
               "transaction, one fsync and one fold of the views per group; "
               "`per_transaction` is the mean number of edits a commit carried). When the "
-              "clients offer more than a commit a group serves, they queue, and the latency "
-              "includes the wait. Nothing is lost or doubled. BENCHMARKS.md (concurrency) has "
+              "clients offer more than the commits serve, they queue, and the latency includes "
+              "the wait. Nothing is lost or doubled. BENCHMARKS.md (concurrency) has "
               "the same load side by side with the version before group commit, and with the "
               "clients' edits spread over the beat.", ""]
     lines += _table(by["load"], ["case", "acknowledged", "events", "lost", "duplicates",
