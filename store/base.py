@@ -405,7 +405,11 @@ def plan_group(
     Returns the combined plan (the rows of every request that succeeded) and each
     request's results or error.
     """
-    known = dict(existing)
+    # Only a group where a later caller repeats an earlier one's ids needs the earlier rows
+    # as if stored; building them for every event would cost half an append's time.
+    ids = [i for request in requests for batch in request.batches for i in batch.event_ids]
+    repeats = len(requests) > 1 and len(set(ids)) != len(ids)
+    known = dict(existing) if repeats else existing
     versions = dict(stream_versions)
     position = head_position
     recorded_at = now if last_recorded_at is None or now > last_recorded_at else last_recorded_at
@@ -421,7 +425,7 @@ def plan_group(
             outcomes.append(error)
             continue
         outcomes.append(plan.results)
-        for chunk in plan.chunks:
+        for chunk in plan.chunks if repeats else ():
             b = chunk.batch
             for i, event_id in enumerate(b.event_ids):
                 known[event_id] = StoredRef(b.stream_id, chunk.first_version + i,

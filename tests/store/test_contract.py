@@ -259,9 +259,9 @@ def test_concurrent_writers_get_contiguous_positions_in_commit_order(recorder):
         ]
 
 
-def test_in_flight_commit_never_lets_a_reader_skip_a_position(recorder):
-    """Marten Bug_4953: an open transaction holding position n while n+1.. commit."""
-    recorder.append("chat:a", messages(8))  # positions 1..8
+def _in_flight(recorder, stream: str) -> tuple[threading.Thread, threading.Event]:
+    """Start a one-event append to ``stream`` and hold it inside its transaction (positions
+    assigned, not committed) until the returned event is set."""
     paused, release = threading.Event(), threading.Event()
 
     def pause() -> None:
@@ -270,9 +270,17 @@ def test_in_flight_commit_never_lets_a_reader_skip_a_position(recorder):
         assert release.wait(10)
 
     recorder._test_pause_before_commit = pause
-    slow = threading.Thread(target=lambda: recorder.append("chat:slow", messages(1)))
-    slow.start()
-    assert paused.wait(10)  # the slow append has positions assigned, not yet committed
+    writer = threading.Thread(target=lambda: recorder.append(stream, messages(1)))
+    writer.start()
+    assert paused.wait(10)
+    return writer, release
+
+
+def test_in_flight_commit_never_lets_a_reader_skip_a_position(recorder):
+    """Marten Bug_4953: an open transaction holding position n while n+1.. commit."""
+    recorder.append("chat:a", messages(8))  # positions 1..8
+    # The slow append has positions assigned, not yet committed.
+    slow, release = _in_flight(recorder, "chat:slow")
     fast_done = threading.Event()
     fast = threading.Thread(
         target=lambda: (recorder.append("chat:fast", messages(3)), fast_done.set())
@@ -354,17 +362,7 @@ def _grouped(recorder, calls):
     """Hold one commit in flight, queue ``calls`` (functions of the recorder) behind it one
     after another, release: returns each call's outcome (results or the error) and the
     transactions the queued calls took."""
-    paused, release = threading.Event(), threading.Event()
-
-    def pause() -> None:
-        recorder._test_pause_before_commit = None
-        paused.set()
-        assert release.wait(10)
-
-    recorder._test_pause_before_commit = pause
-    first = threading.Thread(target=lambda: recorder.append("chat:first", messages(1)))
-    first.start()
-    assert paused.wait(10)
+    first, release = _in_flight(recorder, "chat:first")
     outcomes: list = [None] * len(calls)
 
     def run(i: int) -> None:
