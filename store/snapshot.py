@@ -109,12 +109,13 @@ def write_snapshot(
     """
     old = Manifest.load(views)
     cur = recorder.cursor()
-    # One read transaction: the log part, streams and tables all see the same commit.
-    with recorder.write_lock:
-        cur.execute("BEGIN TRANSACTION")
-        head = cur.execute("SELECT position FROM meta.log_head WHERE id = 1").fetchall()[0][0]
-        fresh = None if changed is None else changed()
     try:
+        # One read transaction: the log part, streams and tables all see the same commit.
+        with recorder.write_lock:
+            cur.execute("BEGIN TRANSACTION")
+            head = cur.execute("SELECT position FROM meta.log_head WHERE id = 1"
+                               ).fetchall()[0][0]
+            fresh = None if changed is None else changed()
         parts = list(old.log_parts) if old else []
         start = old.position if old else 0
         if head > start:
