@@ -376,12 +376,13 @@ to its neighbouring keyframes), label_faces at 10 random frames (the first relab
 whole track, later ones the span to their labelled neighbours), review at 30 frames.
 
 - **service + read**: the `wildlift.annotate.service` call (which reads the current box
-  and appends; closing the store catches the views up and rewrites the `views/`
-  snapshot for other processes), then `open_for_reading(...).query(...)` of the changed
+  and appends, the views folded in the append's transaction; closing the store rewrites
+  the `views/` tables the edit changed, for other processes), then `open_for_reading(...).query(...)` of the changed
   `boxes` / `face_labels` row, checked to show the edit. This is what a CLI edit costs.
 - **append + catch-up**: the same event appended to one store that stays open, then
-  `catch_up()` (every projector, each in its own transaction): what a long-lived
-  writer such as the annotation server pays. **annotate apply** is the annotate
+  `catch_up()`: what a long-lived writer such as the annotation server pays. (Since group
+  commit the append folds the views in its own transaction and the catch-up finds nothing
+  to do.) **annotate apply** is the annotate
   projector's own `apply` within it.
 
 Goal: under 50 ms p95 per edit. Times in ms, p50 / p95 (/ max):
