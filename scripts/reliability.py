@@ -25,7 +25,10 @@ from pathlib import Path
 from wildlift.machine import describe as describe_machine
 
 ROOT = Path(__file__).resolve().parents[1]
-LOAD = "tests/reliability/test_load.py::test_eight_clients_editing_for_a_minute_lose_nothing"
+LOAD = ("tests/reliability/test_load.py::test_eight_clients_editing_for_a_minute_lose_nothing",
+        "tests/reliability/test_browser_load.py")
+"""The load tests, run alone one after the other: tests beside them take the CPU they
+measure."""
 TESTS = [
     "tests/reliability",
     "tests/wildlift/test_durability.py",
@@ -124,7 +127,11 @@ def render(records: list[dict], *, seconds: float) -> str:
               "clients offer more than the commits serve, they queue, and the latency includes "
               "the wait. Nothing is lost or doubled. BENCHMARKS.md (concurrency) has "
               "the same load side by side with the version before group commit, and with the "
-              "clients' edits spread over the beat.", ""]
+              "clients' edits spread over the beat. The browser row drives the box tool "
+              "from headless Chromium tabs through viser's websocket, on the same 2 cores as "
+              "the server: their software WebGL takes most of them, so the row shows that "
+              "the browser's path loses and doubles nothing and keeps one actor per tab "
+              "more than what the server can serve.", ""]
     lines += _table(by["load"], ["case", "acknowledged", "events", "lost", "duplicates",
                                  "offered_per_s", "served_per_s", "p50_ms", "p95_ms", "max_ms",
                                  "per_transaction", "seconds"])
@@ -151,10 +158,10 @@ def main(extra: list[str]) -> int:
     began = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="wildlift-reliability-") as out:
         env = dict(os.environ, WILDLIFT_RELIABILITY_OUT=out)
+        skip = [a for test in LOAD for a in ("--deselect", test)]
         code = subprocess.call([sys.executable, "-m", "pytest", "-q", "-n", "2", *TESTS,
-                                "--deselect", LOAD, *extra], cwd=ROOT, env=env)
-        # The load test alone: other tests beside it would take the CPU it measures.
-        code = code or subprocess.call([sys.executable, "-m", "pytest", "-q", LOAD, *extra],
+                                *skip, *extra], cwd=ROOT, env=env)
+        code = code or subprocess.call([sys.executable, "-m", "pytest", "-q", *LOAD, *extra],
                                        cwd=ROOT, env=env)
         if code:
             print("reliability tests failed; RELIABILITY.md left as it was", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Driving a viser app from headless Chromium with Playwright (see viz.md, section 5).
+"""Driving a viser app from headless Chromium with Playwright.
 
 The browser is the system's Debian ``chromium`` (never a downloaded one). Without it the
 tests skip, unless ``WILDLIFT_REQUIRE_BROWSER`` is set (CI), where they fail instead.
@@ -25,7 +25,7 @@ import pytest
 CHROMIUM_ARGS = (
     "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
     "--disable-dev-shm-usage", "--no-first-run", "--no-default-browser-check",
-    # viz.md: software WebGL through SwiftShader, a few seconds faster per run.
+    # Software WebGL through SwiftShader: a few seconds faster per run.
     "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
 )
 VIEWPORT = {"width": 1280, "height": 800}
@@ -271,3 +271,41 @@ def markdown_text(page: Any, starts: re.Pattern[str] | str) -> str:
     if found.count() == 0:
         return ""
     return str(found.first.evaluate(_WIDGET_TEXT))
+
+
+# --- the box tool's page -------------------------------------------------------------------
+
+
+def frame_row(page: Any) -> Any:
+    return (page.locator("label", has_text=re.compile("^Frame$"))
+            .locator("xpath=ancestor::div[2]"))
+
+
+def current_frame(page: Any) -> int:
+    value = frame_row(page).get_by_role("slider").get_attribute("aria-valuenow")
+    return int(float(value))
+
+
+def go_to(page: Any, track: int, frame: int) -> None:
+    """Select ``track`` in the Track dropdown and ``frame`` on the Frame slider (typed into
+    the slider's number box), each only if it is not already shown."""
+    if dropdown_value(page, "Track") != str(track):
+        choose(page, "Track", str(track))
+        wait_until(lambda: dropdown_value(page, "Track") == str(track),
+                   message=f"track {track} selected")
+    if current_frame(page) != frame:
+        field = frame_row(page).get_by_role("textbox")
+        field.fill(str(frame))
+        field.press("Enter")
+        wait_until(lambda: current_frame(page) == frame, message=f"frame {frame}")
+
+
+def selected_text(page: Any) -> str:
+    """What the "Selected" markdown says, whitespace folded ("" while it is not shown)."""
+    return " ".join(markdown_text(page, re.compile(r"^\W*Selected")).split())
+
+
+def shows_version(page: Any, version: int) -> bool:
+    """Whether the Selected markdown shows the track's stream ``version``
+    ("- version: 7")."""
+    return re.search(rf"(?i)\bversion\W{{0,3}}{version}(?!\d)", selected_text(page)) is not None

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import time
 from pathlib import Path
 
@@ -143,41 +142,6 @@ def _version(store: Path, track: int) -> int:
         return opened.stream_version(track_stream(VIDEO, track))
 
 
-def _frame_row(page):
-    return (page.locator("label", has_text=re.compile("^Frame$"))
-            .locator("xpath=ancestor::div[2]"))
-
-
-def _current_frame(page) -> int:
-    value = _frame_row(page).get_by_role("slider").get_attribute("aria-valuenow")
-    return int(float(value))
-
-
-def _go_to(page, track: int, frame: int) -> None:
-    """Select ``track`` in the Track dropdown and ``frame`` on the Frame slider (typed into
-    the slider's number box), each only if it is not already shown."""
-    if ui.dropdown_value(page, "Track") != str(track):
-        ui.choose(page, "Track", str(track))
-        ui.wait_until(lambda: ui.dropdown_value(page, "Track") == str(track),
-                      message=f"track {track} selected")
-    if _current_frame(page) != frame:
-        field = _frame_row(page).get_by_role("textbox")
-        field.fill(str(frame))
-        field.press("Enter")
-        ui.wait_until(lambda: _current_frame(page) == frame, message=f"frame {frame}")
-
-
-def _selected_text(page) -> str:
-    """What the "Selected" markdown says, whitespace folded ("" while it is not shown)."""
-    return " ".join(ui.markdown_text(page, re.compile(r"^\W*Selected")).split())
-
-
-def _shows_version(page, version: int) -> bool:
-    """Whether the Selected markdown shows the track's stream ``version``
-    ("- version: 7")."""
-    return re.search(rf"(?i)\bversion\W{{0,3}}{version}(?!\d)", _selected_text(page)) is not None
-
-
 def _gizmo(client) -> tuple[object, np.ndarray, np.ndarray] | None:
     """``(handle, R, t)``: the client's one visible transform gizmo and its pose in the
     scene (the app shows world - origin; rotations and displacements are the world's);
@@ -206,13 +170,13 @@ def _wait_for(condition, timeout: float) -> bool:
 def test_keyframe_then_interpolate_fills_the_frame_between(client_a, store, track):
     page, _ = client_a
     t, f = track
-    _go_to(page, t, f)
+    ui.go_to(page, t, f)
     ui.click(page, "Keyframe (full)")
     ui.wait_until(lambda: (_box(store, t, f) or {}).get("keyframe") == "full",
                   message=f"frame {f} a full keyframe")
     for step in (1, 2):
         ui.click(page, "Next frame")
-        ui.wait_until(lambda s=step: _current_frame(page) == f + s, message=f"frame {f + step}")
+        ui.wait_until(lambda s=step: ui.current_frame(page) == f + s, message=f"frame {f + step}")
     ui.click(page, "Interpolate")
     ui.wait_until(lambda: (_box(store, t, f + 2) or {}).get("keyframe") == "full",
                   message=f"frame {f + 2} a full keyframe")
@@ -221,14 +185,14 @@ def test_keyframe_then_interpolate_fills_the_frame_between(client_a, store, trac
     assert middle["source"] == "interpolated" and middle["keyframe"] == "none"
     # The frame controls go back too.
     ui.click(page, "Previous frame")
-    ui.wait_until(lambda: _current_frame(page) == f + 1, message=f"back to frame {f + 1}")
+    ui.wait_until(lambda: ui.current_frame(page) == f + 1, message=f"back to frame {f + 1}")
 
 
 def test_label_faces_then_accept(client_a, store, track):
     page, _ = client_a
     t, f = track
     frame = f + 2
-    _go_to(page, t, frame)
+    ui.go_to(page, t, frame)
     before = _rows(store, "SELECT * FROM face_labels WHERE video_id = ? AND track_id = ? AND "
                    "frame = ?", [VIDEO, t, frame])
     assert before and before[0]["front"] == "+x"  # the automatic labelling
@@ -260,7 +224,7 @@ def test_dragging_the_gizmo_sets_the_box_once(client_a, store, track):
     page, client = client_a
     t, f = track
     frame = f + 2
-    _go_to(page, t, frame)
+    ui.go_to(page, t, frame)
     before = _box(store, t, frame)
     n_before = len(_history(store, t, frame, "BoxSet"))
     handle, R, origin = ui.wait_until(lambda: _gizmo(client),
@@ -313,21 +277,21 @@ def test_a_stale_edit_is_refused_and_every_client_sees_the_others(
     frame = f + 1
     page_b, _ = ui.open_client(browser, server, ready=READY)
     try:
-        _go_to(page_a, t, frame)
-        _go_to(page_b, t, frame)
+        ui.go_to(page_a, t, frame)
+        ui.go_to(page_b, t, frame)
         version = _version(store, t)
-        ui.wait_until(lambda: _shows_version(page_b, version),
+        ui.wait_until(lambda: ui.shows_version(page_b, version),
                       message=f"B's Selected showing version {version}: "
-                              f"{_selected_text(page_b)!r}")
+                              f"{ui.selected_text(page_b)!r}")
 
         # A edits; B sees it within a second (plus slack for software rendering).
         ui.click(page_a, "Accept")
         ui.wait_until(lambda: _version(store, t) > version, message="A's edit written")
         written = time.monotonic()
         version = _version(store, t)
-        ui.wait_until(lambda: _shows_version(page_b, version), SEEN_WITHIN_S + SLACK_S,
+        ui.wait_until(lambda: ui.shows_version(page_b, version), SEEN_WITHIN_S + SLACK_S,
                       message=f"B showing A's edit (version {version}): "
-                              f"{_selected_text(page_b)!r}")
+                              f"{ui.selected_text(page_b)!r}")
         seen_after = time.monotonic() - written
         assert _box(store, t, frame)["reviewed"] == "accepted"
 
@@ -357,10 +321,10 @@ def test_a_stale_edit_is_refused_and_every_client_sees_the_others(
                     for h in _history(store, t, frame, "BoxReviewed")]
         assert "rejected" not in verdicts, verdicts
         # The refused view refreshes to the third client's version.
-        ui.wait_until(lambda: _shows_version(page_b, injected[0]), SEEN_WITHIN_S + SLACK_S,
+        ui.wait_until(lambda: ui.shows_version(page_b, injected[0]), SEEN_WITHIN_S + SLACK_S,
                       message=f"B refreshed to version {injected[0]}: "
-                              f"{_selected_text(page_b)!r}")
-        ui.wait_until(lambda: _shows_version(page_a, injected[0]), SEEN_WITHIN_S + SLACK_S,
+                              f"{ui.selected_text(page_b)!r}")
+        ui.wait_until(lambda: ui.shows_version(page_a, injected[0]), SEEN_WITHIN_S + SLACK_S,
                       message=f"A showing the third client's version {injected[0]}")
         assert ui.notification(page_a, "Edit refused").count() == 0
         print(f"B saw A's edit {seen_after:.2f} s after it was written")
@@ -372,7 +336,7 @@ def test_screenshot(client_a, store, track, tmp_path):
     """The tool with a selected box: docs/annotate.png with WILDLIFT_SCREENSHOT=1."""
     page, client = client_a
     t, f = track
-    _go_to(page, t, f + 2)
+    ui.go_to(page, t, f + 2)
     _, R, origin = ui.wait_until(lambda: _gizmo(client),
                                  message="one gizmo, on the selected box")
     # From above the herd, beside the selected box, at a quarter of the drone's distance.

@@ -90,6 +90,9 @@ class ClientSession:
         self._local = threading.local()
         self._points_key: tuple[Any, ...] | None = None
         self._drawn_box: tuple[int, int] | None = None
+        self._box_keys: dict[int, tuple[Any, ...]] = {}
+        """What each drawn box shows (`_row_key`), to draw only what changed."""
+        self._trajectories_key: tuple[Any, ...] | None = None
         self._folders: list[Any] = []
         self.gizmo_callback: Callable[[Any], Any] | None = None
         """The transform controls' async ``on_update`` callback (tests await it)."""
@@ -320,11 +323,17 @@ class ClientSession:
             wxyz=matrix_to_quat(c2w[:3, :3]), position=c2w[:3, 3] - self.app.origin)
 
     def _draw_boxes(self) -> None:
-        for nodes in self.box_nodes.values():
-            nodes.frame.remove()
-        self.box_nodes = {}
-        for box in self.view.by_frame.get(self.frame, ()):
-            self.box_nodes[box.track_id] = self._draw_box(box)
+        # Only the boxes whose row changed are drawn again: a refresh after one edit sends
+        # every tab one box, not all of the frame's.
+        rows = {box.track_id: box for box in self.view.by_frame.get(self.frame, ())}
+        for track in list(self.box_nodes):
+            if track not in rows or _row_key(rows[track]) != self._box_keys.get(track):
+                self.box_nodes.pop(track).frame.remove()
+                self._box_keys.pop(track, None)
+        for track, box in rows.items():
+            if track not in self.box_nodes:
+                self.box_nodes[track] = self._draw_box(box)
+                self._box_keys[track] = _row_key(box)
 
     def _draw_box(self, box: BoxRow) -> BoxNodes:
         name = f"{self.root}/boxes/t{box.track_id}"
@@ -398,6 +407,11 @@ class ClientSession:
                 others.append(segments)
                 other_colors.append(np.broadcast_to(
                     np.array(palette(track), dtype=np.uint8), segments.shape).copy())
+        drawn = (self.track, *(np.concatenate(a).tobytes() if a else b""
+                               for a in (others, other_colors, mine)))
+        if drawn == self._trajectories_key:
+            return  # the same lines: nothing to send
+        self._trajectories_key = drawn
         if others:
             self.nodes["trajectories"] = self.scene.add_line_segments(
                 f"{self.root}/trajectories", np.concatenate(others).astype(np.float32),
@@ -539,6 +553,7 @@ class ClientSession:
             if nodes is not None:
                 nodes.frame.position = np.asarray(position, dtype=float)
                 nodes.frame.wxyz = np.asarray(wxyz, dtype=float)
+                self._box_keys.pop(self.track, None)  # moved on screen: redraw it next
             return None
         return self.drag_end(position, wxyz)
 
@@ -773,3 +788,9 @@ class ClientSession:
                 handle.remove()
             except Exception:  # already gone
                 _log.debug("removing a handle failed")
+
+
+def _row_key(box: BoxRow) -> tuple[Any, ...]:
+    """Everything a drawn box shows of its row."""
+    return (box.frame, box.source, box.keyframe, box.reviewed, box.front, box.top, box.left,
+            box.center.tobytes(), box.dims.tobytes(), box.quat.tobytes())
