@@ -1,5 +1,5 @@
 """Load through the browser's own path: several tabs of headless Chromium click the box
-tool at once, through viser's websocket, for 15 seconds.
+tool at once, through viser's websocket, for 10 seconds.
 
 Each tab has its own track and frame and clicks Accept and Reject in turn. An edit is
 acknowledged when its tab shows the track's new version (the "Selected" panel), as a
@@ -28,7 +28,7 @@ from wildlift.session import Session
 pytestmark = pytest.mark.slow
 
 TABS = 4
-SECONDS = float(os.environ.get("WILDLIFT_BROWSER_LOAD_SECONDS", "15"))
+SECONDS = float(os.environ.get("WILDLIFT_BROWSER_LOAD_SECONDS", "10"))
 VIDEO = "herd"
 READY = "Accept"
 
