@@ -18,7 +18,7 @@ import dataclasses
 import datetime as dt
 import threading
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -117,6 +117,14 @@ class RowChunk:
     batch: PreparedBatch
     first_position: int
     first_version: int
+
+    def stored(self) -> Iterator[tuple[int, StoredRef]]:
+        """``(event id, what the log holds under it)`` for each row, once committed."""
+        b = self.batch
+        for i, event_id in enumerate(b.event_ids):
+            yield event_id, StoredRef(b.stream_id, self.first_version + i,
+                                      self.first_position + i, b.event_types[i],
+                                      b.schema_versions[i], b.payloads[i])
 
 
 @dataclasses.dataclass(slots=True)
@@ -426,11 +434,7 @@ def plan_group(
             continue
         outcomes.append(plan.results)
         for chunk in plan.chunks if repeats else ():
-            b = chunk.batch
-            for i, event_id in enumerate(b.event_ids):
-                known[event_id] = StoredRef(b.stream_id, chunk.first_version + i,
-                                            chunk.first_position + i, b.event_types[i],
-                                            b.schema_versions[i], b.payloads[i])
+            known.update(chunk.stored())
         chunks.extend(plan.chunks)
         heads.update(plan.stream_heads)
         versions.update({stream: version for stream, (version, _) in plan.stream_heads.items()})

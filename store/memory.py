@@ -53,16 +53,7 @@ class MemoryRecorder(Recorder):
         if plan.chunks:
             table = plan.to_arrow()
             for chunk in plan.chunks:
-                b = chunk.batch
-                for i, event_id in enumerate(b.event_ids):
-                    self._by_id[event_id] = StoredRef(
-                        b.stream_id,
-                        chunk.first_version + i,
-                        chunk.first_position + i,
-                        b.event_types[i],
-                        b.schema_versions[i],
-                        b.payloads[i],
-                    )
+                self._by_id.update(chunk.stored())
             with self._publish_lock:
                 self._tables.append(table)
                 for stream, (version, _) in plan.stream_heads.items():

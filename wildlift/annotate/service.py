@@ -48,7 +48,8 @@ if TYPE_CHECKING:
     from wildlift.rt.types import Reconstruction
 
 # The fitting and the tools that read points import the lift, the reads and the fit in
-# their bodies: an edit from the command line loads none of them (docs/cli.md).
+# their bodies: an edit from the command line loads none of them (docs/architecture.md
+# §1.3, `cli/`).
 
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 DEPTH_MEDIAN = 5

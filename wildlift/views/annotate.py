@@ -126,16 +126,8 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
     """The track's inputs; fits only within ``fit_frames`` (inclusive; None: all), plus
     those at its keyframes and labelled frames, which interpolation and label transfer
     read. Works on the projector's connection and on an opened store alike (`store_reads`)."""
-    state = TrackState()
+    state = _inputs(rows, video, [track])[track]
     args = [video, track]
-    state.keyframes.update(rows("SELECT frame, mode FROM keyframes WHERE video_id = ? AND "
-                                "track_id = ?", args))
-    for row in rows(f"SELECT frame, {_FACES_SQL} FROM face_keys WHERE video_id = ? AND "
-                    "track_id = ?", args):
-        state.labels[row[0]] = dict(zip(_FACE_COLUMNS, row[1:], strict=True))
-    for (dims,) in rows("SELECT dims FROM track_dims WHERE video_id = ? AND track_id = ?",
-                        args):
-        state.dims = np.array(dims, dtype=float)
     for frame, c, d, q, source in rows("SELECT frame, center, dims, quat, source FROM "
                                        "box_edits WHERE video_id = ? AND track_id = ?", args):
         state.edits[frame] = ((np.array(c), np.array(d), np.array(q)), source)
@@ -158,6 +150,22 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
     state.confidence.update(zip(frames, fits.column("confidence").to_pylist(), strict=True))
     state.silhouette.update(zip(frames, fits.column("silhouette").to_pylist(), strict=True))
     return state
+
+
+def _inputs(rows: Rows, video: str, tracks: Sequence[int]) -> dict[int, TrackState]:
+    """A state per track holding its keyframes, labelled frames and set size (the inputs
+    that decide which fits the rest of its state needs)."""
+    args = [video, list(tracks)]
+    where = "video_id = ? AND list_contains(?, track_id)"
+    states = {t: TrackState() for t in tracks}
+    for t, f, mode in rows(f"SELECT track_id, frame, mode FROM keyframes WHERE {where}", args):
+        states[t].keyframes[f] = mode
+    for t, f, *faces in rows(f"SELECT track_id, frame, {_FACES_SQL} FROM face_keys WHERE "
+                             f"{where}", args):
+        states[t].labels[f] = dict(zip(_FACE_COLUMNS, faces, strict=True))
+    for t, dims in rows(f"SELECT track_id, dims FROM track_dims WHERE {where}", args):
+        states[t].dims = np.array(dims, dtype=float)
+    return states
 
 
 def store_reads(opened: Any) -> tuple[Rows, Table]:
@@ -486,18 +494,7 @@ def _states_at(con: duckdb.DuckDBPyConnection, video: str, frames: dict[int, set
     """Several tracks' inputs at once, with their fits and edits only at ``frames`` and at
     the tracks' keyframes and labelled frames (what one-frame edits read)."""
     tracks = sorted(frames)
-    args = [video, tracks]
-    where = "video_id = ? AND list_contains(?, track_id)"
-    states = {t: TrackState() for t in tracks}
-    for t, f, mode in con.execute(f"SELECT track_id, frame, mode FROM keyframes WHERE {where}",
-                                  args).fetchall():
-        states[t].keyframes[f] = mode
-    for t, f, *faces in con.execute(f"SELECT track_id, frame, {_FACES_SQL} FROM face_keys "
-                                    f"WHERE {where}", args).fetchall():
-        states[t].labels[f] = dict(zip(_FACE_COLUMNS, faces, strict=True))
-    for t, dims in con.execute(f"SELECT track_id, dims FROM track_dims WHERE {where}",
-                               args).fetchall():
-        states[t].dims = np.array(dims, dtype=float)
+    states = _inputs(_rows(con), video, tracks)
     keys = sorted({(t, f) for t in tracks
                    for f in frames[t] | set(states[t].keyframes) | set(states[t].labels)})
     at, at_args = _at_keys(video, keys)
