@@ -178,20 +178,25 @@ class CommitPlan:
             name: pa.array(columns[name], LOG_SCHEMA.field(name).type) for name in EVENT_COLUMNS
         }
         arrays.update(
-            global_position=pa.array(positions),
+            global_position=_int64_array(positions, pa.int64()),
             event_id=packed_uuid_array(b"".join(id_bytes))
             if uuid_ids
             else pa.array([str(uuid.UUID(int=i)) for i in ids], pa.string()),
             stream_id=pa.array(streams, pa.string()),
-            stream_version=pa.array(versions),
-            recorded_at=pa.array(
-                np.full(n, micros, np.int64), LOG_SCHEMA.field("recorded_at").type
-            ),
+            stream_version=_int64_array(versions, pa.int64()),
+            recorded_at=_int64_array(np.full(n, micros, np.int64),
+                                     LOG_SCHEMA.field("recorded_at").type),
         )
         return pa.table({name: arrays[name] for name in LOG_SCHEMA.names})
 
 
 _EPOCH = dt.datetime(1970, 1, 1, tzinfo=UTC)
+
+
+def _int64_array(values: np.ndarray, kind: pa.DataType) -> pa.Array:
+    """An Arrow array of a 64-bit type over ``values``' buffer. ``pa.array`` of a NumPy
+    array would import ``numpy.ma`` (25 ms, a tenth of a CLI edit) to look for masks."""
+    return pa.Array.from_buffers(kind, len(values), [None, pa.py_buffer(values)])
 
 
 def packed_uuid_array(packed: bytes) -> pa.Array:

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import orjson
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from store.base import EVENT_COLUMNS, PreparedBatch, prepare_batch
 from store.errors import SchemaError, SegmentError, SegmentRejectedError
@@ -75,6 +74,8 @@ def write_segment(
     """
     if not batches:
         raise SegmentError("a segment needs at least one batch")
+    import pyarrow.parquet as pq  # 25 ms: for a segment, not for every process that imports us
+
     prepared = [prepare_batch(b, schemas, default_actor) for b in batches]
     table = prepared_to_table(prepared)
     buffer = io.BytesIO()
@@ -128,6 +129,8 @@ def read_segment(path: Path, schemas: SchemaRegistry) -> Segment:
     The writer validated the events already, but a file is a trust boundary: every
     payload is checked again against its schema before it can be committed.
     """
+    import pyarrow.parquet as pq
+
     try:
         data = path.read_bytes()
         table = pq.read_table(io.BytesIO(data))

@@ -10,9 +10,9 @@ and call only the table functions that make rows out of nothing.
 
 from __future__ import annotations
 
-import functools
 import json
 import re
+import threading
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -25,37 +25,62 @@ _READ_TYPES = {duckdb.StatementType.SELECT}
 _EXPLAIN_RE = re.compile(r"^\s*EXPLAIN(\s+ANALYZE)?\s+", re.IGNORECASE)
 _ROW_FUNCTIONS = {"range", "generate_series", "unnest"}
 _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_PARSER = duckdb.connect()  # an in-memory database, only ever used to parse
+# The texts judged read-only: the verdict depends on the text alone, and the services ask
+# the same parameterised statements over and over.
+_READ_ONLY: dict[str, None] = {}
+_KEEP = 512
+_parser_lock = threading.Lock()
+_parser_con: duckdb.DuckDBPyConnection | None = None
 
 
-@functools.lru_cache(maxsize=512)
-def check_read_only(sql: str) -> str:
+def _parser() -> duckdb.DuckDBPyConnection:
+    """An in-memory database only ever used to parse, made on first use: a DuckDB database
+    costs about 30 ms to create, more than a CLI edit's statements."""
+    global _parser_con
+    with _parser_lock:
+        if _parser_con is None:
+            _parser_con = duckdb.connect()
+        return _parser_con.cursor()
+
+
+def check_read_only(sql: str, con: duckdb.DuckDBPyConnection | None = None) -> str:
     """Return ``sql`` if it is one statement that only reads, else raise.
 
-    The verdict depends on the text alone, so it is kept for the texts seen last: the
-    services ask the same parameterised statements over and over.
+    ``con`` is a connection to parse on (the one the statement will run on; parsing reads
+    no data); without one, a private in-memory database.
 
     Raises:
         ReadOnlyQueryError: several statements, or one that writes or changes settings.
         QueryError: the SQL does not parse.
     """
-    statements = _parse(sql)
+    if sql in _READ_ONLY:
+        return sql
+    if con is None:
+        with _parser() as parser:
+            return _judge(sql, parser)
+    return _judge(sql, con)
+
+
+def _judge(sql: str, con: duckdb.DuckDBPyConnection) -> str:
+    statements = _parse(sql, con)
     if len(statements) != 1:
         raise ReadOnlyQueryError(f"one statement at a time, got {len(statements)}")
     kind = statements[0].type
     if kind == duckdb.StatementType.EXPLAIN:
         # EXPLAIN ANALYZE runs its statement: judge the statement it explains.
-        inner = _parse(_EXPLAIN_RE.sub("", sql, count=1))
+        inner = _parse(_EXPLAIN_RE.sub("", sql, count=1), con)
         kind = inner[0].type if len(inner) == 1 else kind
     if kind not in _READ_TYPES:
         raise ReadOnlyQueryError(f"{kind.name} statements are not allowed: queries are read-only")
-    _check_sources(_EXPLAIN_RE.sub("", sql, count=1))
+    _check_sources(_EXPLAIN_RE.sub("", sql, count=1), con)
+    if len(_READ_ONLY) >= _KEEP:
+        _READ_ONLY.clear()
+    _READ_ONLY[sql] = None
     return sql
 
 
-def _tree(sql: str) -> dict[str, Any]:
-    with _PARSER.cursor() as cur:
-        tree = json.loads(cur.execute("SELECT json_serialize_sql(?)", [sql]).fetchone()[0])
+def _tree(sql: str, con: duckdb.DuckDBPyConnection) -> dict[str, Any]:
+    tree = json.loads(con.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()[0][0])
     if tree.get("error"):
         raise QueryError(f"SQL does not parse: {tree.get('error_message', 'unknown error')}")
     return tree
@@ -63,13 +88,14 @@ def _tree(sql: str) -> dict[str, Any]:
 
 def tables_read(sql: str) -> set[str]:
     """The names of the tables and views a SELECT reads (lower case; CTE names too)."""
-    return {str(node.get("table_name", "")).lower() for node in _nodes(_tree(sql))
-            if node.get("type") == "BASE_TABLE"}
+    with _parser() as parser:
+        return {str(node.get("table_name", "")).lower() for node in _nodes(_tree(sql, parser))
+                if node.get("type") == "BASE_TABLE"}
 
 
-def _check_sources(sql: str) -> None:
+def _check_sources(sql: str, con: duckdb.DuckDBPyConnection) -> None:
     """Refuse a SELECT that reads anything but the store's tables and views."""
-    for node in _nodes(_tree(sql)):
+    for node in _nodes(_tree(sql, con)):
         kind = node.get("type")
         if kind == "TABLE_FUNCTION":
             name = str(node.get("function", {}).get("function_name", "?"))
@@ -98,9 +124,9 @@ _NAME_LIKE_KEYWORDS = re.compile(
 _QUOTED = re.compile(r"'(?:[^']|'')*'|\"(?:[^\"]|\"\")*\"")
 
 
-def _parse(sql: str) -> list[Any]:
+def _parse(sql: str, con: duckdb.DuckDBPyConnection) -> list[Any]:
     try:
-        return list(duckdb.extract_statements(sql))
+        return list(con.extract_statements(sql))
     except duckdb.Error as error:
         message = f"SQL does not parse: {str(error).splitlines()[0]}"
         bare = sorted({m.group(1).lower() for m in _NAME_LIKE_KEYWORDS.finditer(
@@ -118,7 +144,7 @@ def run_query(
     con: duckdb.DuckDBPyConnection, sql: str, params: Sequence[Any] | None = None
 ) -> pa.Table:
     """Run a read-only query and return its rows as Arrow."""
-    check_read_only(sql)
+    check_read_only(sql, con)
     try:
         return con.sql(sql, params=list(params) if params else None).to_arrow_table()
     except duckdb.Error as error:
@@ -130,7 +156,7 @@ def run_rows(
 ) -> list[dict[str, Any]]:
     """Run a read-only query and return its rows as dicts of DuckDB's Python values: for a
     few rows, several times cheaper than Arrow."""
-    check_read_only(sql)
+    check_read_only(sql, con)
     try:
         cur = con.execute(sql, list(params) if params else [])
         names = [column[0] for column in cur.description]

@@ -190,6 +190,20 @@ class Session:
             self._local.store = None
             store.close()
 
+    @contextlib.contextmanager
+    def operation(self) -> Iterator[None]:
+        """One operation that reads, then appends what its reads decided (an edit): in a
+        plain session, its reads and its append share one open of the store (writable
+        when it is free, else an append goes through the inbox as ever), where each would
+        otherwise open and close it: an open and a close are most of a CLI edit's work. A
+        held session needs nothing: each read is a snapshot of its own, and an append
+        checks the versions its reads saw."""
+        if self._held is not None or getattr(self._local, "store", None) is not None:
+            yield
+            return
+        with self.reading():
+            yield
+
     def query(self, sql: str, params: Sequence[Any] = (), **as_of: Any) -> pa.Table:
         """One read-only statement (``until=`` / ``until_time=`` read an earlier state)."""
         with self.reading() as store:

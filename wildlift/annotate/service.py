@@ -8,10 +8,11 @@ one track cannot overwrite each other silently, and two tracks never conflict.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numpy as np
 
@@ -267,6 +268,21 @@ def _box(opened: Store, video_id: str, track_id: int, frame: int, *,
     raise InputError(f"track {track_id} of {video_id!r} has no box at frame {frame}")
 
 
+_Edit = TypeVar("_Edit", bound=Callable[..., Any])
+
+
+def _one_open(edit: _Edit) -> _Edit:
+    """An edit service whose reads and append share one open of the store (see
+    `Session.operation`)."""
+    @functools.wraps(edit)
+    def run(store: SessionLike, *args: Any, **kwargs: Any) -> Any:
+        session = as_session(store)
+        with session.operation():
+            return edit(session, *args, **kwargs)
+
+    return cast(_Edit, run)
+
+
 def _commit(session: Session, stream: str, events: Sequence[DomainEvent],
             expected_version: int | None, read_version: int, *,
             checks: Sequence[tuple[str, int]] = (), new_track_id: int | None = None,
@@ -296,6 +312,7 @@ def _edit(session: Session, video_id: str, track_id: int, event: DomainEvent,
                    read_version, actor=actor)
 
 
+@_one_open
 def set_box(store: SessionLike, video_id: str, track_id: int, frame: int, *,
             center: Sequence[float] | None = None, dims: Sequence[float] | None = None,
             quat: Sequence[float] | None = None, expected_version: int | None = None,
@@ -362,6 +379,7 @@ def _checked(session: Session, video_id: str, track_id: int, frame: int) -> int:
         return opened.stream_version(track_stream(video_id, track_id))
 
 
+@_one_open
 def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode: str, *,
              expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Mark (``full``, ``semantic``) or unmark (``none``) a keyframe."""
@@ -374,6 +392,7 @@ def keyframe(store: SessionLike, video_id: str, track_id: int, frame: int, mode:
                  expected_version, version, actor)
 
 
+@_one_open
 def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *, front: str,
                 top: str, left: str, expected_version: int | None = None,
                 actor: str | None = None) -> EditResult:
@@ -387,6 +406,7 @@ def label_faces(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                                top=top, left=left), expected_version, version, actor)
 
 
+@_one_open
 def review(store: SessionLike, video_id: str, track_id: int, frame: int, verdict: str, *,
            expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Accept a box as it is, or reject it (not an animal)."""
@@ -473,6 +493,7 @@ def _frame_points(session: Session, video_id: str, box: dict[str, Any], frame: i
     return scene, cluster.points_world if cluster.dropped is None else None
 
 
+@_one_open
 def snap_ground(store: SessionLike, video_id: str, track_id: int, frame: int, method: str, *,
                 expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Stand the box on the ground: ``ransac`` (a plane through nearby scene points),
@@ -508,6 +529,7 @@ def box_contains(box: Box, points_world: np.ndarray) -> np.ndarray:
     return (np.abs(local) <= box.dims / 2).all(axis=1)
 
 
+@_one_open
 def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                 species: str | None = None, expected_version: int | None = None,
                 actor: str | None = None) -> EditResult:
@@ -527,6 +549,7 @@ def proportions(store: SessionLike, video_id: str, track_id: int, frame: int, *,
                    expected_version=expected, source="proportions", actor=actor)
 
 
+@_one_open
 def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direction: str, *,
              expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Copy the box of the previous or next frame that has one onto ``frame``."""
@@ -550,6 +573,7 @@ def copy_box(store: SessionLike, video_id: str, track_id: int, frame: int, direc
                    actor=actor)
 
 
+@_one_open
 def propagate(store: SessionLike, video_id: str, track_id: int, from_frame: int, *,
               expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Give every frame of the track the dims and orientation of ``from_frame``'s box,
@@ -575,6 +599,7 @@ def _tracks(opened: Store, video_id: str) -> list[int]:
         [video_id]).to_pylist()]
 
 
+@_one_open
 def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int, *,
           prefer: int | None = None, expected_version: int | None = None,
           actor: str | None = None) -> EditResult:
@@ -625,6 +650,7 @@ def merge(store: SessionLike, video_id: str, track_id: int, other_track_id: int,
         checks=[(other, versions[1])], actor=actor)
 
 
+@_one_open
 def split(store: SessionLike, video_id: str, track_id: int, frame: int, *,
           expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """From ``frame`` on, the track is a new animal with a new track id (in the result)."""
@@ -762,6 +788,7 @@ def apply_undo(store: SessionLike, video_id: str, track_id: int,
                    expected_version, expected_version, actor=actor)
 
 
+@_one_open
 def undo(store: SessionLike, video_id: str, track_id: int, *,
          expected_version: int | None = None, actor: str | None = None) -> EditResult:
     """Undo the track's last edit (`last_commit`) with compensating events."""

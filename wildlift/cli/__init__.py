@@ -12,7 +12,6 @@ from __future__ import annotations
 import importlib
 import importlib.abc
 import sys
-from importlib.metadata import entry_points
 
 import click
 
@@ -34,6 +33,8 @@ def load_plugins() -> None:
     if _plugins_loaded:
         return
     _plugins_loaded = True
+    from importlib.metadata import entry_points  # 20 ms: only for a command not our own
+
     for entry in entry_points(group="wildlift.commands"):
         main.add_command(entry.load(), entry.name)
 
@@ -67,7 +68,8 @@ class WildliftGroup(click.Group):
         return super().list_commands(ctx)
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
-        load_plugins()
+        if name not in COMMANDS:
+            load_plugins()
         command = super().get_command(ctx, name)
         if isinstance(command, LazyCommand):
             command = command.load()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.spatial.transform import Rotation, Slerp
@@ -74,6 +74,8 @@ def test_slerp_turns_at_constant_speed_along_the_shorter_arc(q0, q1):
 @given(q0=unit_quats, q1=unit_quats, alpha=hnp.arrays(np.float64, 5, elements=alphas))
 @PROPERTY
 def test_slerp_agrees_with_scipy(q0, q1, alpha):
+    # Rotations half a turn apart have two shortest arcs, and either is right.
+    assume(abs(float(np.dot(q0, q1))) > 1e-6)
     reference = Slerp([0.0, 1.0], Rotation.from_quat(wxyz_to_xyzw(np.stack([q0, q1]))))(alpha)
     _, _, quat = interpolate_boxes(np.zeros(3), np.ones(3), q0, np.zeros(3), np.ones(3), q1, alpha)
     assert np.allclose(quat_to_matrix(quat), reference.as_matrix(), atol=1e-8)
