@@ -125,6 +125,9 @@ MIGRATIONS: tuple[tuple[str, str], ...] = (
 _LOCK_PID_RE = re.compile(r"PID (\d+)")
 _SMALL = 256
 """Up to this many ids, look them up through a parameter rather than an Arrow table."""
+_STORED_COLUMNS = ("event_id, stream_id, stream_version, global_position, event_type, "
+                   "schema_version, payload::VARCHAR")
+"""What the idempotency check reads of a stored event (`StoredRef` after the id)."""
 _open_writers: set[str] = set()
 _open_writers_lock = threading.Lock()
 
@@ -403,42 +406,42 @@ class DuckDBRecorder(SqlRecorder):
     ) -> tuple[CommitPlan, list[list[AppendResult] | Exception]]:
         batches = [batch for request in group for batch in request.batches]
         ids = [event_id for batch in batches for event_id in batch.event_ids]
-        existing = {row[0].int: StoredRef(*row[1:]) for row in self._stored(con, batches, ids)}
         streams = sorted({batch.stream_id for batch in batches})
-        # One round trip for the log head and the stream heads: statements are not free.
-        rows = con.execute(
-            "SELECT NULL, position, recorded_at FROM meta.log_head WHERE id = 1 UNION ALL "
-            "SELECT stream_id, version, NULL FROM streams WHERE list_contains(?, stream_id)",
-            [streams],
-        ).fetchall()
-        (head, last_time) = next((r[1], r[2]) for r in rows if r[0] is None)
+        # One statement for the log head, the stream heads and (for a few ids) what the log
+        # holds under the commit's event ids: statements, not rows, are what a commit pays.
+        heads = (
+            "SELECT 1, NULL, NULL, position, NULL, NULL, NULL, NULL, recorded_at "
+            "FROM meta.log_head WHERE id = 1 UNION ALL "
+            "SELECT 2, NULL, stream_id, version, NULL, NULL, NULL, NULL, NULL FROM streams "
+            "WHERE list_contains(?, stream_id)"
+        )
+        if len(ids) <= _SMALL:
+            rows = con.execute(
+                f"SELECT 0, {_STORED_COLUMNS}, NULL FROM events WHERE event_id IN "
+                f"(SELECT unnest(?::UUID[])) UNION ALL {heads}",
+                [[str(uuid.UUID(int=i)) for i in ids], streams],
+            ).fetchall()
+        else:
+            rows = [(0, *row, None) for row in self._stored(con, batches)]
+            rows += con.execute(heads, [streams]).fetchall()
+        head, last_time = next((r[3], r[8]) for r in rows if r[0] == 1)
         return plan_group(
             group,
-            existing=existing,
-            stream_versions={r[0]: r[1] for r in rows if r[0] is not None},
+            existing={r[1].int: StoredRef(*r[2:8]) for r in rows if r[0] == 0},
+            stream_versions={r[2]: r[3] for r in rows if r[0] == 2},
             head_position=head,
             last_recorded_at=last_time,
             now=dt.datetime.now(UTC),
         )
 
     @staticmethod
-    def _stored(
-        con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch], ids: list[int]
-    ) -> list[tuple]:
-        """Stored rows among the commit's event ids."""
-        if not ids:
-            return []
-        columns = (
-            "SELECT event_id, stream_id, stream_version, global_position, event_type, "
-            "schema_version, payload::VARCHAR FROM events WHERE event_id IN "
-        )
-        if len(ids) <= _SMALL:
-            texts = [str(uuid.UUID(int=i)) for i in ids]
-            return con.execute(columns + "(SELECT unnest(?::UUID[]))", [texts]).fetchall()
+    def _stored(con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch]) -> list[tuple]:
+        """Stored rows among many event ids (`_STORED_COLUMNS`), scanned from Arrow."""
         packed = b"".join(batch.event_id_bytes for batch in batches)
         con.register("_wl_ids", pa.table({"event_id": packed_uuid_array(packed)}))
         try:
-            return con.execute(columns + "(SELECT event_id FROM _wl_ids)").fetchall()
+            return con.execute(f"SELECT {_STORED_COLUMNS} FROM events WHERE event_id IN "
+                               "(SELECT event_id FROM _wl_ids)").fetchall()
         finally:
             con.unregister("_wl_ids")
 

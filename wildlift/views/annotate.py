@@ -155,17 +155,26 @@ def track_state(rows: Rows, table: Table, video: str, track: int,
 def _inputs(rows: Rows, video: str, tracks: Sequence[int]) -> dict[int, TrackState]:
     """A state per track holding its keyframes, labelled frames and set size (the inputs
     that decide which fits the rest of its state needs)."""
-    args = [video, list(tracks)]
-    where = "video_id = ? AND list_contains(?, track_id)"
     states = {t: TrackState() for t in tracks}
-    for t, f, mode in rows(f"SELECT track_id, frame, mode FROM keyframes WHERE {where}", args):
-        states[t].keyframes[f] = mode
-    for t, f, *faces in rows(f"SELECT track_id, frame, {_FACES_SQL} FROM face_keys WHERE "
-                             f"{where}", args):
-        states[t].labels[f] = dict(zip(_FACE_COLUMNS, faces, strict=True))
-    for t, dims in rows(f"SELECT track_id, dims FROM track_dims WHERE {where}", args):
-        states[t].dims = np.array(dims, dtype=float)
+    # One statement for the three tables (statements, not rows, are what an edit pays for):
+    # a keyframe's mode, or a labelled frame's faces, as a list; a size as dims.
+    for kind, t, f, names, dims in rows(_INPUTS_SQL, [video, list(tracks)]):
+        if kind == 0:
+            states[t].keyframes[f] = names[0]
+        elif kind == 1:
+            states[t].labels[f] = dict(zip(_FACE_COLUMNS, names, strict=True))
+        else:
+            states[t].dims = np.array(dims, dtype=float)
     return states
+
+
+_INPUTS_SQL = " UNION ALL ".join(
+    f"SELECT {kind} AS kind, track_id, {frame}, {names}, {dims} FROM {table} "
+    "WHERE video_id = $1 AND list_contains($2, track_id)"
+    for kind, table, frame, names, dims in (
+        (0, "keyframes", "frame", "[mode]", "NULL::DOUBLE[]"),
+        (1, "face_keys", "frame", f"[{_FACES_SQL}]", "NULL::DOUBLE[]"),
+        (2, "track_dims", "NULL::BIGINT", "NULL::VARCHAR[]", "dims")))
 
 
 def store_reads(opened: Any) -> tuple[Rows, Table]:
@@ -404,7 +413,7 @@ def _box_sets(con: duckdb.DuckDBPyConnection, run: list[tuple[dict[str, Any], tu
         video_runs.setdefault(p["video_id"], {}).setdefault(p["track_id"], []).append((p, meta))
     for video, by_track in video_runs.items():
         frames = {t: {p["frame"] for p, _ in events} for t, events in by_track.items()}
-        states = _states_at(con, video, frames)
+        states, shown, reviews = _states_at(con, video, frames)
         simple = {t for t, st in states.items()
                   if not any(st.keyframes.get(f) == "full" or f in st.labels
                              for f in frames[t])}
@@ -413,20 +422,16 @@ def _box_sets(con: duckdb.DuckDBPyConnection, run: list[tuple[dict[str, Any], tu
                 _box_set(con, p, meta)
         if simple:
             _simple_box_sets(con, video, {t: by_track[t] for t in sorted(simple)},
-                             {t: states[t] for t in simple})
+                             {t: states[t] for t in simple}, shown, reviews)
 
 
 def _simple_box_sets(con: duckdb.DuckDBPyConnection, video: str,
                      by_track: dict[int, list[tuple[dict[str, Any], tuple]]],
-                     states: dict[int, TrackState]) -> None:
+                     states: dict[int, TrackState], shown: dict[tuple[int, int], dict[str, Any]],
+                     reviews: dict[tuple[int, int], str]) -> None:
     keys = sorted({(t, p["frame"]) for t, events in by_track.items() for p, _ in events})
     in_keys, args = _at_keys(video, keys)
-    shown: dict[tuple[int, int], dict[str, Any] | None] = dict.fromkeys(keys)
-    for t, f, *r in con.execute(f"SELECT track_id, frame, cx, cy, cz, l, w, h, qw, qx, qy, qz, "
-                                f"source FROM boxes WHERE {in_keys}", args).fetchall():
-        shown[(t, f)] = {"center": r[0:3], "dims": r[3:6], "quat": r[6:10], "source": r[10]}
-    reviews = {(t, f): v for t, f, v in con.execute(
-        f"SELECT track_id, frame, verdict FROM reviews WHERE {in_keys}", args).fetchall()}
+    shown = {key: shown.get(key) for key in keys}
     edits: dict[tuple[int, int], list[Any]] = {}
     boxes: dict[tuple[int, int], EffectiveBox] = {}
     labels: dict[tuple[int, int], tuple[dict[str, str], str]] = {}
@@ -490,28 +495,44 @@ def _at_keys(video: str, keys: list[tuple[int, int]]) -> tuple[str, list[Any]]:
 
 
 def _states_at(con: duckdb.DuckDBPyConnection, video: str, frames: dict[int, set[int]]
-               ) -> dict[int, TrackState]:
-    """Several tracks' inputs at once, with their fits and edits only at ``frames`` and at
-    the tracks' keyframes and labelled frames (what one-frame edits read)."""
+               ) -> tuple[dict[int, TrackState], dict[tuple[int, int], dict[str, Any]],
+                          dict[tuple[int, int], str]]:
+    """What one-frame edits read: several tracks' inputs at once, with their fits and
+    edits only at ``frames`` and at the tracks' keyframes and labelled frames; and the
+    boxes shown and the reviews at ``frames`` (``{(track, frame): value}``)."""
     tracks = sorted(frames)
     states = _inputs(_rows(con), video, tracks)
     keys = sorted({(t, f) for t in tracks
                    for f in frames[t] | set(states[t].keyframes) | set(states[t].labels)})
     at, at_args = _at_keys(video, keys)
-    for t, f, c, d, q, source in con.execute(f"SELECT track_id, frame, center, dims, quat, "
-                                             f"source FROM box_edits WHERE {at}",
-                                             at_args).fetchall():
-        states[t].edits[f] = ((np.array(c), np.array(d), np.array(q)), source)
-    for t, f, c, d, q, detected, confidence, silhouette in con.execute(
-            f"SELECT track_id, frame, center, dims, quat, det_track_id, confidence, silhouette "
-            f"FROM box_fits WHERE {at}", at_args).fetchall():
-        state = states[t]
-        state.fits[f] = (np.array(c, dtype=float), np.array(d, dtype=float),
-                         np.array(q, dtype=float))
-        state.detected[f] = detected
-        state.confidence[f] = confidence
-        state.silhouette[f] = silhouette
-    return states
+    edited, edited_args = _at_keys(video, sorted((t, f) for t in tracks for f in frames[t]))
+    shown: dict[tuple[int, int], dict[str, Any]] = {}
+    reviews: dict[tuple[int, int], str] = {}
+    # The four tables in one statement: statements, not rows, are what an edit pays for.
+    for kind, t, f, c, d, q, source, detected, confidence, silhouette, verdict in con.execute(
+            f"SELECT 0, track_id, frame, center, dims, quat, source, NULL::BIGINT, "
+            f"NULL::DOUBLE, NULL::DOUBLE, NULL::VARCHAR FROM box_edits WHERE {at} UNION ALL "
+            f"SELECT 1, track_id, frame, center, dims, quat, NULL, det_track_id, confidence, "
+            f"silhouette, NULL FROM box_fits WHERE {at} UNION ALL "
+            f"SELECT 2, track_id, frame, [cx, cy, cz], [l, w, h], [qw, qx, qy, qz], source, "
+            f"NULL, NULL, NULL, NULL FROM boxes WHERE {edited} UNION ALL "
+            f"SELECT 3, track_id, frame, NULL, NULL, NULL, NULL, NULL, NULL, NULL, verdict "
+            f"FROM reviews WHERE {edited}",
+            [*at_args, *at_args, *edited_args, *edited_args]).fetchall():
+        if kind == 0:
+            states[t].edits[f] = ((np.array(c), np.array(d), np.array(q)), source)
+        elif kind == 1:
+            state = states[t]
+            state.fits[f] = (np.array(c, dtype=float), np.array(d, dtype=float),
+                             np.array(q, dtype=float))
+            state.detected[f] = detected
+            state.confidence[f] = confidence
+            state.silhouette[f] = silhouette
+        elif kind == 2:
+            shown[(t, f)] = {"center": c, "dims": d, "quat": q, "source": source}
+        else:
+            reviews[(t, f)] = verdict
+    return states, shown, reviews
 
 
 def _track_dims_set(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> None:

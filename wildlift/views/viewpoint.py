@@ -40,7 +40,7 @@ BOX_EVENTS = AnnotateProjector.event_types
 
 class ViewpointProjector(Projector):
     name = "viewpoint"
-    version = 2
+    version = 3
     tables = (*_RUN_TABLES, "viewpoint_runs", "box_changes")
     event_types = ("ViewpointsScored", "ViewpointsRan", *BOX_EVENTS)
 
@@ -73,9 +73,10 @@ class ViewpointProjector(Projector):
             run_id VARCHAR, settings VARCHAR, as_of_position BIGINT, n_tracks BIGINT,
             n_frames BIGINT, global_position BIGINT, recorded_at TIMESTAMPTZ,
             boxes_changed_at BIGINT)""")
-        # The last position that changed each video's boxes (an internal input).
+        # The last position that changed each video's boxes (an internal input), and
+        # whether a viewpoint run or coverage may have been made since (`fresh`).
         con.execute("""CREATE TABLE box_changes (video_id VARCHAR PRIMARY KEY,
-            position BIGINT)""")
+            position BIGINT, fresh BOOLEAN)""")
 
     def tables_changed(self, event_types: set[str]) -> tuple[str, ...]:
         if event_types <= set(BOX_EVENTS):
@@ -109,30 +110,34 @@ class ViewpointProjector(Projector):
                     columns["recorded_at"][i], changed[0][0] if changed else None])
                 con.execute("UPDATE coverage SET stale = ? WHERE video_id = ?",
                             [bool(changed), p["video_id"]])
+                if not changed:
+                    _made_fresh(con, p["video_id"])
             else:
                 _scored(con, p)
+                _made_fresh(con, p["video_id"])
         for video, (first, last) in changes.items():
             _boxes_changed(con, video, first, last)
 
 
 def _boxes_changed(con: duckdb.DuckDBPyConnection, video: str, first: int, last: int) -> None:
     """The video's boxes changed at positions ``first`` to ``last``."""
-    # One look first: during annotation the video is already stale, and only the position
-    # moves (statements, not rows, are what an edit pays for).
-    known, fresh_run, fresh_coverage = con.execute(
-        "SELECT EXISTS (SELECT 1 FROM box_changes WHERE video_id = ?), "
-        "EXISTS (SELECT 1 FROM viewpoint_runs WHERE video_id = ? AND boxes_changed_at IS NULL), "
-        "EXISTS (SELECT 1 FROM coverage WHERE video_id = ? AND NOT stale)",
-        [video] * 3).fetchall()[0]
-    if known:
-        con.execute("UPDATE box_changes SET position = ? WHERE video_id = ?", [last, video])
-    else:
-        con.execute("INSERT INTO box_changes VALUES (?, ?)", [video, last])
-    if fresh_run:  # the first change after a run is the one that makes it stale
+    # One statement in the usual case: during annotation the video is already stale, and
+    # only the position moves (statements, not rows, are what an edit pays for).
+    known = con.execute("UPDATE box_changes SET position = ? WHERE video_id = ? RETURNING fresh",
+                        [last, video]).fetchall()
+    if not known:  # a run or coverage would have made the row
+        con.execute("INSERT INTO box_changes VALUES (?, ?, FALSE)", [video, last])
+    elif known[0][0]:  # the first change after a run is the one that makes it stale
         con.execute("UPDATE viewpoint_runs SET boxes_changed_at = ? WHERE video_id = ? AND "
                     "boxes_changed_at IS NULL", [first, video])
-    if fresh_coverage:
         con.execute("UPDATE coverage SET stale = TRUE WHERE video_id = ? AND NOT stale", [video])
+        con.execute("UPDATE box_changes SET fresh = FALSE WHERE video_id = ?", [video])
+
+
+def _made_fresh(con: duckdb.DuckDBPyConnection, video: str) -> None:
+    """The video has a viewpoint run or coverage newer than its boxes' last change."""
+    con.execute("INSERT INTO box_changes VALUES (?, NULL, TRUE) ON CONFLICT DO UPDATE SET "
+                "fresh = TRUE", [video])
 
 
 def stale_videos(opened: Any) -> list[dict[str, Any]]:
