@@ -206,7 +206,9 @@ def test_cli_on_any_address_serves_behind_a_printed_token(tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         try:
-            proc.wait(timeout=20)
+            # A clean stop writes the views snapshot, a file and an fsync at a time: beside the
+            # durability tests' fsync loops it twice took over 20 s (never when alone).
+            proc.wait(timeout=90)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
