@@ -8,8 +8,10 @@ order (ingest, reconstruct, segment, track, fit, viewpoints; then a few edits): 
 `BoxesFitted` and a `ViewpointsScored` covering every frame. The values are made up but
 have the shapes and sizes of real ones (docs/architecture.md §8.3): boxes move smoothly,
 every animal is seen in every frame, masks are ellipses from a pool of precomputed RLEs,
-and all frames share one small depth artifact (the artifact store keeps one copy of
-identical content). Nothing here is a truth to score against.
+all frames share one small depth artifact (the artifact store keeps one copy of
+identical content), and every flight's video is one plain footage file beside the store
+(what the exports and the box tool read frames from). Nothing here is a truth to score
+against.
 """
 
 from __future__ import annotations
@@ -105,6 +107,9 @@ def make_archive(store: Path, size: ArchiveSize, *, seed: int = 0,
 
     started = time.perf_counter()
     init_store(Path(store))
+    footage = footage_path(Path(store), size.frames)
+    if not footage.exists():
+        _write_footage(footage, size.frames)
     videos, events = [], 0
     with Session.hold(Path(store)) as session:
         depth = session.artifacts.put_arrays({
@@ -113,12 +118,36 @@ def make_archive(store: Path, size: ArchiveSize, *, seed: int = 0,
         masks = _mask_pool(np.random.default_rng(seed))
         for index in range(first_flight, first_flight + size.flights):
             rng = np.random.default_rng([seed, index])
-            flight = _Flight(index, size, rng, depth, masks)
+            flight = _Flight(index, size, rng, depth, masks, footage)
             for batch in flight.batches(session):
                 session.append([batch])
                 events += len(batch.events)
             videos.append(flight.video_id)
     return ArchiveReport(size, videos, events, time.perf_counter() - started)
+
+
+def footage_path(store: Path, frames: int) -> Path:
+    """The footage file of ``frames`` frames of the archive at ``store``: beside it, as a
+    video is beside a real store."""
+    return store.with_name(f"{store.name}-footage-{frames}.mp4")
+
+
+def _write_footage(path: Path, frames: int) -> None:
+    """``frames`` frames of plain grass, small and quick to encode."""
+    import cv2
+
+    width, height = _SIZE
+    tmp = path.with_name(f".{path.name}.tmp.mp4")
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), _FPS, (width, height))
+    if not writer.isOpened():
+        raise OSError(f"cannot write {tmp}")
+    grass = np.zeros((height, width, 3), np.uint8)
+    grass[:] = (60, 130, 90)
+    for f in range(frames):
+        grass[:, :, 2] = 80 + f % 40  # a frame differs from the last, as footage does
+        writer.write(grass)
+    writer.release()
+    tmp.replace(path)
 
 
 def _mask_pool(rng: np.random.Generator) -> list[tuple[dict[str, Any], list[float]]]:
@@ -143,10 +172,10 @@ class _Flight:
     """One flight's made-up animals, camera and scores."""
 
     def __init__(self, index: int, size: ArchiveSize, rng: np.random.Generator,
-                 depth: dict[str, Any], masks: list[tuple[dict[str, Any], list[float]]]
-                 ) -> None:
+                 depth: dict[str, Any], masks: list[tuple[dict[str, Any], list[float]]],
+                 footage: Path) -> None:
         self.video_id, self.size, self.rng = flight_id(index), size, rng
-        self.depth, self.masks = depth, masks
+        self.depth, self.masks, self.footage = depth, masks, footage
         n, t = size.animals, np.arange(size.frames)
         self.species = [SPECIES[(i + index) % len(SPECIES)] for i in range(n)]
         start = rng.uniform(-40, 40, (n, 1, 2))
@@ -163,7 +192,7 @@ class _Flight:
         size, vid = self.size, self.video_id
         frames = range(size.frames)
         yield self._run("ingest", [
-            VideoRegistered(video_id=vid, path=f"/archive/{vid}.mp4",
+            VideoRegistered(video_id=vid, path=str(self.footage.resolve()),
                             sha256=hashlib.sha256(vid.encode()).hexdigest(), fps=_FPS,
                             n_frames=size.frames, width=_SIZE[0], height=_SIZE[1],
                             duration_s=size.frames / _FPS, sample_fps=_FPS,

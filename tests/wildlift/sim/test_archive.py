@@ -46,7 +46,7 @@ def test_every_view_holds_the_archive_s_size(archive):
 def test_flights_read_as_a_real_run_s(archive):
     store, _ = archive
     session = Session.open(store)
-    video = reads.video(session, flight_id(1), need_file=False)
+    video = reads.video(session, flight_id(1))
     assert len(video.frames) == SIZE.frames
     actors = {r["actor"] for r in _one(store, "SELECT DISTINCT actor FROM events")}
     assert {"user:archive"} < actors and any(a.startswith("pipeline:fit@") for a in actors)
@@ -80,3 +80,12 @@ def test_the_same_seed_makes_the_same_archive(tmp_path, archive):
 def test_an_empty_archive_is_refused(kwargs):
     with pytest.raises(ValueError, match="at least one flight"):
         ArchiveSize(**kwargs)
+
+
+def test_the_footage_has_every_frame_of_a_flight(archive):
+    from wildlift.rt.video import read_frames
+
+    store, _ = archive
+    video = reads.video(Session.open(store), flight_id(0))
+    decoded = list(read_frames(video.path, video.frames))
+    assert len(decoded) == SIZE.frames and decoded[0].rgb.shape[:2] == (288, 512)
