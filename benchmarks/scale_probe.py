@@ -7,7 +7,6 @@ Usage: python scale_probe.py OPERATION STORE OUT.json WORK_DIR
 from __future__ import annotations
 
 import json
-import resource
 import shutil
 import statistics
 import sys
@@ -143,6 +142,15 @@ def app(store: Path, work: Path) -> dict:
     return {"seconds": seconds}
 
 
+def _peak_mib() -> float:
+    """This process's peak resident memory. Not ``ru_maxrss``: Linux carries it over an
+    exec from the forked parent, so a small probe would report the bench's own."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise OSError("no VmHWM in /proc/self/status")
+
+
 OPERATIONS = {
     "append-random": lambda s, w: append(s, w, ordered=False),
     "append-ordered": lambda s, w: append(s, w, ordered=True),
@@ -161,5 +169,5 @@ if __name__ == "__main__":
     operation, store_path, out_path, work_dir = sys.argv[1:5]
     sys.path.insert(0, str(Path(__file__).parent))
     result = OPERATIONS[operation](Path(store_path), Path(work_dir))
-    result["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    result["peak_mib"] = _peak_mib()
     Path(out_path).write_text(json.dumps(result))
