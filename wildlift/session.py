@@ -193,16 +193,28 @@ class Session:
     @contextlib.contextmanager
     def operation(self) -> Iterator[None]:
         """One operation that reads, then appends what its reads decided (an edit): in a
-        plain session, its reads and its append share one open of the store (writable
-        when it is free, else an append goes through the inbox as ever), where each would
-        otherwise open and close it: an open and a close are most of a CLI edit's work. A
-        held session needs nothing: each read is a snapshot of its own, and an append
-        checks the versions its reads saw."""
+        plain session, its reads and its append share one open of the store, where each
+        would otherwise open and close it (an open and a close are most of a CLI edit's
+        work). The store is opened for writing, waiting for a short-lived process as an
+        append does; while another process holds it, the reads go where `reading` sends
+        them and the append through the inbox, as ever. A held session needs nothing:
+        each read is a snapshot of its own, and an append checks the versions its reads
+        saw."""
         if self._held is not None or getattr(self._local, "store", None) is not None:
             yield
             return
-        with self.reading():
+        try:
+            store = open_store(self.path)
+        except StoreLockedError:
+            with self.reading():
+                yield
+            return
+        self._local.store = store
+        try:
             yield
+        finally:
+            self._local.store = None
+            store.close()
 
     def query(self, sql: str, params: Sequence[Any] = (), **as_of: Any) -> pa.Table:
         """One read-only statement (``until=`` / ``until_time=`` read an earlier state)."""

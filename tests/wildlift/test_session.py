@@ -109,3 +109,40 @@ def test_a_held_read_sees_one_position_while_the_inbox_waits(tmp_path):
         while held.query("SELECT count(*) AS n FROM notes").to_pylist()[0]["n"] == 0:
             assert time.monotonic() < deadline, "the inbox was never ingested"
             time.sleep(0.1)
+
+
+def test_one_operation_opens_a_free_store_once(tmp_path, monkeypatch):
+    import wildlift.session as session_module
+
+    path = tmp_path / "s"
+    service.init_store(path)
+    opens = []
+    real = session_module.open_store
+    monkeypatch.setattr(session_module, "open_store",
+                        lambda *a, **k: opens.append(a) or real(*a, **k))
+    session = Session.open(path)
+    with session.operation():
+        assert session.query("SELECT count(*) AS n FROM notes").to_pylist() == [{"n": 0}]
+        outcome = session.append([AppendBatch(stream_id="note:v1", events=[note("n")],
+                                              expected_version=0)])
+        assert session.rows("SELECT count(*) AS n FROM notes") == [{"n": 1}]
+    assert outcome.results is not None and len(opens) == 1
+
+
+def test_one_operation_waits_for_a_short_lived_writer_and_commits_itself(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "s"
+    service.init_store(path)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from wildlift import service\n"
+         "with service.open_store(sys.argv[1]):\n print('held', flush=True); time.sleep(1)",
+         str(path)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    session = Session.open(path)
+    with session.operation():
+        outcome = session.append([AppendBatch(stream_id="note:v1", events=[note("n")])])
+    holder.wait(timeout=30)
+    # Not an inbox segment waiting for a holder that is gone: committed, as a lone append.
+    assert outcome.results is not None and outcome.segment is None
