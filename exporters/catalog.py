@@ -70,7 +70,6 @@ from typing import Any
 
 import duckdb
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from exporters.source import (
@@ -367,13 +366,17 @@ def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = (
     rows `SELECTION_RULES` keep for the boxes they select. ``n_boxes`` counts the exported
     ``boxes`` rows. A bad predicate is refused before anything is written."""
     filtered = where is not None or only_reviewed
-    selected = _selected_cte(selection_sql(where, only_reviewed), videos) if filtered else None
+    condition = selection_sql(where, only_reviewed) if filtered else None
     with as_session(store_path).reading() as opened:
         known = known_videos(opened, videos)
-        tables = {name: _read(opened, name, videos, selected) for name in EXPORTED_TABLES}
+        # Which videos each table has rows of; a bad predicate fails here, before anything
+        # is written.
+        parts = {name: _videos_of(opened, name, videos, condition) for name in EXPORTED_TABLES}
+        out = prepare_out_dir(out_dir)
+        # A video's rows of one table at a time: memory holds one partition, not the store.
+        entries = {name: _write_table(out, name, opened, videos, condition, parts[name])
+                   for name in EXPORTED_TABLES}
         position = opened.head_position()
-    out = prepare_out_dir(out_dir)
-    entries = {name: _write_table(out, name, table) for name, table in tables.items()}
     selection = {
         "filtered": filtered, "where": where, "only_reviewed": only_reviewed,
         "videos": sorted(videos) if videos else known,
@@ -385,10 +388,10 @@ def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = (
                 "usage": USAGE, "selection": selection, "tables": entries}
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     if filtered:
-        n_videos = len(pc.unique(tables["boxes"].column(PARTITION)))
+        n_videos = len(parts["boxes"] or [])
     else:
         n_videos = len(videos) if videos else len(known)
-    return ExportResult.of(out, tables["boxes"].num_rows, n_videos)
+    return ExportResult.of(out, entries["boxes"]["rows"], n_videos)
 
 
 def _selected_cte(condition: str, videos: Sequence[str]) -> str:
@@ -417,24 +420,53 @@ def _quote(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
 
-def _read(opened: Any, name: str, videos: Sequence[str], selected: str | None) -> pa.Table:
-    """View ``name`` in the catalog's order; ``videos``' rows, and with ``selected`` (the
-    `_selected_cte`) the rows its `SELECTION_RULES` keep."""
-    columns = opened.query(f"SELECT * FROM {_quote(name)} LIMIT 0").column_names
-    key = [c for c in SORT_KEY if c in columns] + [c for c in columns if c not in SORT_KEY]
-    order = ", ".join(f"t.{_quote(c)} ASC NULLS LAST" for c in key)
-    conditions, params = [], None
-    if videos and PARTITION in columns:
+def _videos_of(opened: Any, name: str, videos: Sequence[str], condition: str | None
+               ) -> list[str] | None:
+    """The videos with rows of view ``name`` to export, in order; None for a view that is
+    not partitioned by video (a bad predicate fails here, on the first view)."""
+    if not _partitioned(opened, name):
+        if condition is not None:
+            _rows(opened, name, videos, condition, None, "count(*)")
+        return None
+    rows = _rows(opened, name, videos, condition, None, f"DISTINCT t.{PARTITION}",
+                 order=f"t.{PARTITION}")
+    return [r[PARTITION] for r in rows.to_pylist()]
+
+
+def _partitioned(opened: Any, name: str) -> bool:
+    return PARTITION in opened.query(f"SELECT * FROM {_quote(name)} LIMIT 0").column_names
+
+
+def _rows(opened: Any, name: str, videos: Sequence[str], condition: str | None,
+          video: str | None, columns: str = "*", order: str | None = None) -> pa.Table:
+    """``columns`` of view ``name`` over the rows to export: ``videos``' rows (of ``video``
+    alone if given), and with ``condition`` those its `SELECTION_RULES` keep."""
+    conditions, params = [], []
+    if video is not None:
+        conditions.append(f"t.{PARTITION} = ?")
+        params.append(video)
+    elif videos and _partitioned(opened, name):
         conditions.append(f"t.{PARTITION} IN ({', '.join('?' * len(videos))})")
-        params = list(videos)
-    if selected is not None:
+        params.extend(videos)
+    selected = ""
+    if condition is not None:
         if name not in SELECTION_RULES:
             raise ExportError(f"catalog: no selection rule for the view {name!r}")
         conditions.append(f"({RULES[SELECTION_RULES[name]][1]})")
+        selected = _selected_cte(condition, [video] if video is not None else videos)
     where = f" WHERE {' AND '.join(conditions)}" if conditions else ""
-    table = opened.query(f"{selected or ''}SELECT * FROM {_quote(name)} t{where} "
-                         f"ORDER BY {order}", params)
-    return _normalised(table)
+    tail = f" ORDER BY {order}" if order else ""
+    return opened.query(f"{selected}SELECT {columns} FROM {_quote(name)} t{where}{tail}",
+                        params or None)
+
+
+def _read(opened: Any, name: str, videos: Sequence[str], condition: str | None,
+          video: str | None) -> pa.Table:
+    """View ``name``'s rows to export (of ``video`` alone if given) in the catalog's order."""
+    columns = opened.query(f"SELECT * FROM {_quote(name)} LIMIT 0").column_names
+    key = [c for c in SORT_KEY if c in columns] + [c for c in columns if c not in SORT_KEY]
+    order = ", ".join(f"t.{_quote(c)} ASC NULLS LAST" for c in key)
+    return _normalised(_rows(opened, name, videos, condition, video, order=order))
 
 
 def _normalised(table: pa.Table) -> pa.Table:
@@ -453,25 +485,31 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
                    row_group_size=1 << 20)
 
 
-def _write_table(out: Path, name: str, table: pa.Table) -> dict[str, Any]:
-    partitioned = PARTITION in table.column_names and table.num_rows > 0
-    files = []
-    if partitioned:
-        ids = table.column(PARTITION)
-        for video_id in pc.unique(ids).to_pylist():  # sorted: the rows are
-            part = table.filter(pc.equal(ids, video_id)).drop_columns([PARTITION])
-            rel = f"{name}/{PARTITION}={video_id}/{PART}"
-            _write_parquet(part, inside(out, rel))
-            files.append(rel)
+def _write_table(out: Path, name: str, opened: Any, videos: Sequence[str],
+                 condition: str | None, parts: list[str] | None) -> dict[str, Any]:
+    """Write view ``name``: a file per video of ``parts`` (None: one file for the view)."""
+    files, rows = [], 0
+    schema = None
+    for video in parts or []:
+        part = _read(opened, name, videos, condition, video)
+        schema = part.schema
+        rel = f"{name}/{PARTITION}={video}/{PART}"
+        _write_parquet(part.drop_columns([PARTITION]), inside(out, rel))
+        files.append(rel)
+        rows += part.num_rows
+    if parts:
         glob = f"{name}/*/*.parquet"
     else:
+        table = _read(opened, name, videos, condition, None)
+        schema, rows = table.schema, table.num_rows
         glob = f"{name}/{PART}"
         _write_parquet(table, out / glob)
         files.append(glob)
-    return {"path": glob, "files": files, "rows": table.num_rows,
-            "partitioned_by": [PARTITION] if partitioned else [],
+    assert schema is not None
+    return {"path": glob, "files": files, "rows": rows,
+            "partitioned_by": [PARTITION] if parts else [],
             "columns": [{"name": f.name, "type": "", "description": describe(name, f.name)}
-                        for f in table.schema]}
+                        for f in schema]}
 
 
 def _scan(entry: dict[str, Any]) -> str:

@@ -43,7 +43,7 @@ from store.export import ExportReport, export_log
 from store.fsutil import atomic_writer, fsync_dir
 from store.inbox import pending_segments, read_segment
 from store.projections import ProjectionRunner, Projector, project_as_of
-from store.query import run_query, run_rows
+from store.query import run_query, run_rows, tables_read
 from store.schemas import SchemaRegistry
 from store.snapshot import Manifest, SnapshotReader, write_snapshot
 from store.verify import VerifyReport, verify_store
@@ -390,14 +390,19 @@ class Store:
             self._current()
             with self.recorder.reading() as cur:
                 return run_query(cur, sql, params)
-        cur = self.project_as_of(until=until, until_time=until_time)
-        cur.register(
-            "events", self.recorder.read_raw(ReadFilter(until=until, until_time=until_time))
-        )
-        cur.execute(
-            "CREATE VIEW streams AS SELECT stream_id, max(stream_version) AS version, "
-            "max(global_position) AS last_position FROM events GROUP BY stream_id"
-        )
+        # Only what the statement reads is rebuilt: a projection it does not name, and the
+        # log itself, would cost their whole fold or read for nothing.
+        names = tables_read(sql)
+        needed = [p for p in self.projectors if any(t.lower() in names for t in p.tables)]
+        cur = project_as_of(self.recorder, needed, until=until, until_time=until_time)
+        if names & {"events", "streams"}:
+            cur.register(
+                "events", self.recorder.read_raw(ReadFilter(until=until, until_time=until_time))
+            )
+            cur.execute(
+                "CREATE VIEW streams AS SELECT stream_id, max(stream_version) AS version, "
+                "max(global_position) AS last_position FROM events GROUP BY stream_id"
+            )
         try:
             return run_query(cur, sql, params)
         finally:

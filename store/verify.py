@@ -6,14 +6,14 @@ import dataclasses
 import re
 from pathlib import Path
 
-import orjson
-
 from store.artifacts import ArtifactStore
 from store.duckdb_backend import DuckDBRecorder
 from store.errors import SchemaError
 
 _ARTIFACT_REF_RE = re.compile(r'"artifact":"([0-9a-f]{64})","kind":"(npy|npz)"')
-_CHUNK = 200_000
+_CHUNK = 20_000
+"""Events read back at a time: a flight's per-frame events are a few KB each, so this
+keeps what is held in memory near 100 MB however long the log."""
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -105,12 +105,13 @@ def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path
             ).fetchall()
             for gp, event_type, version, payload in rows:
                 try:
-                    recorder.schemas.validate(event_type, version, orjson.loads(payload))
+                    recorder.schemas.validate_text(event_type, version, payload)
                 except SchemaError as error:
                     n_invalid += 1
                     if len(examples) < 3:
                         examples.append(f"position {gp}: {error}")
-                referenced.update(_ARTIFACT_REF_RE.findall(payload))
+                if '"artifact"' in payload:  # a substring test is ten times a regex's speed
+                    referenced.update(_ARTIFACT_REF_RE.findall(payload))
             position = rows[-1][0] if rows else hi
         checks.append(
             Check("schemas", n_invalid == 0, f"{n_invalid} invalid payloads " + "; ".join(examples))

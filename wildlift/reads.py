@@ -341,28 +341,32 @@ def box_table(store: SessionLike, video_id: str, *, rejected: bool = False,
         scored = occlusion and session.rows(
             "SELECT count(*) AS n FROM frame_viewpoints WHERE video_id = ?",
             [video_id])[0]["n"] > 0
-        occlusion_sql = ("(SELECT occlusion_pct FROM frame_viewpoints fvp WHERE fvp.video_id "
-                         "= b.video_id AND fvp.track_id = b.track_id AND fvp.frame = b.frame)"
-                         if scored else "NULL")
+        occlusion_sql = ("(SELECT occlusion_pct FROM fvp WHERE fvp.track_id = b.track_id "
+                         "AND fvp.frame = b.frame)" if scored else "NULL")
+        # The video's rows of each table first: a correlated subquery over a whole table
+        # is decorrelated into a join over all of it, every video's masks held at once.
         rows = session.rows(f"""
+            WITH d AS (SELECT frame, track_id, det_id, x1, y1, x2, y2, score, rle
+                       FROM detections WHERE video_id = ? AND dropped IS NULL),
+                 fvp AS (SELECT track_id, frame, occlusion_pct FROM frame_viewpoints
+                         WHERE video_id = ?),
+                 l AS (SELECT track_id, frame, front, "left", top FROM face_labels
+                       WHERE video_id = ?)
             SELECT b.frame, b.track_id, b.det_track_id, b.cx, b.cy, b.cz, b.l, b.w, b.h,
                    b.qw, b.qx, b.qy, b.qz, b.source, b.keyframe, b.reviewed,
                    l.front, l."left", l.top,
-                   (SELECT [d.x1, d.y1, d.x2, d.y2, d.score, d.det_id] FROM detections d
-                      WHERE d.video_id = b.video_id AND d.frame = b.frame
-                      AND d.track_id = b.det_track_id AND d.dropped IS NULL
+                   (SELECT [d.x1, d.y1, d.x2, d.y2, d.score, d.det_id] FROM d
+                      WHERE d.frame = b.frame AND d.track_id = b.det_track_id
                       ORDER BY d.det_id LIMIT 1) AS det,
-                   (SELECT d.rle FROM detections d WHERE d.video_id = b.video_id
-                      AND d.frame = b.frame AND d.track_id = b.det_track_id
-                      AND d.dropped IS NULL ORDER BY d.det_id LIMIT 1) AS rle,
+                   (SELECT d.rle FROM d WHERE d.frame = b.frame
+                      AND d.track_id = b.det_track_id ORDER BY d.det_id LIMIT 1) AS rle,
                    {occlusion_sql} AS occlusion_pct,
                    coalesce({select or 'TRUE'}, false) AS selected
             FROM boxes b
-            JOIN face_labels l ON l.video_id = b.video_id AND l.track_id = b.track_id
-                 AND l.frame = b.frame
+            JOIN l ON l.track_id = b.track_id AND l.frame = b.frame
             WHERE b.video_id = ? {'' if rejected else
                                   "AND b.reviewed IS DISTINCT FROM 'rejected'"}
-            ORDER BY b.frame, b.track_id""", [video_id])
+            ORDER BY b.frame, b.track_id""", [video_id] * 4)
         position = store.head_position()
     n = len(rows)
     col = {k: [r[k] for r in rows] for k in (rows[0] if rows else ())}
