@@ -42,7 +42,7 @@ from store.events import AppendBatch, AppendResult, NewEvent, RecordedEvent
 from store.export import ExportReport, export_log
 from store.fsutil import atomic_writer, fsync_dir
 from store.inbox import pending_segments, read_segment
-from store.projections import ProjectionRunner, Projector, project_as_of
+from store.projections import Changes, ProjectionRunner, Projector, project_as_of
 from store.query import run_query, run_rows, tables_read
 from store.schemas import SchemaRegistry
 from store.snapshot import Manifest, SnapshotReader, write_snapshot
@@ -478,17 +478,19 @@ class Store:
         assert runner is not None
         with self._snapshot_lock:
             tables = [t for p in self.projectors for t in p.tables]
-            taken: set[str] = set()
+            keys = {t: p.partition_key for p in self.projectors if p.partition_key
+                    for t in p.tables}
+            taken: Changes = {}
 
-            def changed() -> set[str]:
+            def changed() -> Changes:
                 taken.update(runner.take_changed())
                 return taken
 
             try:
                 manifest = write_snapshot(self.views, writer, tables, self.catch_up(),
-                                          changed=changed)
+                                          changed=changed, keys=keys)
             except BaseException:
-                runner.mark_changed(sorted(taken))  # not written: the next refresh does
+                runner.merge_changed(taken)  # not written: the next refresh does
                 raise
             self._snapshot_position = manifest.position
             return manifest

@@ -65,6 +65,20 @@ class Projector(abc.ABC):
         rewrites only those (default: all of the projector's)."""
         return self.tables
 
+    partition_key: ClassVar[str | None] = None
+    """A column of the projector's tables whose values split them into parts that change
+    apart (WildLIFT's ``video_id``): the snapshot keeps a file per value, and a refresh
+    rewrites the parts `partitions` names. None: a table is one part."""
+
+    def partitions(self, events: pa.Table) -> set[str] | None:
+        """The `partition_key` values of the rows folding ``events`` can change; None for
+        any (the default)."""
+        return None
+
+
+Changes = dict[str, set[str] | None]
+"""``{table: partition key values changed, or None for the whole table}``."""
+
 
 def _check_unique(projectors: Sequence[Projector]) -> None:
     names = [p.name for p in projectors]
@@ -114,21 +128,37 @@ class ProjectionRunner:
         self.lagging = True
         """Whether a projection may be behind the log (until `catch_up` has run; again when
         a commit found one that was not current)."""
-        self._changed: set[str] = set()
+        self._changed: Changes = {}
 
-    def take_changed(self) -> set[str]:
-        """The tables folded into (or rebuilt) since the last call."""
-        changed, self._changed = self._changed, set()
+    def take_changed(self) -> Changes:
+        """What was folded into (or rebuilt) since the last call."""
+        changed, self._changed = self._changed, {}
         return changed
 
     def mark_changed(self, tables: Sequence[str] | None = None) -> None:
-        """Count ``tables`` (default: every projection's) as changed."""
-        self._changed.update(tables if tables is not None else
-                             [t for p in self.projectors.values() for t in p.tables])
+        """Count ``tables`` (default: every projection's) as changed throughout."""
+        names = tables if tables is not None else [
+            t for p in self.projectors.values() for t in p.tables]
+        self._changed.update(dict.fromkeys(names))
+
+    def merge_changed(self, changes: Changes) -> None:
+        """Count ``changes`` (what `take_changed` gave) as changed again."""
+        for table, parts in changes.items():
+            self._add(table, parts)
+
+    def _add(self, table: str, parts: set[str] | None) -> None:
+        if table in self._changed and self._changed[table] is None:
+            return
+        if parts is None:
+            self._changed[table] = None
+        else:
+            self._changed.setdefault(table, set()).update(parts)  # type: ignore[union-attr]
 
     def _folded(self, projector: Projector, events: pa.Table) -> None:
         types = set(pc.unique(events.column("event_type")).to_pylist())
-        self._changed.update(projector.tables_changed(types))
+        parts = projector.partitions(events) if projector.partition_key is not None else None
+        for table in projector.tables_changed(types):
+            self._add(table, parts)
 
     def positions(self) -> dict[str, tuple[int, int]]:
         """``{name: (version, position)}`` as recorded."""

@@ -171,3 +171,69 @@ def test_a_snapshot_behind_the_log_is_rewritten_whole(store_dir, registry):
     after = Manifest.load(store_dir / "views")
     assert after.position == 3
     assert all(after.tables[t] != written.tables[t] for t in written.tables)
+
+
+class _PerRoom(Projector):
+    """Counts messages per stream (a room), its table split by room."""
+
+    name, tables, event_types, partition_key = "rooms", ("per_room",), ("MessagePosted",), "room"
+
+    def create(self, con):
+        con.execute("CREATE TABLE per_room (room VARCHAR, n BIGINT)")
+
+    def apply(self, con, events):
+        for room in events.column("stream_id").to_pylist():
+            if con.execute("UPDATE per_room SET n = n + 1 WHERE room = ? RETURNING n",
+                           [room]).fetchall() == []:
+                con.execute("INSERT INTO per_room VALUES (?, 1)", [room])
+
+    def partitions(self, events):
+        return set(events.column("stream_id").to_pylist())
+
+
+def _rooms(reader_dir, registry):
+    reader = SnapshotReader(reader_dir / "views", registry)
+    try:
+        cur = reader.cursor()
+        rows = cur.execute("SELECT room, n FROM per_room ORDER BY room").fetchall()
+        cur.close()
+        return rows
+    finally:
+        reader.close()
+
+
+def test_a_split_table_rewrites_only_the_parts_that_changed(store_dir, registry):
+    with Store.init(store_dir, registry, projectors=[_PerRoom()]) as store:
+        empty = store.write_snapshot().tables["per_room"]
+        assert empty.key == "room" and list(empty.parts) == [""]  # its columns, no rows
+        store.append("chat:a", messages(2))
+        store.append("chat:b", messages(1, "b"))
+        first = store.write_snapshot().tables["per_room"]
+        assert sorted(first.parts) == ["chat:a", "chat:b"]
+        store.append("chat:a", messages(1, "more"))
+        second = store.write_snapshot().tables["per_room"]
+        assert second.parts["chat:b"] == first.parts["chat:b"]  # kept
+        assert second.parts["chat:a"] != first.parts["chat:a"]
+        assert _rooms(store_dir, registry) == [("chat:a", 3), ("chat:b", 1)]
+        store.rebuild("rooms")  # a rebuild counts as a change of every part
+        third = store.write_snapshot().tables["per_room"]
+        assert not set(third.parts.values()) & set(second.parts.values())
+    assert _rooms(store_dir, registry) == [("chat:a", 3), ("chat:b", 1)]
+
+
+def test_a_snapshot_of_the_first_format_still_reads(store_dir, registry):
+    with _two_counts(store_dir, registry, init=True) as store:
+        store.append("chat:a", messages(2))
+    path = store_dir / "views" / "manifest.json"
+    data = json.loads(path.read_text())
+    data["format"] = "event-store-snapshot/1"
+    data["tables"] = {t: entry["parts"][""] for t, entry in data["tables"].items()}
+    path.write_text(json.dumps(data))
+    assert Manifest.load(store_dir / "views").tables["messages_n"].key is None
+    reader = SnapshotReader(store_dir / "views", registry)
+    try:
+        cur = reader.cursor()
+        assert cur.execute("SELECT n FROM messages_n").fetchall() == [(2,)]
+        cur.close()
+    finally:
+        reader.close()

@@ -26,7 +26,7 @@ import numpy as np
 import orjson
 import pyarrow as pa
 
-from store import Projector, registered
+from store import registered
 from wildlift.annotate.effective import (
     EffectiveBox,
     TrackState,
@@ -38,6 +38,7 @@ from wildlift.annotate.effective import (
     route_fits,
 )
 from wildlift.annotate.faces import complete_labels
+from wildlift.views.base import VideoProjector
 
 _LIST = pa.list_(pa.float64())
 _FEW_ROWS = 16
@@ -46,7 +47,7 @@ _FACE_COLUMNS = ("front", "back", "left", "right", "top", "bottom")
 _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 
-class AnnotateProjector(Projector):
+class AnnotateProjector(VideoProjector):
     name = "annotate"
     version = 8
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",

@@ -5,10 +5,11 @@ from __future__ import annotations
 import duckdb
 import pyarrow as pa
 
-from store import Projector, registered
+from store import registered
+from wildlift.views.base import VideoProjector
 
 
-class NotesProjector(Projector):
+class NotesProjector(VideoProjector):
     name = "notes"
     version = 1
     tables = ("notes",)

@@ -19,7 +19,8 @@ import duckdb
 import orjson
 import pyarrow as pa
 
-from store import Projector, registered
+from store import registered
+from wildlift.views.base import VideoProjector
 
 _F64_LIST = pa.list_(pa.float64())
 _TELEMETRY_COLUMNS = ("lat", "lon", "rel_alt", "abs_alt", "focal_len", "dzoom_ratio",
@@ -29,7 +30,7 @@ _TELEMETRY_COLUMNS = ("lat", "lon", "rel_alt", "abs_alt", "focal_len", "dzoom_ra
 Row = tuple[int, Any, dict[str, Any]]  # (global position, recorded_at, payload)
 
 
-class RtProjector(Projector):
+class RtProjector(VideoProjector):
     name = "rt"
     version = 1
     tables = ("videos", "frames", "detections", "tracklets", "rt_runs")

@@ -23,9 +23,10 @@ import duckdb
 import orjson
 import pyarrow as pa
 
-from store import Projector, registered
+from store import registered
 from wildlift.viewpoint.visibility import VIEW_FACES
 from wildlift.views.annotate import AnnotateProjector
+from wildlift.views.base import VideoProjector
 
 _PER_FACE = ("c", "max_q", "mean_e", "best_frame", "worst_frame")
 _RUN_TABLES = ("face_visibility", "coverage", "face_summary", "exemplars", "frame_viewpoints",
@@ -38,7 +39,7 @@ BOX_EVENTS = AnnotateProjector.event_types
 """The events that change a video's boxes or face labels, which a viewpoint run reads."""
 
 
-class ViewpointProjector(Projector):
+class ViewpointProjector(VideoProjector):
     name = "viewpoint"
     version = 3
     tables = (*_RUN_TABLES, "viewpoint_runs", "box_changes")

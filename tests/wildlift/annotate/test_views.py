@@ -196,10 +196,12 @@ def test_every_edit_records_the_actor_it_is_given(store):
     assert history == {tab, "user:ana@tab-2"}
 
 
-def _fingerprints(held, tables) -> dict[str, tuple]:
+def _fingerprints(held, tables) -> dict[tuple[str, str], tuple]:
+    """``{(table, video): (rows, hash)}``, each table's rows split by video as the snapshot
+    splits them."""
     with held.reading() as opened:
-        return {t: tuple(opened.rows(f"SELECT count(*) AS n, sum(hash(r)) AS h FROM {t} r"
-                                     )[0].values()) for t in tables}
+        return {(t, r["video_id"]): (r["n"], r["h"]) for t in tables for r in opened.rows(
+            f"SELECT video_id, count(*) AS n, sum(hash(r)) AS h FROM {t} r GROUP BY 1")}
 
 
 def test_each_edit_changes_only_the_tables_it_declares(store):
@@ -221,10 +223,13 @@ def test_each_edit_changes_only_the_tables_it_declares(store):
             before = _fingerprints(held, tables)
             edit(held)
             after = _fingerprints(held, tables)
-            moved = {t for t in tables if before[t] != after[t]}
+            moved = {key for key in before.keys() | after.keys()
+                     if before.get(key) != after.get(key)}
             declared = opened._runner.take_changed()
             assert moved, kind
-            assert moved <= declared, (kind, moved - declared)
+            missed = {(t, v) for t, v in moved
+                      if t not in declared or declared[t] is not None and v not in declared[t]}
+            assert not missed, (kind, missed)
             types = {r["event_type"] for r in opened.rows(
                 "SELECT DISTINCT event_type FROM events WHERE global_position > ?",
                 [opened.head_position() - 3])}
