@@ -37,7 +37,7 @@ ROWS = [  # (operation, what it is, how its work grows)
     ("append-random", "append 10,000 events, random (uuid4) ids", "batch (constant)"),
     ("append-ordered", "append 10,000 events, time-ordered (uuid7) ids", "batch (constant)"),
     ("edit", "one box edit, held store, p95", "one edit (constant)"),
-    ("snapshot", "snapshot refresh after 30 edits", "tables the edits changed"),
+    ("snapshot", "snapshot refresh after one edit", "the edited video's changed tables"),
     ("grade-a", "`wildlift query` frames with left flank grade A", "rows matched"),
     ("coverage", "`wildlift query` coverage by species", "tracks"),
     ("as-of", "`wildlift query --as-of` (half-way), count of boxes", "log up to that position"),

@@ -64,7 +64,8 @@ def append(store: Path, work: Path, ordered: bool) -> dict:
 
 
 def edit(store: Path, work: Path) -> dict:
-    """30 box edits at random frames of random tracks, through a held store."""
+    """30 box edits at random frames of random tracks, through a held store; then the
+    snapshot refresh after one more edit (the box tool's: one video's)."""
     from wildlift.annotate import service as annotate
     from wildlift.session import Session
 
@@ -78,6 +79,8 @@ def edit(store: Path, work: Path) -> dict:
             began = time.perf_counter()
             annotate.set_box(held, video, track, frame, center=[float(i), 0.5, 0.7])
             times.append(time.perf_counter() - began)
+        held.store.write_snapshot()
+        annotate.set_box(held, videos[0], 1, 0, center=[0.0, 0.5, 0.7])
         began = time.perf_counter()
         held.store.write_snapshot()
         snapshot = time.perf_counter() - began
