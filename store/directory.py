@@ -456,11 +456,12 @@ class Store:
             out["snapshot_age_s"] = round(self.snapshot_age.total_seconds(), 1)
         return out
 
-    def verify(self) -> VerifyReport:
-        """Check ordering, stream versions, schemas, triggers, artifacts, projections."""
+    def verify(self, *, workers: int | None = None) -> VerifyReport:
+        """Check ordering, stream versions, schemas, triggers, artifacts, projections;
+        ``workers`` processes check the payloads (default: as `verify_store` decides)."""
         if not isinstance(self.recorder, DuckDBRecorder):
             raise StoreError("verify needs the database itself, not a snapshot")
-        return verify_store(self.recorder, self.artifacts, self.inbox)
+        return verify_store(self.recorder, self.artifacts, self.inbox, workers=workers)
 
     def export_parquet(
         self, out: Path | str, *, labels: tuple[str, str] = ("kind", "key")

@@ -144,6 +144,11 @@ class SchemaRegistry:
 
         return check
 
+    def schema(self, event_type: str, version: int) -> Mapping[str, Any]:
+        """The JSON Schema of one version of an event type."""
+        self._check_version(event_type, version)
+        return self._schemas[event_type][version]
+
     def validate_text(self, event_type: str, version: int, text: str) -> None:
         """Check a payload given as JSON text, without building its Python objects (ten
         times cheaper, for reading a whole log back: `store verify`).

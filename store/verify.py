@@ -2,18 +2,126 @@
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import multiprocessing
+import os
 import re
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
+
+import jsonschema_rs
 
 from store.artifacts import ArtifactStore
 from store.duckdb_backend import DuckDBRecorder
 from store.errors import SchemaError
+from store.schemas import SchemaRegistry
 
 _ARTIFACT_REF_RE = re.compile(r'"artifact":"([0-9a-f]{64})","kind":"(npy|npz)"')
 _CHUNK = 20_000
 """Events read back at a time: a flight's per-frame events are a few KB each, so this
 keeps what is held in memory near 100 MB however long the log."""
+
+
+PARALLEL_FROM = 100_000
+"""From this many events `verify_store` checks payloads in worker processes: schema
+validation is most of a long log's check, and holds the GIL."""
+
+
+def _check_payloads(cur: Any, schemas: SchemaRegistry, head: int, workers: int | None
+                    ) -> tuple[list[int], set[tuple[str, str]]]:
+    """The positions of the payloads their schemas refuse, and the artifacts the log
+    names; read in chunks, checked here or in ``workers`` processes."""
+    if workers is None:
+        workers = min(os.cpu_count() or 1, 4) if head > PARALLEL_FROM else 1
+
+    def chunks() -> Iterator[list[tuple[int, str, int, str]]]:
+        position = 0
+        while position < head:
+            rows = cur.execute(
+                "SELECT global_position, event_type, schema_version, payload::VARCHAR "
+                "FROM events WHERE global_position > ? ORDER BY global_position LIMIT ?",
+                [position, _CHUNK],
+            ).fetchall()
+            if not rows:
+                return
+            yield rows
+            position = rows[-1][0]
+
+    invalid: list[int] = []
+    referenced: set[tuple[str, str]] = set()
+
+    def merge(result: tuple[list[int], set[tuple[str, str]]]) -> None:
+        invalid.extend(result[0])
+        referenced.update(result[1])
+
+    if workers <= 1:
+        checker = _PayloadChecker(schemas.schema)
+        for rows in chunks():
+            merge(checker(rows))
+        return invalid, referenced
+    # Spawned, not forked: the parent holds DuckDB's threads and locks. A worker gets the
+    # schemas it needs as plain JSON, and chunks as they are read (at most two each in
+    # flight, so memory stays a few chunks).
+    known = {(t, v): dict(schemas.schema(t, v)) for t in schemas.event_types
+             for v in range(1, schemas.latest(t) + 1)}
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers, initializer=_adopt, initargs=(known,)) as pool:
+        pending: collections.deque[Any] = collections.deque()
+        for rows in chunks():
+            pending.append(pool.apply_async(_check_in_worker, (rows,)))
+            while len(pending) > 2 * workers:
+                merge(pending.popleft().get())
+        while pending:
+            merge(pending.popleft().get())
+    return invalid, referenced
+
+
+class _PayloadChecker:
+    """Checks chunks of ``(position, event_type, version, payload text)`` rows."""
+
+    def __init__(self, schema: Callable[[str, int], Mapping[str, Any]]) -> None:
+        self._schema = schema
+        self._validators: dict[tuple[str, int], Any] = {}
+
+    def __call__(self, rows: list[tuple[int, str, int, str]]
+                 ) -> tuple[list[int], set[tuple[str, str]]]:
+        invalid, referenced = [], set()
+        for gp, event_type, version, payload in rows:
+            key = (event_type, version)
+            validator = self._validators.get(key)
+            if validator is None:
+                try:
+                    schema = self._schema(event_type, version)
+                except (SchemaError, KeyError):
+                    invalid.append(gp)
+                    continue
+                validator = self._validators[key] = jsonschema_rs.JsonTextValidator(
+                    dict(schema))
+            try:
+                ok = validator.is_valid(payload)
+            except ValueError:  # not JSON
+                ok = False
+            if not ok:
+                invalid.append(gp)
+            if '"artifact"' in payload:  # a substring test is ten times a regex's speed
+                referenced.update(_ARTIFACT_REF_RE.findall(payload))
+        return invalid, referenced
+
+
+_worker_checker: _PayloadChecker | None = None
+
+
+def _adopt(schemas: dict[tuple[str, int], dict[str, Any]]) -> None:
+    global _worker_checker
+    _worker_checker = _PayloadChecker(lambda t, v: schemas[(t, v)])
+
+
+def _check_in_worker(rows: list[tuple[int, str, int, str]]
+                     ) -> tuple[list[int], set[tuple[str, str]]]:
+    assert _worker_checker is not None
+    return _worker_checker(rows)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -36,8 +144,11 @@ class VerifyReport:
         return [check for check in self.checks if not check.ok]
 
 
-def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path) -> VerifyReport:
-    """Run every check; none stops at the first fault."""
+def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path, *,
+                 workers: int | None = None) -> VerifyReport:
+    """Run every check; none stops at the first fault. ``workers`` processes check the
+    payloads against their schemas (default: one per core for a log of more than
+    `PARALLEL_FROM` events, else this process alone)."""
     cur = recorder.cursor()
     cur.execute("BEGIN TRANSACTION")  # one consistent view of the database
     checks: list[Check] = []
@@ -93,28 +204,18 @@ def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path
             Check("append_only", wanted <= triggers, f"triggers present: {sorted(triggers)}")
         )
 
-        n_invalid = 0
-        examples: list[str] = []
-        referenced: set[tuple[str, str]] = set()
-        position = 0
-        while position < (hi or 0):
-            rows = cur.execute(
-                "SELECT global_position, event_type, schema_version, payload::VARCHAR "
-                "FROM events WHERE global_position > ? ORDER BY global_position LIMIT ?",
-                [position, _CHUNK],
-            ).fetchall()
-            for gp, event_type, version, payload in rows:
-                try:
-                    recorder.schemas.validate_text(event_type, version, payload)
-                except SchemaError as error:
-                    n_invalid += 1
-                    if len(examples) < 3:
-                        examples.append(f"position {gp}: {error}")
-                if '"artifact"' in payload:  # a substring test is ten times a regex's speed
-                    referenced.update(_ARTIFACT_REF_RE.findall(payload))
-            position = rows[-1][0] if rows else hi
+        invalid, referenced = _check_payloads(cur, recorder.schemas, hi or 0, workers)
+        examples = []
+        for gp in invalid[:3]:  # the objects' check words the error
+            event_type, version, payload = cur.execute(
+                "SELECT event_type, schema_version, payload::VARCHAR FROM events "
+                "WHERE global_position = ?", [gp]).fetchall()[0]
+            try:
+                recorder.schemas.validate_text(event_type, version, payload)
+            except SchemaError as error:
+                examples.append(f"position {gp}: {error}")
         checks.append(
-            Check("schemas", n_invalid == 0, f"{n_invalid} invalid payloads " + "; ".join(examples))
+            Check("schemas", not invalid, f"{len(invalid)} invalid payloads " + "; ".join(examples))
         )
 
         (projections_ahead,) = one(

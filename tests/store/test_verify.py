@@ -71,3 +71,19 @@ def test_damage_written_behind_the_store_is_found(store, damage, fault):
     with store.recorder.transaction() as con:  # the writer's own connection: DDL is possible
         con.execute(damage)
     assert _faults(store) == fault
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_payloads_are_checked_alike_in_this_process_and_in_workers(store, workers):
+    store.append("chat:a", messages(5))
+    with store.recorder.transaction() as con:
+        con.execute("INSERT INTO events SELECT 6, uuid(), 'chat:a', 6, 'MessagePosted', 1, "
+                    "'{\"txt\": 1}', actor, recorded_at, NULL, NULL FROM events LIMIT 1")
+        con.execute("INSERT INTO events SELECT 7, uuid(), 'chat:a', 7, 'NoSuchEvent', 1, "
+                    "'{}', actor, recorded_at, NULL, NULL FROM events LIMIT 1")
+        con.execute("UPDATE meta.log_head SET position = 7")
+        con.execute("UPDATE streams SET version = 7, last_position = 7")
+    schemas = next(c for c in store.verify(workers=workers).checks if c.name == "schemas")
+    assert not schemas.ok
+    assert schemas.detail.startswith("2 invalid payloads position 6: MessagePosted v1")
+    assert "position 7: unknown event type 'NoSuchEvent'" in schemas.detail
