@@ -136,3 +136,31 @@ def test_projection_as_of_a_position_and_a_time(store_dir, registry):
         at_time = store.project_as_of(until_time=middle)
         assert at_time.execute("SELECT total FROM totals").fetchall() == [(11,)]
         assert store.query("SELECT total FROM totals").to_pylist() == [{"total": 111}]
+
+
+class _Folds(Totals):
+    """Totals under another name that counts its folds."""
+
+    name, tables = "folds", ("fold_totals",)
+    folded = 0
+
+    def create(self, con):
+        con.execute("CREATE TABLE fold_totals (n BIGINT)")
+
+    def apply(self, con, events):
+        type(self).folded += 1
+
+
+def test_a_query_as_of_rebuilds_only_what_it_reads(store_dir, registry):
+    with Store.init(store_dir, registry, projectors=[Totals(), _Folds()]) as store:
+        store.append("count:x", [counter(1), counter(10)])
+        store.append("count:x", [counter(100)])
+        _Folds.folded = 0
+        assert store.query("SELECT total FROM totals", until=2).to_pylist() == [{"total": 11}]
+        assert _Folds.folded == 0  # fold_totals is not read: not rebuilt
+        assert store.query("SELECT count(*) AS n FROM fold_totals f, events e", until=2
+                           ).to_pylist() == [{"n": 0}]
+        assert _Folds.folded == 1
+        assert store.query("SELECT count(*) AS n FROM events", until=2).to_pylist() == [{"n": 2}]
+        assert store.query("SELECT version FROM streams", until=2).to_pylist() == [
+            {"version": 2}]
