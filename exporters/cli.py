@@ -241,7 +241,9 @@ def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
 @_videos
 @click.option("--max-points", type=int, default=20_000, show_default=True,
               help="Points of each frame's cloud kept in the recording.")
-def replay(store_path: Path, out_rrd: Path, videos, max_points) -> None:
+@click.option("--trail", type=int, default=300, show_default=True,
+              help="Frames of each track's path drawn behind it (0: all of it so far).")
+def replay(store_path: Path, out_rrd: Path, videos, max_points, trail) -> None:
     """A Rerun recording of the survey: frames, masks, cameras, points, boxes, tracks,
     face quality, and the annotation history on its own timeline.
 
@@ -253,5 +255,5 @@ def replay(store_path: Path, out_rrd: Path, videos, max_points) -> None:
     """
     from exporters.replay import replay as record
 
-    _report(record(store_path, out_rrd, videos=videos, max_points=max_points),
+    _report(record(store_path, out_rrd, videos=videos, max_points=max_points, trail=trail),
             notes=_viewpoint_notes(store_path, videos))

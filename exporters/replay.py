@@ -62,13 +62,21 @@ _PALETTE = ((230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66), (0, 11
             (213, 94, 0), (204, 121, 167), (153, 153, 153), (255, 255, 255), (120, 60, 200))
 
 
+TRAIL_FRAMES = 300
+"""Sampled frames of a track's path drawn behind it (30 s at 10 frames a second): each
+frame logs the trails anew, so an unbounded trail grows with the square of a flight."""
+
+
 def replay(store_path: Path, out_rrd: Path, *, videos: Sequence[str] = (),
-           max_points: int = 20_000) -> ExportResult:
+           max_points: int = 20_000, trail: int = TRAIL_FRAMES) -> ExportResult:
     """Write the Rerun recording of ``videos`` (default: every video with cameras) to
     ``out_rrd`` (replaced if it exists; written beside it first, then renamed). Each
-    frame's point cloud is cut to at most ``max_points`` points (0: no clouds)."""
+    frame's point cloud is cut to at most ``max_points`` points (0: no clouds), and each
+    track's trajectory to its last ``trail`` frames (0: the whole path so far)."""
     if max_points < 0:
         raise InputError(f"--max-points must be >= 0, got {max_points}")
+    if trail < 0:
+        raise InputError(f"--trail must be >= 0, got {trail}")
     store_path, out_rrd = Path(store_path), Path(out_rrd)
     export = load_export(store_path, videos)
     history, quality, hashes = _store_rows(store_path, export)
@@ -80,7 +88,7 @@ def replay(store_path: Path, out_rrd: Path, *, videos: Sequence[str] = (),
         rec.log("/world", rr.ViewCoordinates.RDF, static=True)
         artifacts = ArtifactStore(store_path / "artifacts")
         for video in export.videos:
-            _log_video(rec, video, artifacts, max_points)
+            _log_video(rec, video, artifacts, max_points, trail)
             _log_quality(rec, video, quality.get(video.video_id, []))
             _log_history(rec, video, history.get(video.video_id, []))
         rec.flush()
@@ -192,7 +200,7 @@ def _blueprint(export: ExportSet) -> rrb.Blueprint:
 
 
 def _log_video(rec: rr.RecordingStream, video: VideoExport, artifacts: ArtifactStore,
-               max_points: int) -> None:
+               max_points: int, trail: int) -> None:
     root = video_root(video.video_id)
     species = _species(video)
     class_of = {name: i + 1 for i, name in enumerate(species)}
@@ -225,7 +233,7 @@ def _log_video(rec: rr.RecordingStream, video: VideoExport, artifacts: ArtifactS
                                        class_ids[rows])
         rec.log(f"{root}/boxes", boxes)
         rec.log(f"{root}/heading", arrows)
-        rec.log(f"{root}/trajectories", _trajectories(trails, camera.frame, class_of))
+        rec.log(f"{root}/trajectories", _trajectories(trails, camera.frame, class_of, trail))
     rec.reset_time()
 
 
@@ -298,11 +306,15 @@ def _trails(video: VideoExport) -> list[tuple[int, str, np.ndarray, np.ndarray]]
 
 
 def _trajectories(trails: list[tuple[int, str, np.ndarray, np.ndarray]], frame: int,
-                  class_of: dict[str, int]) -> rr.LineStrips3D:
-    """Each track's centres at frames <= ``frame`` (tracks with two or more)."""
+                  class_of: dict[str, int], trail: int) -> rr.LineStrips3D:
+    """Each track's centres at frames <= ``frame``, the last ``trail`` of them (all for
+    0), for tracks with two or more."""
     strips, labels, ids = [], [], []
     for track, name, frames, centers in trails:
-        upto = centers[frames <= frame]
+        shown = frames <= frame
+        if trail:
+            shown &= frames > frame - trail
+        upto = centers[shown]
         if len(upto) >= 2:
             strips.append(upto)
             labels.append(f"track {track}")

@@ -99,9 +99,20 @@ def test_recording_id_follows_position_and_videos():
     assert a != recording_id(ExportSet([], 8), {})
 
 
-def test_negative_max_points_is_refused(tmp_path):
+def test_negative_max_points_or_trail_is_refused(tmp_path):
     with pytest.raises(InputError, match="max-points"):
         replay(tmp_path / "store", tmp_path / "out.rrd", max_points=-1)
+    with pytest.raises(InputError, match="trail"):
+        replay(tmp_path / "store", tmp_path / "out.rrd", trail=-1)
+
+
+@pytest.mark.slow
+def test_a_trail_draws_the_last_frames_of_each_path(survey, tmp_path):
+    short = Recording(replay(survey.store, tmp_path / "short.rrd", max_points=0,
+                             trail=3).files[0])
+    rows = short.rows[f"{ROOT}/trajectories"]
+    assert max(len(s) for r in rows for s in r["LineStrips3D:strips"]) == 3
+    assert any(len(s) == 3 for s in rows[-1]["LineStrips3D:strips"])
 
 
 # --- on the survey store ---------------------------------------------------------------
