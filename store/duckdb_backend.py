@@ -52,6 +52,7 @@ from store.errors import (
     StoreLockedError,
 )
 from store.events import LOG_SCHEMA, AppendResult
+from store.idfilter import BUILD_FROM, KnownIds
 from store.schemas import SchemaRegistry
 
 MIGRATIONS: tuple[tuple[str, str], ...] = (
@@ -324,6 +325,8 @@ class DuckDBRecorder(SqlRecorder):
                 migrate(self._con)
             self._cursor_root = self._con.cursor()
             self._cursor_lock = threading.Lock()
+            self._known: KnownIds | None = None
+            """The log's ids, once it is long enough to be worth holding (`KnownIds`)."""
             self.on_write: Callable[[duckdb.DuckDBPyConnection, CommitPlan], None] | None = None
             """Runs in every commit's transaction after its rows are written (the store's
             projections); raising aborts the commit."""
@@ -394,6 +397,8 @@ class DuckDBRecorder(SqlRecorder):
                     request.hook(con, outcome)
             if self.on_write is not None and plan.chunks:
                 self.on_write(con, plan)
+            if self._known is not None:  # before the commit: a superset is harmless
+                self._known.add(i for chunk in plan.chunks for i in chunk.batch.event_ids)
             if self._test_pause_before_commit is not None:
                 self._test_pause_before_commit()
             failpoints.hit("append.before-commit")
@@ -416,13 +421,14 @@ class DuckDBRecorder(SqlRecorder):
             "WHERE list_contains(?, stream_id)"
         )
         if len(ids) <= _SMALL:
+            lookup = ids if self._known is None else self._known.candidates(ids)
             rows = con.execute(
                 f"SELECT 0, {_STORED_COLUMNS}, NULL FROM events WHERE event_id IN "
                 f"(SELECT unnest(?::UUID[])) UNION ALL {heads}",
-                [[str(uuid.UUID(int=i)) for i in ids], streams],
-            ).fetchall()
+                [[str(uuid.UUID(int=i)) for i in lookup], streams],
+            ).fetchall() if lookup else con.execute(heads, [streams]).fetchall()
         else:
-            rows = [(0, *row, None) for row in self._stored(con, batches)]
+            rows = [(0, *row, None) for row in self._stored(con, batches, ids)]
             rows += con.execute(heads, [streams]).fetchall()
         head, last_time = next((r[3], r[8]) for r in rows if r[0] == 1)
         return plan_group(
@@ -434,9 +440,22 @@ class DuckDBRecorder(SqlRecorder):
             now=dt.datetime.now(UTC),
         )
 
-    @staticmethod
-    def _stored(con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch]) -> list[tuple]:
-        """Stored rows among many event ids (`_STORED_COLUMNS`), scanned from Arrow."""
+    def _stored(self, con: duckdb.DuckDBPyConnection, batches: Sequence[PreparedBatch],
+                ids: list[int]) -> list[tuple]:
+        """Stored rows among many event ids (`_STORED_COLUMNS`): those `KnownIds` cannot
+        rule out, looked up by parameter, or all of them scanned from Arrow while the log
+        is small."""
+        if self._known is None:
+            (n,) = con.execute("SELECT position FROM meta.log_head WHERE id = 1").fetchall()[0]
+            if n >= BUILD_FROM:
+                self._known = KnownIds(con)
+        if self._known is not None:
+            maybe = self._known.candidates(ids)
+            if not maybe:
+                return []
+            return con.execute(f"SELECT {_STORED_COLUMNS} FROM events WHERE event_id IN "
+                               "(SELECT unnest(?::UUID[]))",
+                               [[str(uuid.UUID(int=i)) for i in maybe]]).fetchall()
         packed = b"".join(batch.event_id_bytes for batch in batches)
         con.register("_wl_ids", pa.table({"event_id": packed_uuid_array(packed)}))
         try:

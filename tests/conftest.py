@@ -18,12 +18,15 @@ def registry() -> SchemaRegistry:
     return make_registry()
 
 
-@pytest.fixture(params=["memory", "duckdb"])
-def recorder(request, registry, tmp_path):
-    """Each backend in turn: the contract suite runs against both."""
+@pytest.fixture(params=["memory", "duckdb", "duckdb-known-ids"])
+def recorder(request, registry, tmp_path, monkeypatch):
+    """Each backend in turn: the contract suite runs against both, DuckDB's also with its
+    in-memory id filter (`store.idfilter`) from the first append."""
     if request.param == "memory":
         rec = MemoryRecorder(registry)
     else:
+        if request.param == "duckdb-known-ids":
+            monkeypatch.setattr("store.duckdb_backend.BUILD_FROM", 0)
         rec = DuckDBRecorder(tmp_path / "events.duckdb", registry)
     yield rec
     rec.close()
