@@ -63,6 +63,8 @@ the DuckDB views already do).
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -373,9 +375,12 @@ def export_catalog(store_path: Path, out_dir: Path, *, videos: Sequence[str] = (
         # is written.
         parts = {name: _videos_of(opened, name, videos, condition) for name in EXPORTED_TABLES}
         out = prepare_out_dir(out_dir)
-        # A video's rows of one table at a time: memory holds one partition, not the store.
-        entries = {name: _write_table(out, name, opened, videos, condition, parts[name])
-                   for name in EXPORTED_TABLES}
+        # A video's rows of one table at a time: memory holds a few partitions, not the
+        # store. Files are written on a thread of their own while DuckDB reads the next
+        # (both release the GIL).
+        with _Writer() as writer:
+            entries = {name: _write_table(out, name, opened, videos, condition, parts[name],
+                                          writer) for name in EXPORTED_TABLES}
         position = opened.head_position()
     selection = {
         "filtered": filtered, "where": where, "only_reviewed": only_reviewed,
@@ -485,8 +490,33 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
                    row_group_size=1 << 20)
 
 
+class _Writer:
+    """Writes Parquet files on one background thread, two at most waiting; the block
+    ends when every file is written (and raises the first failure)."""
+
+    def __init__(self) -> None:
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="catalog")
+        self._pending: collections.deque[concurrent.futures.Future[None]] = collections.deque()
+
+    def write(self, table: pa.Table, path: Path) -> None:
+        self._pending.append(self._pool.submit(_write_parquet, table, path))
+        while len(self._pending) > 2:
+            self._pending.popleft().result()
+
+    def __enter__(self) -> _Writer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _write_table(out: Path, name: str, opened: Any, videos: Sequence[str],
-                 condition: str | None, parts: list[str] | None) -> dict[str, Any]:
+                 condition: str | None, parts: list[str] | None, writer: _Writer
+                 ) -> dict[str, Any]:
     """Write view ``name``: a file per video of ``parts`` (None: one file for the view)."""
     files, rows = [], 0
     schema = None
@@ -494,7 +524,7 @@ def _write_table(out: Path, name: str, opened: Any, videos: Sequence[str],
         part = _read(opened, name, videos, condition, video)
         schema = part.schema
         rel = f"{name}/{PARTITION}={video}/{PART}"
-        _write_parquet(part.drop_columns([PARTITION]), inside(out, rel))
+        writer.write(part.drop_columns([PARTITION]), inside(out, rel))
         files.append(rel)
         rows += part.num_rows
     if parts:
@@ -503,7 +533,7 @@ def _write_table(out: Path, name: str, opened: Any, videos: Sequence[str],
         table = _read(opened, name, videos, condition, None)
         schema, rows = table.schema, table.num_rows
         glob = f"{name}/{PART}"
-        _write_parquet(table, out / glob)
+        writer.write(table, out / glob)
         files.append(glob)
     assert schema is not None
     return {"path": glob, "files": files, "rows": rows,
