@@ -90,7 +90,7 @@ def _cell(result: dict, key: str = "seconds") -> str:
 
 def _svg(sizes: list[int], results: dict[int, dict[str, dict]]) -> str:
     """Seconds against flights, both logarithmic, one line per operation."""
-    width, height, pad = 720, 420, 60
+    width, height, pad, right = 760, 440, 60, 120
     series = {op: [(n, results[n][op]["seconds"]) for n in sizes
                    if "seconds" in results[n].get(op, {})] for op, _, _ in ROWS}
     values = [s for points in series.values() for _, s in points if s > 0]
@@ -100,7 +100,7 @@ def _svg(sizes: list[int], results: dict[int, dict[str, dict]]) -> str:
     x0, x1 = math.log10(min(sizes)), math.log10(max(sizes))
 
     def xy(n: int, s: float) -> tuple[float, float]:
-        x = pad + (math.log10(n) - x0) / (x1 - x0) * (width - 2 * pad)
+        x = pad + (math.log10(n) - x0) / (x1 - x0) * (width - pad - right)
         y = height - pad - (math.log10(s) - lo) / max(hi - lo, 1e-9) * (height - 2 * pad)
         return x, y
 
@@ -120,8 +120,9 @@ def _svg(sizes: list[int], results: dict[int, dict[str, dict]]) -> str:
         _, y = xy(min(sizes), 10 ** e)
         if pad <= y <= height - pad:
             parts.append(f'<text x="{pad - 5}" y="{y:.0f}" text-anchor="end">1e{e}</text>')
-            parts.append(f'<line x1="{pad}" x2="{width - pad}" y1="{y:.0f}" y2="{y:.0f}" '
+            parts.append(f'<line x1="{pad}" x2="{width - right}" y1="{y:.0f}" y2="{y:.0f}" '
                          f'stroke="#eee"/>')
+    labels = []
     for i, (op, points) in enumerate(series.items()):
         if len(points) < 2:
             continue
@@ -129,8 +130,11 @@ def _svg(sizes: list[int], results: dict[int, dict[str, dict]]) -> str:
         line = " ".join(f"{x:.1f},{y:.1f}" for x, y in (xy(n, s) for n, s in points))
         parts.append(f'<polyline points="{line}" fill="none" stroke="{colour}" '
                      f'stroke-width="2"/>')
-        x, y = xy(*points[-1])
-        parts.append(f'<text x="{x + 4:.0f}" y="{y + 4:.0f}" fill="{colour}">{op}</text>')
+        labels.append((*xy(*points[-1]), op, colour))
+    below = -math.inf  # labels at the right, top to bottom, never on one another
+    for x, y, op, colour in sorted(labels, key=lambda label: label[1]):
+        below = max(y + 4, below + 12)
+        parts.append(f'<text x="{x + 6:.0f}" y="{below:.0f}" fill="{colour}">{op}</text>')
     parts.append("</svg>")
     return "\n".join(parts)
 

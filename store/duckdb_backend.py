@@ -162,23 +162,7 @@ def connect(path: Path, *, read_only: bool, wait_s: float = 0.0) -> duckdb.DuckD
             raise StoreFormatError(f"cannot open {path}: {error}") from error
     # Timestamps come back in UTC whatever the machine's zone.
     con.execute("SET GLOBAL TimeZone = 'UTC'")
-    # DuckDB keeps the file's pages in memory up to 80 % of the machine by default: a scan
-    # of a season's log (verify, an export) would take most of a laptop beside its browser.
-    con.execute(f"SET GLOBAL memory_limit = '{memory_limit() // 2**20}MiB'")
     return con
-
-
-def memory_limit() -> int:
-    """Bytes DuckDB may hold for a store: half the machine's memory, at most 4 GiB (past
-    it, pages are evicted and large operators spill to disk)."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError):
-        return MAX_MEMORY
-    return min(MAX_MEMORY, total // 2)
-
-
-MAX_MEMORY = 4 * 2**30
 
 
 def migrate(con: duckdb.DuckDBPyConnection) -> list[str]:

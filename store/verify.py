@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
-import multiprocessing
 import os
+import pickle
 import re
+import subprocess
+import sys
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -15,7 +18,7 @@ import jsonschema_rs
 
 from store.artifacts import ArtifactStore
 from store.duckdb_backend import DuckDBRecorder
-from store.errors import SchemaError
+from store.errors import SchemaError, StoreError
 from store.schemas import SchemaRegistry
 
 _ARTIFACT_REF_RE = re.compile(r'"artifact":"([0-9a-f]{64})","kind":"(npy|npz)"')
@@ -61,21 +64,68 @@ def _check_payloads(cur: Any, schemas: SchemaRegistry, head: int, workers: int |
         for rows in chunks():
             merge(checker(rows))
         return invalid, referenced
-    # Spawned, not forked: the parent holds DuckDB's threads and locks. A worker gets the
-    # schemas it needs as plain JSON, and chunks as they are read (at most two each in
-    # flight, so memory stays a few chunks).
+    # Worker processes of their own (`python -m store.verify`), not a multiprocessing pool:
+    # a pool's children import the caller's main module again, and a script without a
+    # main guard would run its verify in each. A worker gets the schemas as plain JSON,
+    # then one chunk at a time, and answers each before it gets the next.
     known = {(t, v): dict(schemas.schema(t, v)) for t in schemas.event_types
              for v in range(1, schemas.latest(t) + 1)}
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_adopt, initargs=(known,)) as pool:
-        pending: collections.deque[Any] = collections.deque()
+    procs = [subprocess.Popen([sys.executable, "-m", "store.verify"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE) for _ in range(workers)]
+    try:
+        for proc in procs:
+            _send(proc, known)
+        busy: collections.deque[subprocess.Popen[bytes]] = collections.deque()
         for rows in chunks():
-            pending.append(pool.apply_async(_check_in_worker, (rows,)))
-            while len(pending) > 2 * workers:
-                merge(pending.popleft().get())
-        while pending:
-            merge(pending.popleft().get())
+            if len(busy) == len(procs):
+                proc = busy.popleft()
+                merge(_receive(proc))
+            else:
+                proc = procs[len(busy)]
+            _send(proc, rows)
+            busy.append(proc)
+        while busy:
+            merge(_receive(busy.popleft()))
+    finally:
+        for proc in procs:
+            with contextlib.suppress(OSError):
+                assert proc.stdin is not None
+                proc.stdin.close()
+        for proc in procs:
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     return invalid, referenced
+
+
+def _send(proc: subprocess.Popen[bytes], value: Any) -> None:
+    assert proc.stdin is not None
+    pickle.dump(value, proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+    proc.stdin.flush()
+
+
+def _receive(proc: subprocess.Popen[bytes]) -> tuple[list[int], set[tuple[str, str]]]:
+    assert proc.stdout is not None
+    try:
+        return pickle.load(proc.stdout)
+    except EOFError:
+        raise StoreError("a verify worker process ended early") from None
+
+
+def _serve() -> None:
+    """A worker: schemas first, then chunks, each answered in turn, until the input ends."""
+    source, sink = sys.stdin.buffer, sys.stdout.buffer
+    schemas = pickle.load(source)
+    checker = _PayloadChecker(lambda t, v: schemas[(t, v)])
+    while True:
+        try:
+            rows = pickle.load(source)
+        except EOFError:
+            return
+        pickle.dump(checker(rows), sink, protocol=pickle.HIGHEST_PROTOCOL)
+        sink.flush()
 
 
 class _PayloadChecker:
@@ -108,20 +158,6 @@ class _PayloadChecker:
             if '"artifact"' in payload:  # a substring test is ten times a regex's speed
                 referenced.update(_ARTIFACT_REF_RE.findall(payload))
         return invalid, referenced
-
-
-_worker_checker: _PayloadChecker | None = None
-
-
-def _adopt(schemas: dict[tuple[str, int], dict[str, Any]]) -> None:
-    global _worker_checker
-    _worker_checker = _PayloadChecker(lambda t, v: schemas[(t, v)])
-
-
-def _check_in_worker(rows: list[tuple[int, str, int, str]]
-                     ) -> tuple[list[int], set[tuple[str, str]]]:
-    assert _worker_checker is not None
-    return _worker_checker(rows)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -259,3 +295,7 @@ def verify_store(recorder: DuckDBRecorder, artifacts: ArtifactStore, inbox: Path
         )
     )
     return VerifyReport(checks)
+
+
+if __name__ == "__main__":
+    _serve()
