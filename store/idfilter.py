@@ -1,4 +1,4 @@
-"""Which event ids a log may already hold, answered in memory (architecture §2.4).
+"""Which event ids a log may already hold, answered in memory (docs/architecture.md §2.6).
 
 The idempotency check looks every new event id up in the log. Time-ordered ids (UUIDv7,
 what WildLIFT makes) are newer than every stored one, and DuckDB's zone maps skip the
