@@ -40,17 +40,16 @@ def _check_payloads(cur: Any, schemas: SchemaRegistry, head: int, workers: int |
         workers = min(os.cpu_count() or 1, 4) if head > PARALLEL_FROM else 1
 
     def chunks() -> Iterator[list[tuple[int, str, int, str]]]:
-        position = 0
-        while position < head:
+        # Ranges of positions, not a sort: zone maps find a range, and every row with a
+        # position up to the head is read once even where positions are damaged.
+        for position in range(0, head, _CHUNK):
             rows = cur.execute(
                 "SELECT global_position, event_type, schema_version, payload::VARCHAR "
-                "FROM events WHERE global_position > ? ORDER BY global_position LIMIT ?",
-                [position, _CHUNK],
+                "FROM events WHERE global_position > ? AND global_position <= ?",
+                [position, position + _CHUNK],
             ).fetchall()
-            if not rows:
-                return
-            yield rows
-            position = rows[-1][0]
+            if rows:
+                yield rows
 
     invalid: list[int] = []
     referenced: set[tuple[str, str]] = set()
@@ -63,7 +62,7 @@ def _check_payloads(cur: Any, schemas: SchemaRegistry, head: int, workers: int |
         checker = _PayloadChecker(schemas.schema)
         for rows in chunks():
             merge(checker(rows))
-        return invalid, referenced
+        return sorted(invalid), referenced
     # Worker processes of their own (`python -m store.verify`), not a multiprocessing pool:
     # a pool's children import the caller's main module again, and a script without a
     # main guard would run its verify in each. A worker gets the schemas as plain JSON,
@@ -97,7 +96,7 @@ def _check_payloads(cur: Any, schemas: SchemaRegistry, head: int, workers: int |
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-    return invalid, referenced
+    return sorted(invalid), referenced
 
 
 def _send(proc: subprocess.Popen[bytes], value: Any) -> None:
