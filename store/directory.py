@@ -497,7 +497,10 @@ class Store:
             return manifest
 
     def _snapshot_stale(self) -> bool:
-        return self.writable and self.head_position() != self._snapshot_position
+        """Whether the log moved since the snapshot, or a projection was rebuilt (a new
+        projector version at open changes its tables without an event)."""
+        return self.writable and (self.head_position() != self._snapshot_position
+                                  or self._runner is not None and self._runner.has_changes())
 
     def start_background(self, *, interval_s: float = 1.0) -> None:
         """Ingest the inbox and refresh the snapshot every ``interval_s`` (a daemon thread).
@@ -538,7 +541,7 @@ class Store:
             self._background = None
 
     def close(self) -> None:
-        """Stop background work, refresh the snapshot if the log moved, release the file."""
+        """Stop background work, refresh the snapshot if it is stale, release the file."""
         if self._closed:
             return
         self._closed = True

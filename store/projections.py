@@ -130,6 +130,10 @@ class ProjectionRunner:
         a commit found one that was not current)."""
         self._changed: Changes = {}
 
+    def has_changes(self) -> bool:
+        """Whether anything was folded into (or rebuilt) since `take_changed` last ran."""
+        return bool(self._changed)
+
     def take_changed(self) -> Changes:
         """What was folded into (or rebuilt) since the last call."""
         changed, self._changed = self._changed, {}

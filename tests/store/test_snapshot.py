@@ -237,3 +237,20 @@ def test_a_snapshot_of_the_first_format_still_reads(store_dir, registry):
         cur.close()
     finally:
         reader.close()
+
+
+def test_a_projection_rebuilt_at_open_refreshes_the_snapshot_at_close(store_dir, registry):
+    with _two_counts(store_dir, registry, init=True) as store:
+        store.append("chat:a", messages(2))
+    written = Manifest.load(store_dir / "views")
+
+    class Recounted(_Count):
+        version = 2  # a new version: rebuilt at open, with no new event
+
+    projectors = [Recounted("messages", "MessagePosted"), _Count("counters",
+                                                                 "CounterIncremented")]
+    Store.open(store_dir, registry, projectors=projectors).close()
+    after = Manifest.load(store_dir / "views")
+    assert after.position == written.position
+    assert after.tables["messages_n"] != written.tables["messages_n"]
+    assert after.tables["counters_n"] == written.tables["counters_n"]
