@@ -205,9 +205,14 @@ class Session:
             return
         try:
             store = open_store(self.path)
-        except StoreLockedError:
-            with self.reading():
-                yield
+        except StoreLockedError as locked:
+            # Held: the append goes to the inbox without waiting for the lock again.
+            self._local.locked = locked
+            try:
+                with self.reading():
+                    yield
+            finally:
+                self._local.locked = None
             return
         self._local.store = store
         try:
@@ -241,20 +246,25 @@ class Session:
         current = getattr(self._local, "store", None)
         if current is not None and current.writable:
             return AppendOutcome(current.append_batches(batches))
-        try:
-            store = open_store(self.path)
-        except StoreLockedError as locked:
-            segment = write_segment(self.path / "inbox", batches, schema_registry(),
-                                    default_actor=actor or default_actor())
+        # Known held (`operation` found it so): straight to the inbox, no second wait.
+        locked: StoreLockedError | None = getattr(self._local, "locked", None)
+        if locked is None:
             try:
-                ingested = await_segment(segment, wait_s) if wait_s > 0 else False
-            except SegmentRejectedError as rejected:
-                raise SegmentRejectedError(
-                    rejected.name, rejected.reason,
-                    f"process {locked.pid}, which holds the store,") from None
-            return AppendOutcome(None, segment, locked.pid, ingested)
-        with store:
-            return AppendOutcome(store.append_batches(batches))
+                store = open_store(self.path)
+            except StoreLockedError as error:
+                locked = error
+            else:
+                with store:
+                    return AppendOutcome(store.append_batches(batches))
+        segment = write_segment(self.path / "inbox", batches, schema_registry(),
+                                default_actor=actor or default_actor())
+        try:
+            ingested = await_segment(segment, wait_s) if wait_s > 0 else False
+        except SegmentRejectedError as rejected:
+            raise SegmentRejectedError(
+                rejected.name, rejected.reason,
+                f"process {locked.pid}, which holds the store,") from None
+        return AppendOutcome(None, segment, locked.pid, ingested)
 
     def ingest_inbox(self) -> IngestReport:
         """Commit the inbox segments now (a held session; its background thread does it
