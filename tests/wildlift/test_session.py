@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 
 import pytest
+from support.holder import holding
 
 from store import AppendBatch
 from wildlift import service
@@ -130,38 +131,29 @@ def test_one_operation_opens_a_free_store_once(tmp_path, monkeypatch):
 
 
 def test_one_operation_waits_for_a_short_lived_writer_and_commits_itself(tmp_path):
-    import subprocess
-    import sys
-
     path = tmp_path / "s"
     service.init_store(path)
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from wildlift import service\n"
-         "with service.open_store(sys.argv[1]):\n print('held', flush=True); time.sleep(1)",
-         str(path)], stdout=subprocess.PIPE, text=True)
-    assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
-    session = Session.open(path)
-    with session.operation():
-        outcome = session.append([AppendBatch(stream_id="note:v1", events=[note("n")])])
-    holder.wait(timeout=30)
+    # The other process lets go of the store a second after it took it.
+    with holding(f"""
+        import threading
+        from wildlift import service
+        store = service.open_store({str(path)!r})
+        threading.Timer(1.0, store.close).start()
+    """):
+        session = Session.open(path)
+        with session.operation():
+            outcome = session.append([AppendBatch(stream_id="note:v1", events=[note("n")])])
     # Not an inbox segment waiting for a holder that is gone: committed, as a lone append.
     assert outcome.results is not None and outcome.segment is None
 
 
 def test_one_operation_on_a_held_store_waits_for_the_lock_once(tmp_path, monkeypatch):
-    import subprocess
-    import sys
-
     import wildlift.session as session_module
 
     path = tmp_path / "s"
     service.init_store(path)
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from wildlift import service\n"
-         "with service.open_store(sys.argv[1]):\n print('held', flush=True); time.sleep(30)",
-         str(path)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    with holding(f"from wildlift import service\nstore = service.open_store({str(path)!r})",
+                 "store.close()") as holder:
         opens = []
         real = session_module.open_store
         monkeypatch.setattr(session_module, "open_store",
@@ -169,10 +161,7 @@ def test_one_operation_on_a_held_store_waits_for_the_lock_once(tmp_path, monkeyp
         session = Session.open(path)
         with session.operation():
             outcome = session.append([AppendBatch(stream_id="note:v1", events=[note("n")])])
-        # The segment waits in the inbox for the holder; the lock was waited for once (the
-        # reads' fallback tries it without waiting).
-        assert outcome.segment is not None and outcome.held_by == holder.pid
-        assert [k.get("wait_s") for k in opens] == [None, 0.0]
-    finally:
-        holder.kill()
-        holder.wait()
+    # The segment waits in the inbox for the holder; the lock was waited for once (the
+    # reads' fallback tries it without waiting).
+    assert outcome.segment is not None and outcome.held_by == holder.pid
+    assert [k.get("wait_s") for k in opens] == [None, 0.0]
