@@ -465,13 +465,11 @@ def _rows(opened: Any, name: str, videos: Sequence[str], condition: str | None,
                         params or None)
 
 
-def _read(opened: Any, name: str, videos: Sequence[str], condition: str | None,
-          video: str | None) -> pa.Table:
-    """View ``name``'s rows to export (of ``video`` alone if given) in the catalog's order."""
+def _order(opened: Any, name: str) -> str:
+    """The catalog's order of view ``name``'s rows (an ORDER BY list)."""
     columns = opened.query(f"SELECT * FROM {_quote(name)} LIMIT 0").column_names
     key = [c for c in SORT_KEY if c in columns] + [c for c in columns if c not in SORT_KEY]
-    order = ", ".join(f"t.{_quote(c)} ASC NULLS LAST" for c in key)
-    return _normalised(_rows(opened, name, videos, condition, video, order=order))
+    return ", ".join(f"t.{_quote(c)} ASC NULLS LAST" for c in key)
 
 
 def _normalised(table: pa.Table) -> pa.Table:
@@ -520,8 +518,9 @@ def _write_table(out: Path, name: str, opened: Any, videos: Sequence[str],
     """Write view ``name``: a file per video of ``parts`` (None: one file for the view)."""
     files, rows = [], 0
     schema = None
+    order = _order(opened, name)  # once per view, not once per video
     for video in parts or []:
-        part = _read(opened, name, videos, condition, video)
+        part = _normalised(_rows(opened, name, videos, condition, video, order=order))
         schema = part.schema
         rel = f"{name}/{PARTITION}={video}/{PART}"
         writer.write(part.drop_columns([PARTITION]), inside(out, rel))
@@ -530,7 +529,7 @@ def _write_table(out: Path, name: str, opened: Any, videos: Sequence[str],
     if parts:
         glob = f"{name}/*/*.parquet"
     else:
-        table = _read(opened, name, videos, condition, None)
+        table = _normalised(_rows(opened, name, videos, condition, None, order=order))
         schema, rows = table.schema, table.num_rows
         glob = f"{name}/{PART}"
         writer.write(table, out / glob)

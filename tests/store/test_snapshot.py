@@ -136,14 +136,8 @@ def test_a_refresh_rewrites_only_the_tables_that_changed(store_dir, registry):
         assert second.tables["streams"] != first.tables["streams"]
         third = store.write_snapshot()  # nothing new: nothing rewritten
         assert third.tables == second.tables and third.log_parts == second.log_parts
-    reader = SnapshotReader(store_dir / "views", registry)
-    try:
-        cur = reader.cursor()
-        assert cur.execute("SELECT n FROM messages_n").fetchall() == [(3,)]
-        assert cur.execute("SELECT n FROM counters_n").fetchall() == [(1,)]
-        cur.close()
-    finally:
-        reader.close()
+    assert _snapshot_rows(store_dir, registry, "SELECT n FROM messages_n") == [(3,)]
+    assert _snapshot_rows(store_dir, registry, "SELECT n FROM counters_n") == [(1,)]
 
 
 def test_opening_and_closing_a_store_at_its_snapshot_writes_nothing(store_dir, registry):
@@ -191,15 +185,20 @@ class _PerRoom(Projector):
         return set(events.column("stream_id").to_pylist())
 
 
-def _rooms(reader_dir, registry):
-    reader = SnapshotReader(reader_dir / "views", registry)
+def _snapshot_rows(store_dir, registry, sql):
+    """``sql``'s rows as a reader in another process gets them, from the snapshot."""
+    reader = SnapshotReader(store_dir / "views", registry)
     try:
         cur = reader.cursor()
-        rows = cur.execute("SELECT room, n FROM per_room ORDER BY room").fetchall()
+        rows = cur.execute(sql).fetchall()
         cur.close()
         return rows
     finally:
         reader.close()
+
+
+def _rooms(store_dir, registry):
+    return _snapshot_rows(store_dir, registry, "SELECT room, n FROM per_room ORDER BY room")
 
 
 def test_a_split_table_rewrites_only_the_parts_that_changed(store_dir, registry):
@@ -230,13 +229,7 @@ def test_a_snapshot_of_the_first_format_still_reads(store_dir, registry):
     data["tables"] = {t: entry["parts"][""] for t, entry in data["tables"].items()}
     path.write_text(json.dumps(data))
     assert Manifest.load(store_dir / "views").tables["messages_n"].key is None
-    reader = SnapshotReader(store_dir / "views", registry)
-    try:
-        cur = reader.cursor()
-        assert cur.execute("SELECT n FROM messages_n").fetchall() == [(2,)]
-        cur.close()
-    finally:
-        reader.close()
+    assert _snapshot_rows(store_dir, registry, "SELECT n FROM messages_n") == [(2,)]
 
 
 def test_a_projection_rebuilt_at_open_refreshes_the_snapshot_at_close(store_dir, registry):
