@@ -183,6 +183,7 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
     "frames": {
         "source_frame": "frame index in the video file",
         "t": "time from the video's start, seconds",
+        "local_time": "the telemetry cue's clock: local time, no zone (AirData: UTC)",
         "lat": "latitude, degrees (telemetry)",
         "lon": "longitude, degrees (telemetry)",
         "rel_alt": "altitude above take-off, metres (telemetry)",

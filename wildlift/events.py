@@ -147,7 +147,7 @@ class TelemetryMatched(DomainEvent):
     """Flight telemetry was matched to the sampled frames by time."""
 
     EVENT_TYPE: ClassVar[str] = "TelemetryMatched"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     video_id: str
     source: str
@@ -156,9 +156,17 @@ class TelemetryMatched(DomainEvent):
     n_cues: int
     n_skipped: int
     frames: list[dict[str, Any]]
-    """``[{frame, cue_index, lat, lon, rel_alt, abs_alt, focal_len, dzoom_ratio,
+    """``[{frame, cue_index, timestamp, lat, lon, rel_alt, abs_alt, focal_len, dzoom_ratio,
     gimbal_pitch, gimbal_roll, gimbal_yaw, drone_pitch, drone_roll, drone_yaw}]``, null
-    where the cue has no such value or no cue matched."""
+    where the cue has no such value or no cue matched; ``timestamp`` is the cue's clock
+    (ISO 8601 without a zone: local time as DJI writes it)."""
+
+
+def _telemetry_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
+    return payload  # v1 did not keep the cues' clock: its frames have no timestamp (null)
+
+
+UPCASTERS["TelemetryMatched", 1] = _telemetry_v1_v2
 
 
 @register

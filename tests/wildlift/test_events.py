@@ -27,6 +27,7 @@ EXAMPLES = {
     "TelemetryMatched": ev.TelemetryMatched(
         video_id="v1", source="DJI_0068.SRT", sha256="cd" * 32, family="dji-srt-brackets",
         n_cues=300, n_skipped=0, frames=[{"frame": 0, "cue_index": 0, "lat": 0.3, "lon": 36.9,
+                                          "timestamp": "2023-01-15T09:30:00.033",
                                           "gimbal_pitch": -30.0, "gimbal_roll": None}]),
     "FrameReconstructed": ev.FrameReconstructed(
         video_id="v1", run_id=RUN, frame=0, cam2world=EYE,

@@ -13,6 +13,7 @@ from wildlift.geometry.cameras import project as project
 from wildlift.geometry.cameras import transform_points as transform_points
 from wildlift.geometry.cameras import unproject as unproject
 from wildlift.geometry.checks import as_array as as_array
+from wildlift.geometry.gravity import cam2enu_rotation as cam2enu_rotation
 from wildlift.geometry.gravity import ground_normal_cam as ground_normal_cam
 from wildlift.geometry.gravity import up_world as up_world
 from wildlift.geometry.rotations import axis_angle_to_matrix as axis_angle_to_matrix

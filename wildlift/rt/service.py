@@ -178,6 +178,8 @@ def _ingest(session: Session, video: Path, *, telemetry: Path | None, prompt: Se
                                    "cue_index": None if cue is None else cue.index}
             for field in _TELEMETRY_FIELDS:
                 row[field] = None if cue is None else getattr(cue, field)
+            row["timestamp"] = (None if cue is None or cue.timestamp is None
+                                else cue.timestamp.isoformat())
             rows.append(row)
         matched = sum(c is not None for c in cues)
         starts = cue_times(parsed)[0]

@@ -12,27 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wildlift.geometry.gravity import cam2enu_rotation
+
 FULL_FRAME_DIAGONAL_MM = 43.2666  # 36 x 24 mm: what "35 mm equivalent" focal lengths refer to
-
-# Columns: camera x (right), y (down), z (forward) in gimbal axes (forward, right, down).
-_CAM_IN_GIMBAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-# ENU from NED: east = NED y, north = NED x, up = -NED z.
-_ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-
-
-def gimbal_to_rotation(yaw_deg: np.ndarray, pitch_deg: np.ndarray, roll_deg: np.ndarray
-                       ) -> np.ndarray:
-    """Camera-to-world rotations (..., 3, 3) from gimbal yaw, pitch, roll in degrees."""
-    y, p, r = (np.radians(np.asarray(a, dtype=float)) for a in (yaw_deg, pitch_deg, roll_deg))
-    cy, sy, cp, sp, cr, sr = np.cos(y), np.sin(y), np.cos(p), np.sin(p), np.cos(r), np.sin(r)
-    zero, one = np.zeros_like(cy), np.ones_like(cy)
-    rz = np.stack([np.stack([cy, -sy, zero], -1), np.stack([sy, cy, zero], -1),
-                   np.stack([zero, zero, one], -1)], -2)
-    ry = np.stack([np.stack([cp, zero, sp], -1), np.stack([zero, one, zero], -1),
-                   np.stack([-sp, zero, cp], -1)], -2)
-    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, cr, -sr], -1),
-                   np.stack([zero, sr, cr], -1)], -2)
-    return _ENU_FROM_NED @ rz @ ry @ rx @ _CAM_IN_GIMBAL
 
 
 def aim(eye: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +63,7 @@ class Flight:
               base_focal_mm: float = 24.0) -> Flight:
         n = len(times)
         cam2world = np.tile(np.eye(4), (n, 1, 1))
-        cam2world[:, :3, :3] = gimbal_to_rotation(yaw, pitch, roll)
+        cam2world[:, :3, :3] = cam2enu_rotation(yaw, pitch, roll)
         cam2world[:, :3, 3] = eye
         focal_mm = base_focal_mm * zoom
         f = focal_pixels(focal_mm, width, height)

@@ -16,7 +16,8 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
-EARTH_RADIUS_M = 6378137.0  # WGS84 equatorial radius
+WGS84_A = 6378137.0  # the WGS84 ellipsoid: semi-major axis (m) and first eccentricity squared
+WGS84_E2 = 6.69437999014e-3
 
 
 @dataclass(frozen=True)
@@ -39,10 +40,15 @@ class Telemetry:
 
 def enu_to_latlon(x: np.ndarray, y: np.ndarray, lat0: float, lon0: float
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Latitude and longitude (degrees) of local east/north offsets (m) from (lat0, lon0),
-    on the local tangent plane (exact to millimetres over a few kilometres)."""
-    lat = lat0 + np.degrees(np.asarray(y) / EARTH_RADIUS_M)
-    lon = lon0 + np.degrees(np.asarray(x) / (EARTH_RADIUS_M * np.cos(np.radians(lat0))))
+    """Latitude and longitude (degrees, WGS84) of local east/north offsets (m) from
+    (lat0, lon0), through the ellipsoid's radii of curvature there: the meridian's for
+    north, the prime vertical's for east. Off by centimetres over a kilometre (a sphere
+    would be off by up to 0.7 % north-south)."""
+    s2 = np.sin(np.radians(lat0)) ** 2
+    meridian = WGS84_A * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
+    prime_vertical = WGS84_A / np.sqrt(1 - WGS84_E2 * s2)
+    lat = lat0 + np.degrees(np.asarray(y) / meridian)
+    lon = lon0 + np.degrees(np.asarray(x) / (prime_vertical * np.cos(np.radians(lat0))))
     return lat, lon
 
 

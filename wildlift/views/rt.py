@@ -32,7 +32,7 @@ Row = tuple[int, Any, dict[str, Any]]  # (global position, recorded_at, payload)
 
 class RtProjector(VideoProjector):
     name = "rt"
-    version = 1
+    version = 2
     tables = ("videos", "frames", "detections", "tracklets", "rt_runs")
     event_types = ("VideoRegistered", "TelemetryMatched", "FrameReconstructed",
                    "ReconstructionRan", "DetectionsRecorded", "SegmentationRan",
@@ -48,8 +48,9 @@ class RtProjector(VideoProjector):
         telemetry = ", ".join(f"{c} DOUBLE" for c in _TELEMETRY_COLUMNS)
         con.execute(f"""CREATE TABLE frames (
             video_id VARCHAR NOT NULL, frame BIGINT NOT NULL, source_frame BIGINT,
-            t DOUBLE, {telemetry}, cam2world DOUBLE[], K DOUBLE[], model_width BIGINT,
-            model_height BIGINT, depth_artifact VARCHAR, recon_run_id VARCHAR)""")
+            t DOUBLE, local_time TIMESTAMP, {telemetry}, cam2world DOUBLE[], K DOUBLE[],
+            model_width BIGINT, model_height BIGINT, depth_artifact VARCHAR,
+            recon_run_id VARCHAR)""")
         con.execute("""CREATE TABLE detections (
             video_id VARCHAR NOT NULL, frame BIGINT NOT NULL, det_id BIGINT NOT NULL,
             class VARCHAR, score DOUBLE, x1 DOUBLE, y1 DOUBLE, x2 DOUBLE, y2 DOUBLE,
@@ -125,7 +126,8 @@ def _telemetry(con: duckdb.DuckDBPyConnection, rows: list[Row]) -> None:
         data = {"video_id": [p["video_id"]] * len(frames), "frame": [f["frame"] for f in frames]}
         for column in _TELEMETRY_COLUMNS:
             data[column] = pa.array([f.get(column) for f in frames], type=pa.float64())
-        sets = ", ".join(f"{c} = b.{c}" for c in _TELEMETRY_COLUMNS)
+        data["local_time"] = pa.array([f.get("timestamp") for f in frames], type=pa.string())
+        sets = ", ".join(f"{c} = b.{c}" for c in (*_TELEMETRY_COLUMNS, "local_time"))
         with registered(con, "_rt_batch", pa.table(data)):
             con.execute(f"""UPDATE frames SET {sets} FROM _rt_batch b
                 WHERE frames.video_id = b.video_id AND frames.frame = b.frame""")

@@ -17,8 +17,7 @@ from wildlift.annotate.fit import (
 )
 from wildlift.errors import InputError
 from wildlift.geometry import OrientedBoxes, axis_angle_to_matrix, is_rotation, quat_to_matrix
-from wildlift.geometry.gravity import up_world
-from wildlift.sim.drone import gimbal_to_rotation
+from wildlift.geometry.gravity import cam2enu_rotation, up_world
 
 PROPERTY = settings(max_examples=40, deadline=None)
 
@@ -111,7 +110,7 @@ def test_the_gimbal_constraint_picks_the_vertical_axis(dims, vertical, pitch, ro
     scale, shift = 0.37, np.array([1.0, -3.0, 2.0])
     points_world = scale * points_enu @ gauge.T + shift
     cam2world = np.eye(4)
-    cam2world[:3, :3] = gauge @ gimbal_to_rotation(yaw, pitch, roll)
+    cam2world[:3, :3] = gauge @ cam2enu_rotation(yaw, pitch, roll)
     up = up_world(cam2world, pitch, roll)
     box = fit_obb(points_world, up, vertical=vertical)
     true_axes = gauge @ box_enu

@@ -62,6 +62,9 @@ def test_ingest_registers_the_video_and_matches_telemetry_by_time(tracked, fligh
         assert f["gimbal_pitch"] == pytest.approx(cam["gimbal_pitch"], abs=0.05)
         assert f["lat"] == pytest.approx(cam["lat"], abs=1e-6)
         assert f["rel_alt"] == pytest.approx(cam["rel_alt"], abs=1e-3)
+        # The cue's own clock (a naive local time) runs with the video's.
+        since = (f["local_time"] - frames[0]["local_time"]).total_seconds()
+        assert since == pytest.approx(f["t"] - frames[0]["t"], abs=2e-3)
 
 
 def test_sampling_at_a_lower_rate_keeps_times_and_source_frames(tmp_path, flight):

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wildlift.geometry import axis_angle_to_matrix, pixel_rays
-from wildlift.sim.drone import gimbal_to_rotation
+from wildlift.geometry.gravity import cam2enu_rotation
 from wildlift.sim.render import (
     ANIMAL_BASE,
     LABEL_GROUND,
@@ -75,7 +75,7 @@ def terrain() -> Terrain:
 def test_ground_hits_lie_on_the_terrain_and_both_solvers_agree(terrain, pitch_deg):
     K = np.array([[120.0, 0, 80], [0, 120.0, 45], [0, 0, 1]])
     rays = pixel_rays(K, 160, 90).reshape(-1, 3)
-    R = gimbal_to_rotation(20.0, pitch_deg, 0.0)
+    R = cam2enu_rotation(20.0, pitch_deg, 0.0)
     origin = np.array([3.0, -20.0, 6.0])
     dirs = rays @ R.T
     fast = ground_hits(terrain, origin, dirs, (90, 160))

@@ -8,15 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pyproj import Geod
 
+from wildlift.geometry.gravity import cam2enu_rotation
 from wildlift.sim import build_scene
-from wildlift.sim.drone import gimbal_to_rotation
-from wildlift.sim.telemetry import EARTH_RADIUS_M, flight_telemetry, srt_text
+from wildlift.sim.telemetry import flight_telemetry, srt_text
 
 DATA = Path(__file__).parents[2] / "data" / "telemetry"
 START = datetime(2023, 1, 15, 9, 30, 0)  # noqa: DTZ001 (DJI writes local time)
 BRACKET = re.compile(r"\[([^\[\]]*)\]")
 PAIR = re.compile(r"([a-z_]+)\s*:\s*(-?[\d.]+)")
+GEOD = Geod(ellps="WGS84")
 
 
 def _cues(text: str) -> list[list[str]]:
@@ -68,8 +70,10 @@ def test_values_are_the_rendered_camera(flight):
         stamp = datetime.strptime(cue[3], "%Y-%m-%d %H:%M:%S.%f")  # noqa: DTZ007
         assert abs((stamp - START).total_seconds() - i / scene.fps) < 1e-3
         v = _fields(cue[4])
-        north = np.radians(v["latitude"] - lat0) * EARTH_RADIUS_M
-        east = np.radians(v["longitude"] - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))
+        # The offset from home on the WGS84 ellipsoid, by PROJ's geodesic.
+        azimuth, _, distance = GEOD.inv(lon0, lat0, v["longitude"], v["latitude"])
+        east = distance * np.sin(np.radians(azimuth))
+        north = distance * np.cos(np.radians(azimuth))
         eye = scene.flight.eye[i]
         assert abs(east - eye[0]) < 0.12 and abs(north - eye[1]) < 0.12  # 6 decimals ~ 11 cm
         assert abs(v["rel_alt"] - (eye[2] - takeoff)) < 1e-3
@@ -98,13 +102,13 @@ def test_the_papers_ground_normal_is_gravity_in_the_camera(flight):
     (180.0, -45.0, (0, -np.sqrt(0.5), -np.sqrt(0.5))),
 ])
 def test_gimbal_angles_follow_dji_conventions(yaw, pitch, forward):
-    R = gimbal_to_rotation(yaw, pitch, 0.0)
+    R = cam2enu_rotation(yaw, pitch, 0.0)
     assert np.allclose(R[:, 2], forward, atol=1e-12)  # camera z looks along the gimbal
     assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
 
 
 def test_roll_lowers_the_right_side():
-    R = gimbal_to_rotation(0.0, 0.0, 10.0)
+    R = cam2enu_rotation(0.0, 0.0, 10.0)
     assert R[2, 0] < 0  # camera x (right) points below the horizon
 
 
@@ -123,7 +127,7 @@ def test_with_roll_the_papers_normal_departs_from_dji_gravity_by_roll_times_1_mi
     # DJI composes yaw, pitch, roll (Z-Y-X), which puts gravity at
     # [sin r cos p, cos r cos p, -sin p] in camera axes; the paper's n_g applies roll first.
     p, r = np.radians(pitch), np.radians(roll)
-    gravity_cam = gimbal_to_rotation(40.0, pitch, roll).T @ np.array([0.0, 0.0, -1.0])
+    gravity_cam = cam2enu_rotation(40.0, pitch, roll).T @ np.array([0.0, 0.0, -1.0])
     assert np.allclose(gravity_cam, [np.sin(r) * np.cos(p), np.cos(r) * np.cos(p), -np.sin(p)])
     n_g = np.array([np.sin(r), np.cos(p) * np.cos(r), -np.sin(p) * np.cos(r)])
     angle = np.degrees(np.arccos(np.clip(n_g @ gravity_cam, -1, 1)))
