@@ -235,6 +235,42 @@ def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     _report(export_mot(data, out_dir), notes=data.notes if where else ())
 
 
+@export.command()
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+def gis(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
+    """Map layers: every box's ground position (WGS84, and the flight's UTM zone) as
+    points, each track as a line and the drone's path, as a GeoPackage (wildlift.gpkg,
+    opens in QGIS) and GeoParquet, with species, coverage grade and viewpoint.
+
+    Needs a video's GPS and gimbal angles (ingest with --telemetry) and the metric scale
+    its fit measured from them; other videos are left out and named.
+
+    Example:
+
+    \b
+        wildlift export gis --store ./survey ./map
+        qgis ./map/wildlift.gpkg
+    """
+    from exporters.gis import export_gis
+
+    data = _select(store_path, videos, where, only_reviewed)
+    result = export_gis(data, out_dir, store_path)
+    click.echo(f"{result.n_boxes} boxes and {result.n_tracks} tracks from {result.n_videos} "
+               f"videos -> {result.out_dir} ({len(result.files)} files, {result.n_bytes:,} "
+               f"bytes); UTM EPSG:{result.utm_epsg}")
+    if result.n_unplaced:
+        click.echo(f"note: {result.n_unplaced} boxes on frames without GPS or gimbal angles "
+                   "were left out", err=True)
+    for video_id, why in result.left_out.items():
+        click.echo(f"note: {video_id} left out: {why}", err=True)
+    for line in data.notes:
+        click.echo(f"note: {line}", err=True)
+
+
 @click.command(context_settings=CONTEXT_SETTINGS)
 @store_option
 @click.argument("out_rrd", type=click.Path(dir_okay=False, path_type=Path))

@@ -325,7 +325,7 @@ class FittingRan(DomainEvent):
     """A fitting run finished; tracks it did not fit are no longer shown."""
 
     EVENT_TYPE: ClassVar[str] = "FittingRan"
-    SCHEMA_VERSION: ClassVar[int] = 2
+    SCHEMA_VERSION: ClassVar[int] = 3
 
     video_id: str
     run_id: str
@@ -334,15 +334,21 @@ class FittingRan(DomainEvent):
     n_tracks: int
     n_boxes: int
     scale: dict[str, Any] | None = None
-    """``{metres_per_unit, spread, n_frames}`` from the telemetry's altitude
-    (`wildlift.annotate.scale`); None when it gives none."""
+    """``{metres_per_unit, spread, n_frames, per_frame: [{frame, metres_per_unit}]}`` from
+    the telemetry's altitude (`wildlift.annotate.scale`); None when it gives none."""
 
 
 def _fitting_v1_v2(payload: dict[str, Any]) -> dict[str, Any]:
     return {**payload, "scale": None}  # v1 runs measured no scale
 
 
+def _fitting_v2_v3(payload: dict[str, Any]) -> dict[str, Any]:
+    scale = payload.get("scale")  # v2 kept the video's scale, not each frame's
+    return {**payload, "scale": scale and {"per_frame": [], **scale}}
+
+
 UPCASTERS["FittingRan", 1] = _fitting_v1_v2
+UPCASTERS["FittingRan", 2] = _fitting_v2_v3
 
 
 @register

@@ -12,6 +12,7 @@ reconstruction's own per-frame scale error).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,10 +39,16 @@ class MetricScale:
     """Relative spread over the frames (1.4826 x the median absolute deviation over the
     median): 0.05 means the frames agree to about 5 %."""
     n_frames: int
+    per_frame: dict[int, float] = dataclasses.field(default_factory=dict)
+    """Each measured frame's own ratio. A feed-forward reconstruction's scale wanders from
+    frame to frame; what one frame places (the map, docs/architecture.md §6.10) is in that
+    frame's units."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"metres_per_unit": self.metres_per_unit, "spread": self.spread,
-                "n_frames": self.n_frames}
+                "n_frames": self.n_frames,
+                "per_frame": [{"frame": f, "metres_per_unit": r}
+                              for f, r in sorted(self.per_frame.items())]}
 
 
 def ground_height(points_world: np.ndarray, up_world: np.ndarray) -> float:
@@ -86,17 +93,17 @@ def metric_scale(height_units: Mapping[int, float], rel_alt_m: Mapping[int, floa
     """The video's scale from each frame's camera height in units and the telemetry's
     altitude in metres (frames missing either, below `MIN_ALTITUDE_M` or with the camera
     at or under the ground are left out); None from fewer than `MIN_FRAMES` frames."""
-    ratios = []
+    ratios = {}
     for frame, units in height_units.items():
         metres = rel_alt_m.get(frame)
         if metres is None or not np.isfinite(metres) or metres < MIN_ALTITUDE_M:
             continue
         if units is None or not units > 0:
             continue
-        ratios.append(metres / units)
+        ratios[int(frame)] = float(metres / units)
     if len(ratios) < MIN_FRAMES:
         return None
-    r = np.array(ratios)
+    r = np.array(list(ratios.values()))
     median = float(np.median(r))
     spread = float(1.4826 * np.median(np.abs(r - median)) / median)
-    return MetricScale(median, spread, len(r))
+    return MetricScale(median, spread, len(r), ratios)

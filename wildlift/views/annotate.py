@@ -49,9 +49,10 @@ _FACES_SQL = ", ".join(f'"{c}"' for c in _FACE_COLUMNS)
 
 class AnnotateProjector(VideoProjector):
     name = "annotate"
-    version = 8
+    version = 9
     tables = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews", "boxes",
-              "face_labels", "history", "track_lineage", "video_scale", "track_dims")
+              "face_labels", "history", "track_lineage", "video_scale", "frame_scale",
+              "track_dims")
     event_types = ("BoxesFitted", "FittingRan", "BoxSet", "KeyframeSet", "FacesLabelled",
                    "BoxReviewed", "TracksMerged", "TrackSplit", "TrackDimsSet")
 
@@ -80,6 +81,8 @@ class AnnotateProjector(VideoProjector):
         # The latest fitting run's metres per reconstruction unit (docs/fitting.md §7).
         con.execute("""CREATE TABLE video_scale (video_id VARCHAR PRIMARY KEY,
             fit_run_id VARCHAR, metres_per_unit DOUBLE, spread DOUBLE, n_frames BIGINT)""")
+        con.execute("""CREATE TABLE frame_scale (video_id VARCHAR NOT NULL,
+            frame BIGINT NOT NULL, metres_per_unit DOUBLE, PRIMARY KEY (video_id, frame))""")
         # The size a person set for a whole track (`TrackDimsSet`).
         con.execute("""CREATE TABLE track_dims (video_id VARCHAR NOT NULL,
             track_id BIGINT NOT NULL, dims DOUBLE[], global_position BIGINT,
@@ -358,10 +361,18 @@ def _fitting_ran(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple)
     # fit is gone from the views, the others are recomputed without them.
     video = p["video_id"]
     con.execute("DELETE FROM video_scale WHERE video_id = ?", [video])
+    con.execute("DELETE FROM frame_scale WHERE video_id = ?", [video])
     if p.get("scale"):
         s = p["scale"]
         con.execute("INSERT INTO video_scale VALUES (?, ?, ?, ?, ?)", [
             video, p["run_id"], s["metres_per_unit"], s["spread"], s["n_frames"]])
+        if s.get("per_frame"):
+            per_frame = pa.table({
+                "video_id": [video] * len(s["per_frame"]),
+                "frame": pa.array([f["frame"] for f in s["per_frame"]], pa.int64()),
+                "metres_per_unit": [float(f["metres_per_unit"]) for f in s["per_frame"]]})
+            with registered(con, "_frame_scale", per_frame):
+                con.execute("INSERT INTO frame_scale SELECT * FROM _frame_scale")
     stale = [t for (t,) in con.execute(
         "SELECT DISTINCT track_id FROM box_fits WHERE video_id = ? AND fit_run_id <> ?",
         [video, p["run_id"]]).fetchall()]
@@ -650,7 +661,7 @@ def _split(con: duckdb.DuckDBPyConnection, p: dict[str, Any], meta: tuple) -> No
 
 _WRITES = {
     "BoxesFitted": ("box_fits", "track_lineage", "boxes", "face_labels"),
-    "FittingRan": ("video_scale", "box_fits", "boxes", "face_labels"),
+    "FittingRan": ("video_scale", "frame_scale", "box_fits", "boxes", "face_labels"),
     "BoxSet": ("box_edits", "boxes", "face_labels", "history"),
     "TrackDimsSet": ("track_dims", "boxes", "face_labels", "history"),
     "KeyframeSet": ("keyframes", "boxes", "face_labels", "history"),
