@@ -116,7 +116,7 @@ def main() -> None:
                                             for s, seed, p in jobs], strict=True)))
     shutil.rmtree(work, ignore_errors=True)
     held = [r for r in done if r["seed"] in seeds]
-    text = [f"_{dt.date.today().isoformat()}, {machine()}; `benchmarks/gis_bench.py --seeds "
+    text = [f"_{dt.datetime.now(dt.UTC).date().isoformat()}, {machine()}; `benchmarks/gis_bench.py --seeds "
             f"{args.seeds} --frames {args.frames}`; every scenario, 512x288, the realistic "
             "reconstruction preset._", "",
             f"Held-out seeds {args.seeds}: each part of the placement off in turn.", "",
