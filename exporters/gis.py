@@ -129,19 +129,17 @@ def export_gis(data: ExportSet, out_dir: Path, store: SessionLike, *,
 
 
 def utm_epsg(lon: float, lat: float) -> int:
-    """The EPSG code of the WGS84 UTM zone holding (lon, lat): 326zz north of the equator,
-    327zz south, with the Norway and Svalbard exceptions as PROJ's database has them."""
-    from pyproj.aoi import AreaOfInterest
-    from pyproj.database import query_utm_crs_info
-
-    found = query_utm_crs_info(datum_name="WGS 84",
-                               area_of_interest=AreaOfInterest(lon, lat, lon, lat))
-    # A point on a zone boundary lies in two; the one whose central meridian is nearer.
-    return int(min(found, key=lambda c: abs(_central_meridian(int(c.code)) - lon)).code)
-
-
-def _central_meridian(epsg: int) -> float:
-    return -183.0 + 6.0 * (epsg % 100)
+    """The EPSG code of the WGS84 UTM zone of (lon, lat): 326zz north of the equator, 327zz
+    south; six-degree zones from 180 W, with the grid's exceptions (zone 32 widened over
+    south-west Norway, 31-37 odd only over Svalbard), which EPSG's areas of use leave out."""
+    if not (-180.0 <= lon <= 180.0 and -80.0 <= lat <= 84.0):
+        raise ExportError(f"({lon}, {lat}) is outside the UTM grid (80 S to 84 N)")
+    zone = min(int((lon + 180.0) // 6) + 1, 60)
+    if 56.0 <= lat < 64.0 and 3.0 <= lon < 12.0:
+        zone = 32
+    elif 72.0 <= lat <= 84.0 and 0.0 <= lon < 42.0:
+        zone = 31 if lon < 9.0 else 33 if lon < 21.0 else 35 if lon < 33.0 else 37
+    return (32600 if lat >= 0 else 32700) + zone
 
 
 def _utm(epsg: int):

@@ -37,11 +37,11 @@ def render_frames(scene: Scene, frames: list[int]) -> Rendered:
 
 
 def fitted_store(flight: Path, store: Path, video_id: str,
-                 tracker: TrackerConfig | None = None) -> FitResult:
+                 tracker: TrackerConfig | None = None, *, telemetry: bool = True) -> FitResult:
     """A new store at ``store`` holding the simulated ``flight`` through ingest (with its
-    SRT), the synthetic reconstruction and segmentation (seed 0), tracking (``tracker``,
-    default the defaults) and the box fit (returned): what the annotation, viewpoint and
-    exporter tests start from."""
+    SRT unless not ``telemetry``), the synthetic reconstruction and segmentation (seed 0),
+    tracking (``tracker``, default the defaults) and the box fit (returned): what the
+    annotation, viewpoint and exporter tests start from."""
     from wildlift import service as store_service
     from wildlift.annotate.service import fit_video
     from wildlift.rt import service
@@ -50,7 +50,8 @@ def fitted_store(flight: Path, store: Path, video_id: str,
     store_service.init_store(store)
     species = sorted({a["species"] for a in
                       json.loads((flight / "scene.json").read_text())["animals"]})
-    service.ingest(store, flight / "video.mp4", telemetry=flight / "video.SRT",
+    service.ingest(store, flight / "video.mp4",
+                   telemetry=flight / "video.SRT" if telemetry else None,
                    prompt=species, video_id=video_id)
     service.reconstruct(store, video_id, reconstruction_backend("synthetic", input_dir=flight))
     service.segment(store, video_id, segmentation_backend("synthetic", input_dir=flight))
