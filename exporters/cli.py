@@ -235,6 +235,31 @@ def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     _report(export_mot(data, out_dir), notes=data.notes if where else ())
 
 
+@export.command()
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+def cvat(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
+    """CVAT for video 1.1 XML of the 2D tracks (mask boxes), one file per video, for a
+    CVAT task made from the whole video.
+
+    Frames are the video's frame numbers (each sampled frame's source_frame); every mask
+    box is a keyframe, a gap or a track's end an outside box; the boxes a person set carry
+    the attribute manual=true.
+
+    Example:
+
+    \b
+        wildlift export cvat --store ./survey ./cvat --video DJI_0068
+    """
+    from exporters.cvat import export_cvat
+
+    data = _select(store_path, videos, where, only_reviewed)
+    _report(export_cvat(data, out_dir), notes=data.notes if where else ())
+
+
 @click.command(context_settings=CONTEXT_SETTINGS)
 @store_option
 @click.argument("out_rrd", type=click.Path(dir_okay=False, path_type=Path))

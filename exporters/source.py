@@ -121,6 +121,11 @@ class VideoExport:
     scale: float = 1.0
     """What the boxes and camera positions were multiplied by (`in_metres`): 1 in
     reconstruction units, else metres per unit."""
+    source_frames: dict[int, int] = field(default_factory=dict)
+    """``{frame: source_frame}`` of every sampled frame (camera or not): the frame's index
+    in the video file."""
+    n_frames: int = 0
+    """The video file's frame count (the ``videos`` view; 0 where unknown)."""
 
     def rows_at(self, frame: int) -> np.ndarray:
         return np.nonzero(self.frames == frame)[0]
@@ -227,7 +232,10 @@ def _video(session: Session, video_id: str, selected: str) -> VideoExport | None
         boxes=chosen.semantic(), sources=chosen.sources, reviewed=chosen.reviewed,
         rles=chosen.rles, bbox2d=chosen.bbox2d, scores=chosen.scores,
         occlusion_pct=chosen.occlusion_pct, unlabelled=_unlabelled(left_out, unboxed, species),
-        metres_per_unit=reads.video_scale(session, video_id))
+        metres_per_unit=reads.video_scale(session, video_id),
+        source_frames={f.frame: f.source_frame for f in record.frames},
+        n_frames=int(session.rows("SELECT n_frames FROM videos WHERE video_id = ?",
+                                  [video_id])[0]["n_frames"] or 0))
 
 
 def _unlabelled(left_out: BoxTable, unboxed: list[dict[str, Any]],

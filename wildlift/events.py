@@ -541,3 +541,44 @@ class ViewpointsRan(DomainEvent):
     """The log position the run read the boxes and face labels at."""
     n_tracks: int
     n_frames: int
+
+
+# --- Interchange: tracks made elsewhere (video stream) -----------------------------------
+
+
+@register
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TracksImported(DomainEvent):
+    """Someone else's tracks of the video (a CVAT for video 1.1 file), matched box by box
+    to our detections (`wildlift.interchange.cvat`); our tracks are not changed."""
+
+    EVENT_TYPE: ClassVar[str] = "TracksImported"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    video_id: str
+    import_id: str
+    """UUIDv7 of this import."""
+    file: str
+    """The file's name (no folder)."""
+    sha256: str
+    format: str
+    """``cvat-video-1.1``."""
+    convention: str
+    """How outside boxes were read: ``cvat`` (absent from there) or ``kabr`` (a track's
+    last box is a box)."""
+    min_iou: float
+    seg_run_id: str
+    """The segmentation run whose detections were matched."""
+    n_unsampled: int
+    """Their boxes on video frames that are not sampled frames (not matched)."""
+    n_outside: int
+    """Their outside boxes read as absences."""
+    tracks: list[dict[str, Any]]
+    """``[{cvat_track_id, label, n_boxes, n_unmatched, unmatched_frames}]``: their tracks;
+    boxes on sampled frames, those that matched no detection and their sampled frames."""
+    matches: list[dict[str, Any]]
+    """``[{frame, det_id, cvat_track_id, iou}]``: each detection of ours one of their boxes
+    matched (sampled frame)."""
+    first_frame: int | None = None
+    """The first and last sampled frames with a box of theirs (None: none)."""
+    last_frame: int | None = None

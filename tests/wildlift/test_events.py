@@ -70,6 +70,13 @@ EXAMPLES = {
                                     fit_run_id=RUN, settings={"max_gap": 300}, n_tracks=9,
                                     n_links=2),
     "TrackSplit": ev.TrackSplit(video_id="v1", track_id=1, frame=30, new_track_id=9),
+    "TracksImported": ev.TracksImported(
+        video_id="v1", import_id=RUN, file="DJI_0068.xml", sha256="cd" * 32,
+        format="cvat-video-1.1", convention="kabr", min_iou=0.5, seg_run_id=RUN,
+        n_unsampled=3, n_outside=0, first_frame=0, last_frame=4,
+        tracks=[{"cvat_track_id": 0, "label": "Grevy", "n_boxes": 5, "n_unmatched": 1,
+                 "unmatched_frames": [4]}],
+        matches=[{"frame": 0, "det_id": 2, "cvat_track_id": 0, "iou": 0.91}]),
     "TrackingRan": ev.TrackingRan(video_id="v1", run_id=RUN, seg_run_id=RUN, recon_run_id=RUN,
                                   lift={"iqr_factor": 1.5}, tracker={"delta_max": 8.0},
                                   n_tracks=1, n_assigned=1, n_dropped=0),

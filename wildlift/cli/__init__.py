@@ -174,6 +174,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                "edit undo` on the kept track takes out the links this made into it."),
     "edit": ("wildlift.cli.annotate_commands:edit",
              "Refine boxes: every edit is an event on the track's stream."),
+    "import": ("wildlift.cli.interchange_commands:import_group",
+               "Import tracks made in other tools and compare them with ours."),
     "history": ("wildlift.cli.annotate_commands:history",
                 "Print every event that touched a box: who, when, before and after (JSON "
                 "lines)."),

@@ -2,6 +2,7 @@
 
 from store import Projector
 from wildlift.views.annotate import AnnotateProjector as AnnotateProjector
+from wildlift.views.interchange import InterchangeProjector as InterchangeProjector
 from wildlift.views.notes import NotesProjector as NotesProjector
 from wildlift.views.rt import RtProjector as RtProjector
 from wildlift.views.viewpoint import ViewpointProjector as ViewpointProjector
@@ -9,4 +10,5 @@ from wildlift.views.viewpoint import ViewpointProjector as ViewpointProjector
 
 def projectors() -> list[Projector]:
     """Every WildLIFT projection, in the order they are brought up to date."""
-    return [NotesProjector(), RtProjector(), AnnotateProjector(), ViewpointProjector()]
+    return [NotesProjector(), RtProjector(), AnnotateProjector(), ViewpointProjector(),
+            InterchangeProjector()]

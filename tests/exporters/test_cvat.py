@@ -1,0 +1,206 @@
+"""`export_cvat` on the survey: CVAT for video 1.1 XML that a small XSD of our own accepts
+(CVAT publishes no XSD for the format; its importer and its docs' examples define it), that
+re-implementations of CVAT's importer and of kabr-tools' readers read back as our tracks,
+and a golden file of a tiny export."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from lxml import etree
+
+from exporters.cvat import CvatBox, CvatTask, CvatTrack, cvat_document, export_cvat, video_tracks
+from exporters.source import REVIEWED_SOURCES, load_export
+from wildlift.cli import main
+
+DATA = Path(__file__).parents[1] / "data"
+XSD = DATA / "cvat_video_1_1.xsd"
+GOLDEN = Path(__file__).parent / "golden" / "cvat" / "tiny.xml"
+
+
+@pytest.fixture(scope="module")
+def data(survey):
+    return load_export(survey.store)
+
+
+@pytest.fixture(scope="module")
+def exported(data, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("cvat") / "out"
+    export_cvat(data, out)
+    return out / "herd.xml"
+
+
+# --- re-implementations of the readers (read to learn, never copied) ---------------------
+
+def cvat_import(path: Path) -> dict[int, dict]:
+    """CVAT's importer rules for a track: keep only keyframe boxes; a track is present from
+    a non-outside keyframe until the next outside keyframe, interpolated between."""
+    root = etree.parse(str(path)).getroot()
+    out = {}
+    for track in root.iterfind("track"):
+        shapes = []
+        for box in track.iter("box"):
+            assert {"frame", "outside", "occluded", "keyframe", "xtl", "ytl", "xbr",
+                    "ybr"} <= set(box.attrib)
+            if box.attrib["keyframe"] == "1":
+                shapes.append((int(box.attrib["frame"]), box.attrib["outside"] == "1",
+                               [float(box.attrib[k]) for k in ("xtl", "ytl", "xbr", "ybr")],
+                               {a.attrib["name"]: a.text for a in box.iterfind("attribute")}))
+        out[int(track.attrib["id"])] = {"label": track.attrib["label"], "shapes": shapes}
+    return out
+
+
+def kabr_tracks_extractor(path: Path) -> tuple[int, dict[int, dict[int, list[int]]]]:
+    """kabr-tools' tracks_extractor: meta/task/size, every box, int(float(x))."""
+    root = etree.parse(str(path)).getroot()
+    annotated: dict[int, dict[int, list[int]]] = {}
+    for track in root.iterfind("track"):
+        for box in track.iter("box"):
+            annotated.setdefault(int(box.attrib["frame"]), {})[int(track.attrib["id"])] = [
+                int(float(box.attrib[k])) for k in ("xtl", "ytl", "xbr", "ybr")]
+    size = int("".join(root.find("meta").find("task").find("size").itertext()))
+    return size, annotated
+
+
+def kabr_cvat2ultralytics(path: Path) -> tuple[int, int, int, dict[int, dict[int, list]]]:
+    """kabr-tools' cvat2ultralytics: meta/task size and original_size; boxes up to each
+    track's last keyframe, normalised centre and size."""
+    root = etree.parse(str(path)).getroot()
+    task = root.find("meta").find("task")
+    size = int("".join(task.find("size").itertext()))
+    width = int("".join(task.find("original_size").find("width").itertext()))
+    height = int("".join(task.find("original_size").find("height").itertext()))
+    ends = {}
+    for track in root.iterfind("track"):
+        for box in track.iter("box"):
+            if int(box.attrib["keyframe"]) == 1:
+                ends[int(track.attrib["id"])] = int(box.attrib["frame"])
+    labels: dict[int, dict[int, list]] = {}
+    for track in root.iterfind("track"):
+        ident = int(track.attrib["id"])
+        for box in track.iter("box"):
+            frame = int(box.attrib["frame"])
+            if frame <= ends[ident]:
+                x1, y1, x2, y2 = (float(box.attrib[k]) for k in ("xtl", "ytl", "xbr", "ybr"))
+                labels.setdefault(frame, {})[ident] = [
+                    track.attrib["label"].lower().capitalize(), (x1 + x2) / 2 / width,
+                    (y1 + y2) / 2 / height, (x2 - x1) / width, (y2 - y1) / height]
+    return size, width, height, labels
+
+
+# --- the export ----------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_the_xml_is_valid_against_the_schema_and_deterministic(data, exported, tmp_path):
+    schema = etree.XMLSchema(etree.parse(str(XSD)))
+    doc = etree.parse(str(exported))
+    assert schema.validate(doc), schema.error_log
+    export_cvat(data, tmp_path / "again")
+    assert (tmp_path / "again" / "herd.xml").read_bytes() == exported.read_bytes()
+    text = exported.read_text()
+    assert "<dumped>" not in text and "<created>" not in text  # no dates
+
+
+@pytest.mark.slow
+def test_cvat_reads_our_tracks_at_the_videos_frame_numbers(data, exported):
+    video = data.videos[0]
+    tracks = cvat_import(exported)
+    assert set(tracks) == {int(t) for t in np.unique(video.track_ids)}
+    sampled = sorted(video.source_frames)
+    for track, t in tracks.items():
+        rows = sorted(np.nonzero(video.track_ids == track)[0], key=lambda i: video.frames[i])
+        present = [(f, box) for f, outside, box, _ in t["shapes"] if not outside]
+        assert [f for f, _ in present] == [video.source_frames[int(video.frames[i])]
+                                           for i in rows]
+        for (_, box), i in zip(present, rows, strict=True):
+            np.testing.assert_allclose(box, video.bbox2d[i], atol=0.005)
+        assert t["label"] == video.classes[rows[0]]
+        # An outside keyframe closes every run of sampled frames, except at the last one.
+        frames = [int(video.frames[i]) for i in rows]
+        closing = [f for f, outside, _, _ in t["shapes"] if outside]
+        expected = [video.source_frames[sampled[sampled.index(f) + 1]] for f in frames
+                    if f != sampled[-1] and sampled[sampled.index(f) + 1] not in frames]
+        assert closing == expected
+    root = etree.parse(str(exported)).getroot()
+    task = root.find("meta/task")
+    assert task.findtext("mode") == "interpolation"
+    assert int(task.findtext("size")) == video.n_frames
+    assert int(task.findtext("stop_frame")) == video.n_frames - 1
+    assert (int(task.findtext("original_size/width")),
+            int(task.findtext("original_size/height"))) == (video.width, video.height)
+    assert sorted(x.text for x in task.iterfind("labels/label/name")) == sorted(
+        set(video.classes))
+
+
+@pytest.mark.slow
+def test_the_box_a_person_set_carries_manual_and_its_track_is_manual(survey, data, exported):
+    video = data.videos[0]
+    tracks = cvat_import(exported)
+    track, frame = survey.edited
+    edited_source = video.source_frames[frame]
+    for ident, t in tracks.items():
+        for f, _outside, _, attrs in t["shapes"]:
+            assert attrs["manual"] == ("true" if (ident, f) == (track, edited_source)
+                                       else "false")
+    sources = {int(x.attrib["id"]): x.attrib["source"]
+               for x in etree.parse(str(exported)).getroot().iterfind("track")}
+    manual = {int(t) for t, s in zip(video.track_ids, video.sources, strict=True)
+              if s in REVIEWED_SOURCES}
+    assert {t for t, s in sources.items() if s == "manual"} == manual == {track}
+
+
+@pytest.mark.slow
+def test_kabr_tools_readers_read_the_file(data, exported):
+    video = data.videos[0]
+    size, annotated = kabr_tracks_extractor(exported)
+    assert size == video.n_frames and max(annotated) < size
+    for i in range(len(video.frames)):
+        source = video.source_frames[int(video.frames[i])]
+        assert annotated[source][int(video.track_ids[i])] == [
+            int(float(f"{v:.2f}")) for v in video.bbox2d[i]]
+    size, width, height, labels = kabr_cvat2ultralytics(exported)
+    assert (width, height) == (video.width, video.height)
+    some = labels[video.source_frames[int(video.frames[0])]][int(video.track_ids[0])]
+    assert some[0] == video.classes[0].capitalize() and 0 < some[1] < 1 and 0 < some[3] < 1
+
+
+def test_golden_tiny_export():
+    task = CvatTask("DJI_0068", 300, 5472, 3078, "DJI_0068.MP4", ["zebra"])
+    tracks = [CvatTrack(1, "zebra", "manual", [
+        CvatBox(0, 2011, 1883, 2133.5, 1978, manual=True), CvatBox(10, 2012, 1882, 2134, 1978),
+        CvatBox(20, 2012, 1882, 2134, 1978, outside=True), CvatBox(40, 2013.25, 1882, 2135, 1977),
+    ]), CvatTrack(2, "zebra", "auto", [CvatBox(10, 2513, 1921, 2615, 1991)])]
+    text = cvat_document(task, tracks)
+    if os.environ.get("WILDLIFT_UPDATE_GOLDEN") == "1":
+        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+        GOLDEN.write_text(text)
+    if not GOLDEN.is_file():
+        pytest.fail(f"no golden file {GOLDEN}: run with WILDLIFT_UPDATE_GOLDEN=1")
+    assert text == GOLDEN.read_text()
+    schema = etree.XMLSchema(etree.parse(str(XSD)))
+    assert schema.validate(etree.fromstring(text.encode())), schema.error_log
+
+
+@pytest.mark.slow
+def test_the_command_writes_one_file_per_video(survey, tmp_path):
+    result = CliRunner().invoke(main, ["export", "cvat", "--store", str(survey.store),
+                                       str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert "boxes from 1 videos" in result.stdout
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["herd.xml"]
+
+
+@pytest.mark.slow
+def test_video_tracks_leave_out_boxes_without_a_mask(data):
+    from dataclasses import replace
+
+    video = data.videos[0]
+    bbox = video.bbox2d.copy()
+    bbox[0] = np.nan
+    _, tracks = video_tracks(replace(video, bbox2d=bbox))
+    n = sum(1 for t in tracks for b in t.boxes if not b.outside)
+    assert n == len(video.frames) - 1
