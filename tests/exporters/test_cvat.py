@@ -204,3 +204,112 @@ def test_video_tracks_leave_out_boxes_without_a_mask(data):
     _, tracks = video_tracks(replace(video, bbox2d=bbox))
     n = sum(1 for t in tracks for b in t.boxes if not b.outside)
     assert n == len(video.frames) - 1
+
+
+# --- import back into the same video ------------------------------------------------------
+
+@pytest.fixture
+def store_copy(survey, tmp_path):
+    import shutil
+
+    store = tmp_path / "store"
+    shutil.copytree(survey.store, store)
+    return store
+
+
+def _head(store: Path) -> int:
+    from wildlift import service as store_service
+
+    with store_service.open_for_reading(store) as opened:
+        return opened.head_position()
+
+
+@pytest.mark.slow
+def test_our_export_imports_back_with_no_disagreement(store_copy, exported, data):
+    from wildlift import reads
+    from wildlift.interchange.cvat import import_cvat, import_report
+
+    report = import_cvat(store_copy, "herd", exported)
+    video = data.videos[0]
+    assert report.convention == "cvat"
+    assert report.n_boxes == report.n_matched == len(video.frames)
+    assert report.n_disagreements == 0 and report.edits == [] and report.switches == []
+    identities = reads.detection_identities(store_copy, "herd")
+    with __import__("wildlift.service", fromlist=["x"]).open_for_reading(store_copy) as o:
+        rows = o.query("SELECT frame, det_id, cvat_track_id, iou FROM imported_tracks "
+                       "WHERE import_id = ?", [report.import_id]).to_pylist()
+    assert len(rows) == len(video.frames)
+    assert all(identities[r["frame"], r["det_id"]] == r["cvat_track_id"] for r in rows)
+    assert min(r["iou"] for r in rows) > 0.99
+    assert import_report(store_copy, "herd").lines() == report.lines()
+
+
+@pytest.mark.slow
+def test_two_tracks_swapped_from_a_frame_on_are_named_with_the_frame(store_copy, exported,
+                                                                    data, tmp_path):
+    from wildlift.interchange.cvat import import_cvat
+
+    video = data.videos[0]
+    root = etree.parse(str(exported)).getroot()
+    frames_of = {int(t.attrib["id"]): {int(b.attrib["frame"]) for b in t.iter("box")
+                                       if b.attrib["outside"] == "0"}
+                 for t in root.iterfind("track")}
+    # Two tracks both seen on at least two sampled frames from one on.
+    pairs = [(a, b) for a in frames_of for b in frames_of if a < b
+             and len(frames_of[a] & frames_of[b]) >= 3]
+    a, b = pairs[0]
+    common = sorted(frames_of[a] & frames_of[b])
+    at = common[1]  # source frame
+    tracks = {int(t.attrib["id"]): t for t in root.iterfind("track")}
+    # Move the boxes of both tracks from `at` on to the other track.
+    moved = {a: [x for x in tracks[a] if int(x.attrib["frame"]) >= at],
+             b: [x for x in tracks[b] if int(x.attrib["frame"]) >= at]}
+    for src in (a, b):
+        for box in moved[src]:
+            tracks[src].remove(box)
+    for src, dst in ((a, b), (b, a)):
+        for box in moved[src]:
+            tracks[dst].append(box)
+    for t in (a, b):
+        tracks[t][:] = sorted(tracks[t], key=lambda x: int(x.attrib["frame"]))
+    swapped = tmp_path / "swapped.xml"
+    swapped.write_bytes(etree.tostring(root, xml_declaration=True, encoding="utf-8"))
+    report = import_cvat(store_copy, "herd", swapped)
+    sampled = {s: f for f, s in video.source_frames.items()}
+    frame = sampled[at]
+    found = {(s.cvat_track_id, s.frame, s.from_track, s.to_track) for s in report.switches}
+    assert (a, frame, a, b) in found and (b, frame, b, a) in found
+    assert any(f"identity switch in their track {a} at frame {frame}" in line
+               for line in report.lines())
+    assert f"wildlift edit split herd {a} {frame}" in report.edits
+
+
+@pytest.mark.slow
+def test_wrong_input_is_one_line_and_writes_nothing(store_copy, exported, tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<annotations><track")
+    wrong_size = tmp_path / "size.xml"
+    wrong_size.write_text(exported.read_text().replace("<width>320</width>",
+                                                       "<width>5472</width>"))
+    past = tmp_path / "past.xml"
+    past.write_text(exported.read_text().replace('<box frame="', '<box frame="9', 1))
+    before = _head(store_copy)
+    cases = [
+        ([str(tmp_path / "missing.xml")], "no such file"),
+        ([str(bad)], "not well-formed XML"),
+        ([str(wrong_size)], "original_size 5472x180"),
+        ([str(past)], "past the end"),
+    ]
+    for args, message in cases:
+        result = CliRunner().invoke(main, ["import", "cvat", "--store", str(store_copy),
+                                           "herd", *args])
+        assert result.exit_code == 1, result.output
+        assert message in result.stderr and result.stderr.count("\n") == 1, result.stderr
+    result = CliRunner().invoke(main, ["import", "cvat", "--store", str(store_copy), "nope",
+                                       str(exported)])
+    assert result.exit_code == 1 and "not in the store" in result.stderr
+    assert _head(store_copy) == before
+    ok = CliRunner().invoke(main, ["import", "cvat", "--store", str(store_copy), "herd",
+                                   str(exported)])
+    assert ok.exit_code == 0, ok.output
+    assert "0 disagreements" in ok.stdout and _head(store_copy) == before + 1

@@ -302,7 +302,8 @@ class ImportReport:
     merged: list[Merged]
     unmatched_ours: list[tuple[int, int, int | None]]
     """(frame, det_id, our track or None) of our detections no box of theirs matched, on
-    the sampled frames from their first box to their last."""
+    the sampled frames from their first box to their last; not those of rejected boxes
+    (a person said they are no animal)."""
     edits: list[str] = field(default_factory=list)
     """The edit commands that would make our tracks theirs (in order; a split's new id is
     the one the store will give if nothing else is split first)."""
@@ -553,8 +554,11 @@ def report_of(store: SessionLike, event: TracksImported) -> ImportReport:
         first, last = event.first_frame, event.last_frame
         detections = ([] if first is None else [
             (r["frame"], r["det_id"]) for r in session.rows(
-                "SELECT frame, det_id FROM detections WHERE video_id = ? AND frame BETWEEN "
-                "? AND ? AND seg_run_id = ?", [video_id, first, last, event.seg_run_id])])
+                "SELECT frame, det_id FROM detections d WHERE video_id = ? AND frame "
+                "BETWEEN ? AND ? AND seg_run_id = ? AND NOT EXISTS (SELECT 1 FROM boxes b "
+                "WHERE b.video_id = d.video_id AND b.frame = d.frame AND b.det_track_id = "
+                "d.track_id AND b.reviewed = 'rejected')",
+                [video_id, first, last, event.seg_run_id])])
         spans = {r["track_id"]: (r["first"], r["last"]) for r in session.rows(
             "SELECT track_id, min(frame) AS first, max(frame) AS last FROM boxes "
             "WHERE video_id = ? GROUP BY track_id", [video_id])}
