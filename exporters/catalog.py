@@ -102,7 +102,7 @@ INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews",
 EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)
 """notes, videos, frames, detections, tracklets, rt_runs, boxes, face_labels, history,
 track_lineage, video_scale, face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
-viewpoint_suggestions, viewpoint_runs."""
+viewpoint_suggestions, viewpoint_runs, imported_tracks, track_imports."""
 
 SELECTION_VIEW = "catalog_selection"
 
@@ -113,8 +113,9 @@ SELECTION_RULES: dict[str, str] = {
     **dict.fromkeys(("coverage", "face_summary", "viewpoint_suggestions", "track_lineage"),
                     "track"),
     "tracklets": "tracker track",
-    **dict.fromkeys(("frames", "detections"), "frame"),
-    **dict.fromkeys(("videos", "rt_runs", "viewpoint_runs", "notes", "video_scale"), "video"),
+    **dict.fromkeys(("frames", "detections", "imported_tracks"), "frame"),
+    **dict.fromkeys(("videos", "rt_runs", "viewpoint_runs", "notes", "video_scale",
+                     "track_imports"), "video"),
 }
 """Which rows of each view a filtered catalog keeps (see `RULES`)."""
 
@@ -352,6 +353,25 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
     "notes": {
         "event_id": "the note's event id",
         "text": "the note",
+    },
+    "imported_tracks": {
+        "import_id": "the import (TracksImported) the row came from",
+        "det_id": "our detection one of their boxes matched",
+        "cvat_track_id": "their track (the CVAT file's track id)",
+        "label": "their track's label",
+        "iou": "IoU of their box and our detection's mask box",
+    },
+    "track_imports": {
+        "import_id": "the import (TracksImported)",
+        "file": "the imported file's name",
+        "sha256": "the imported file's sha256",
+        "convention": "how outside boxes were read: cvat or kabr",
+        "min_iou": "the least IoU of a match",
+        "seg_run_id": "the segmentation run whose detections were matched",
+        "cvat_track_id": "their track (the CVAT file's track id)",
+        "label": "their track's label",
+        "n_boxes": "their boxes on our sampled frames",
+        "n_unmatched": "of those, the boxes that matched no detection of ours",
     },
 }
 

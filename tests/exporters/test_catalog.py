@@ -36,7 +36,8 @@ QUERY = ("select video_id, track_id, frame from face_visibility "
 REQUIRED = {"videos", "frames", "detections", "tracklets", "rt_runs", "boxes", "face_labels",
             "history", "track_lineage", "video_scale", "face_visibility", "coverage",
             "face_summary",
-            "exemplars", "frame_viewpoints", "viewpoint_suggestions", "viewpoint_runs", "notes"}
+            "exemplars", "frame_viewpoints", "viewpoint_suggestions", "viewpoint_runs", "notes",
+            "imported_tracks", "track_imports"}
 
 # Run in a fresh interpreter: isolated (-I: no cwd, PYTHONPATH or user site on sys.path),
 # importing duckdb and the standard library only.
