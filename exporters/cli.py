@@ -296,6 +296,65 @@ def gis(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
         click.echo(f"note: {line}", err=True)
 
 
+@export.command()
+@store_option
+@_out
+@_videos
+@_where
+@_reviewed
+@click.option("--per-face", type=int, default=1, show_default=True,
+              help="Exemplar crops of each face per animal (the best first).")
+@click.option("--taxon", "taxa", multiple=True, metavar='SPECIES="Genus epithet"',
+              help='The scientific name Wildbook knows a species by, e.g. zebra="Equus '
+                   'grevyi" (repeatable; common names of the simulator\'s species have '
+                   "defaults, printed).")
+@click.option("--location-id", help="Wildbook's locationID of the survey site.")
+@click.option("--date", help="The encounters' date where the telemetry has no clock "
+                             "(2024-01-31 or 2024-01-31T14:05).")
+def wildbook(store_path: Path, out_dir: Path, videos, where, only_reviewed, per_face, taxa,
+             location_id, date) -> None:
+    """A Wildbook bulk import: per animal (track) an encounter with its exemplar crops per
+    viewpoint (Wildbook viewpoint, quality), and the bilateral completeness of each animal
+    (left and right flank at grade A or B, or where to fly for the missing side).
+
+    Upload wildbook_import.csv with the files in media/ on Wildbook's Bulk Import page.
+
+    Example:
+
+    \b
+        wildlift export wildbook --store ./survey ./wildbook --taxon zebra="Equus grevyi" \\
+            --location-id Mpala
+    """
+    from exporters.wildbook import export_wildbook, parse_date, parse_taxa
+
+    chosen, when = parse_taxa(taxa), parse_date(date)
+    data = _select(store_path, videos, where, only_reviewed)
+    result = export_wildbook(data, out_dir, store_path, per_face=per_face, taxa=chosen,
+                             location_id=location_id, date=when)
+    click.echo(f"{result.n_encounters} encounters with {result.n_media} crops from "
+               f"{len(result.positions)} videos -> {result.out_dir} ({len(result.files)} "
+               f"files, {result.n_bytes:,} bytes)")
+    for species, (genus, epithet) in result.taxa.items():
+        if species not in chosen:
+            click.echo(f"note: {species} written as {genus} {epithet} (--taxon to change)",
+                       err=True)
+    for video_id, source in result.positions.items():
+        if source != "animal":
+            click.echo(f"note: {video_id}: positions are "
+                       f"{'the drone' + chr(39) + 's GPS' if source == 'drone' else 'unknown'}"
+                       " (the map needs GPS, gimbal angles and a metric scale)", err=True)
+    if not location_id:
+        click.echo("note: no --location-id: fill Encounter.locationID before the import",
+                   err=True)
+    complete = sum(b.complete for b in result.bilateral)
+    click.echo(f"bilateral: {complete} of {len(result.bilateral)} animals have both flanks "
+               "at grade A or B")
+    for b in result.bilateral:
+        click.echo(f"  {b.video_id} {b.line()}")
+    for line in data.notes:
+        click.echo(f"note: {line}", err=True)
+
+
 @click.command(context_settings=CONTEXT_SETTINGS)
 @store_option
 @click.argument("out_rrd", type=click.Path(dir_okay=False, path_type=Path))

@@ -43,7 +43,7 @@ import numpy as np
 from exporters.source import ExportSet, VideoExport, inside, prepare_out_dir
 from wildlift.errors import ExportError
 from wildlift.geometry.georef import bearing_deg, offsets_enu
-from wildlift.session import SessionLike, as_session
+from wildlift.session import Session, SessionLike, as_session
 
 GEOPACKAGE = "wildlift.gpkg"
 LAYERS = ("boxes", "tracks", "drone")
@@ -77,23 +77,25 @@ def export_gis(data: ExportSet, out_dir: Path, store: SessionLike, *,
     ``attitude`` as `wildlift.geometry.georef.ATTITUDES`; ``scale`` is ``frame`` (each
     frame's own metres per unit where the fit measured it, else the video's) or ``video``
     (the video's for every frame)."""
-    import geopandas as gpd
-    from pyproj import Geod
-    from shapely import LineString, Point
+    try:
+        import geopandas as gpd
+        from shapely import LineString, Point
+    except ImportError:
+        raise ExportError("the GIS layers need geopandas: pip install 'wildlift[gis]'; "
+                          "nothing was written") from None
 
-    geod = Geod(ellps="WGS84")
     placed: list[tuple[VideoExport, dict[str, np.ndarray], dict[str, Any]]] = []
     left_out: dict[str, str] = {}
     n_unplaced = 0
     session = as_session(store)
     with session.reading():
         for video in data.videos:
-            telemetry = _telemetry(session, video.video_id)
-            why = _unplaceable(video, telemetry)
+            telemetry = telemetry_of(session, video.video_id)
+            why = unplaceable(video, telemetry)
             if why:
                 left_out[video.video_id] = why
                 continue
-            rows = _place(video, telemetry, geod, attitude, scale)
+            rows = place_boxes(video, telemetry, attitude=attitude, scale_mode=scale)
             n_unplaced += len(video.frames) - len(rows["frame"])
             placed.append((video, rows, telemetry | _views(session, video.video_id)))
     if not placed:
@@ -149,7 +151,9 @@ def _utm(epsg: int):
     return lambda lon, lat: transformer.transform(np.asarray(lon), np.asarray(lat))
 
 
-def _telemetry(session, video_id: str) -> dict[str, Any]:
+def telemetry_of(session: Session, video_id: str) -> dict[str, Any]:
+    """What placing ``video_id``'s boxes reads: each frame's telemetry, the video's scale and
+    each frame's own."""
     rows = session.rows(
         "SELECT frame, local_time, lat, lon, rel_alt, abs_alt, gimbal_yaw, gimbal_pitch, "
         "gimbal_roll FROM frames WHERE video_id = ? ORDER BY frame", [video_id])
@@ -162,7 +166,7 @@ def _telemetry(session, video_id: str) -> dict[str, Any]:
             "frame_scale": {r["frame"]: r["metres_per_unit"] for r in per_frame}}
 
 
-def _views(session, video_id: str) -> dict[str, Any]:
+def _views(session: Session, video_id: str) -> dict[str, Any]:
     coverage = session.rows("SELECT track_id, grade, diversity FROM coverage "
                             "WHERE video_id = ?", [video_id])
     views = session.rows("SELECT track_id, frame, wildbook FROM frame_viewpoints "
@@ -176,7 +180,7 @@ def _placeable(frame: dict[str, Any] | None) -> bool:
         "lat", "lon", "abs_alt", "gimbal_yaw", "gimbal_pitch"))
 
 
-def _unplaceable(video: VideoExport, telemetry: dict[str, Any]) -> str | None:
+def unplaceable(video: VideoExport, telemetry: dict[str, Any]) -> str | None:
     """Why the video cannot be placed on a map, None when it can."""
     frames = telemetry["frames"].values()
     if not any(f["lat"] is not None and f["lon"] is not None for f in frames):
@@ -188,10 +192,14 @@ def _unplaceable(video: VideoExport, telemetry: dict[str, Any]) -> str | None:
     return None
 
 
-def _place(video: VideoExport, telemetry: dict[str, Any], geod, attitude: str,
-           scale_mode: str) -> dict[str, np.ndarray]:
+def place_boxes(video: VideoExport, telemetry: dict[str, Any], *, attitude: str = "frame",
+                scale_mode: str = "frame") -> dict[str, np.ndarray]:
     """The video's boxes on frames with GPS and gimbal: their rows in ``video``, ground
-    longitude, latitude and altitude, heading and size in metres."""
+    longitude, latitude and altitude, heading and size in metres (``telemetry`` from
+    `telemetry_of`; ``attitude`` and ``scale_mode`` as `export_gis`'s)."""
+    from pyproj import Geod
+
+    geod = Geod(ellps="WGS84")
     frames = telemetry["frames"]
     rows = np.array([i for i, f in enumerate(video.frames.tolist())
                      if _placeable(frames.get(f)) and f in video.cameras], dtype=np.int64)

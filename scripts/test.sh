@@ -5,7 +5,7 @@ cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet torch==2.13.0
-.venv/bin/python -m pip install --quiet -e '.[dev,models,ray,eval]'
+.venv/bin/python -m pip install --quiet -e '.[dev,models,ray,eval,gis]'
 # TrackEval scores the tracking and Roboflow's trackers are the baselines; both without
 # their dependencies, because they ask for the GUI build of OpenCV, which would displace the
 # headless one (the eval extra lists what they import).

@@ -123,3 +123,36 @@ def suggest(box: OrientedBoxes, face: str, *, elevation_deg: float = 30.0,
         if elevation_world < 89.9:
             bearing = compass_bearing(direction, cam2world, gimbal_yaw_deg, up)
     return Suggestion(face, az, el, direction, bearing, elevation_world)
+
+
+_COMPASS = ("N", "NNE", "NE", "ENE", "E", "ESE", "SE", "SSE", "S", "SSW", "SW", "WSW", "W",
+            "WNW", "NW", "NNW")
+
+
+_SIDES = {"front": "in front of it", "frontleft": "ahead on its left", "left": "on its left",
+          "backleft": "behind on its left", "back": "behind it",
+          "backright": "behind on its right", "right": "on its right",
+          "frontright": "ahead on its right"}
+"""The Wildbook ring's sectors (`RING`) in words."""
+
+
+def on_the_animal(azimuth: float | None, elevation: float) -> str:
+    """Where the camera goes in the animal's own directions."""
+    if azimuth is None:
+        return f"straight above it (elevation {elevation:.0f}°)"
+    side = _SIDES[RING[round(azimuth / 45.0) % 8]]
+    whole = round(azimuth)
+    # Signed only where the sign says left (+) or right (-): ahead is 0, behind 180.
+    signed = f"{abs(whole)}" if whole in (0, 180, -180) else f"{whole:+d}"
+    return f"{side}, {elevation:.0f}° up (azimuth {signed}°)"
+
+
+def by_compass(bearing: float | None, elevation_world: float | None) -> str:
+    """Where the camera goes by the compass, from the animal (a ``viewpoint_suggestions``
+    row's ``bearing_deg`` and ``elevation_world_deg``)."""
+    if elevation_world is None:
+        return "unknown: no gimbal yaw in the telemetry"
+    if bearing is None:
+        return "overhead"
+    point = _COMPASS[round(bearing / 22.5) % 16]
+    return f"{bearing:.0f}° ({point}) from the animal, {elevation_world:.0f}° above the horizon"

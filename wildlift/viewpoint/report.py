@@ -30,7 +30,7 @@ from wildlift.rt.video import read_frames
 from wildlift.session import as_session
 from wildlift.viewpoint import plots
 from wildlift.viewpoint.coverage import GradeSettings
-from wildlift.viewpoint.directions import RING
+from wildlift.viewpoint.directions import by_compass, on_the_animal
 from wildlift.viewpoint.service import Scene, ViewpointSettings, load_scene
 from wildlift.viewpoint.visibility import VIEW_FACES, QualitySettings
 from wildlift.views.annotate import track_classes
@@ -452,37 +452,6 @@ def _link_to_terms() -> str:
             'thresholds, under <a href="#terms">How to read this report</a>.</p>')
 
 
-_COMPASS = ("N", "NNE", "NE", "ENE", "E", "ESE", "SE", "SSE", "S", "SSW", "SW", "WSW", "W",
-            "WNW", "NW", "NNW")
-
-
-_SIDES = {"front": "in front of it", "frontleft": "ahead on its left", "left": "on its left",
-          "backleft": "behind on its left", "back": "behind it",
-          "backright": "behind on its right", "right": "on its right",
-          "frontright": "ahead on its right"}
-"""The Wildbook ring's sectors (`directions.RING`) in words."""
-
-
-def _on_the_animal(azimuth: float | None, elevation: float) -> str:
-    """Where the camera goes in the animal's own directions."""
-    if azimuth is None:
-        return f"straight above it (elevation {elevation:.0f}°)"
-    side = _SIDES[RING[round(azimuth / 45.0) % 8]]
-    whole = round(azimuth)
-    # Signed only where the sign says left (+) or right (-): ahead is 0, behind 180.
-    signed = f"{abs(whole)}" if whole in (0, 180, -180) else f"{whole:+d}"
-    return f"{side}, {elevation:.0f}° up (azimuth {signed}°)"
-
-
-def _by_compass(bearing: float | None, elevation_world: float | None) -> str:
-    if elevation_world is None:
-        return "unknown: no gimbal yaw in the telemetry"
-    if bearing is None:
-        return "overhead"
-    point = _COMPASS[round(bearing / 22.5) % 16]
-    return f"{bearing:.0f}° ({point}) from the animal, {elevation_world:.0f}° above the horizon"
-
-
 def _suggestion_table(suggestions: list[dict[str, Any]], face_rows: list[dict[str, Any]],
                       grades: GradeSettings, classes: dict[int, str], *,
                       per_track: bool) -> str:
@@ -496,9 +465,9 @@ def _suggestion_table(suggestions: list[dict[str, Any]], face_rows: list[dict[st
                f"seen, never well (best Q {_number(max_q)}, under {grades.covered_q:g})")
         cells = [] if per_track else [(_track_link(s["track_id"]), True),
                                       classes.get(s["track_id"])]
-        rows.append((*cells, s["face"], why, _on_the_animal(s["azimuth_deg"],
+        rows.append((*cells, s["face"], why, on_the_animal(s["azimuth_deg"],
                                                              s["elevation_deg"]),
-                     _by_compass(s["bearing_deg"], s["elevation_world_deg"]),
+                     by_compass(s["bearing_deg"], s["elevation_world_deg"]),
                      f"frame {s['frame']}"))
     header = ("face to capture", "why", "camera, on the animal", "camera, by the compass",
               "animal's heading at")

@@ -13,7 +13,9 @@ from wildlift.geometry.gravity import up_world
 from wildlift.sim import build_scene
 from wildlift.viewpoint.directions import (
     body_directions,
+    by_compass,
     compass_bearing,
+    on_the_animal,
     suggest,
     wildbook_viewpoint,
 )
@@ -76,3 +78,14 @@ def test_suggestions_point_at_the_face_from_above():
         suggest(box, "bottom")
     with pytest.raises(InputError):
         suggest(box, "left", elevation_deg=95)
+
+
+def test_compass_points_and_sides_read_as_words():
+    assert by_compass(337.0, 30.0) == "337° (NNW) from the animal, 30° above the horizon"
+    assert by_compass(None, 90.0) == "overhead"
+    assert by_compass(None, None).startswith("unknown")
+    assert on_the_animal(90.0, 30.0) == "on its left, 30° up (azimuth +90°)"
+    assert on_the_animal(180.0, 30.0) == "behind it, 30° up (azimuth 180°)"
+    assert on_the_animal(0.0, 30.0) == "in front of it, 30° up (azimuth 0°)"
+    assert on_the_animal(-90.0, 30.0) == "on its right, 30° up (azimuth -90°)"
+    assert on_the_animal(None, 90.0).startswith("straight above it")

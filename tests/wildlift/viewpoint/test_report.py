@@ -148,17 +148,6 @@ def test_where_to_fly_next_lists_every_suggestion_readably(store, drawn):
             s["face"] for s in rows if s["track_id"] == track)
 
 
-def test_compass_points_and_sides_read_as_words():
-    assert report._by_compass(337.0, 30.0) == "337° (NNW) from the animal, 30° above the horizon"
-    assert report._by_compass(None, 90.0) == "overhead"
-    assert report._by_compass(None, None).startswith("unknown")
-    assert report._on_the_animal(90.0, 30.0) == "on its left, 30° up (azimuth +90°)"
-    assert report._on_the_animal(180.0, 30.0) == "behind it, 30° up (azimuth 180°)"
-    assert report._on_the_animal(0.0, 30.0) == "in front of it, 30° up (azimuth 0°)"
-    assert report._on_the_animal(-90.0, 30.0) == "on its right, 30° up (azimuth -90°)"
-    assert report._on_the_animal(None, 90.0).startswith("straight above it")
-
-
 # ----------------------------------------------------------------------------- the pictures
 
 
