@@ -2,14 +2,14 @@
 
 It renders a scene (`wildlift.sim.simulate`), runs every stage on it with the synthetic
 backends (`wildlift.pipeline.run_video`), draws the viewpoint report, exports KITTI,
-Omni3D, the catalog and a Rerun recording, answers a few questions in SQL through the
-store, and prints the commands to try next. Everything goes under one new or empty
-folder::
+Omni3D, the catalog, the map layers and a Rerun recording, prints each animal's bilateral
+completeness, answers a few questions in SQL through the store, and prints the commands to
+try next. Everything goes under one new or empty folder::
 
     OUT/flight/                 the rendered flight (video.mp4, video.SRT, ground truth, ...)
     OUT/store/                  the event store
     OUT/report/<video>/         the viewpoint report (index.html, PNG, PDF)
-    OUT/kitti/  OUT/omni3d/  OUT/catalog/  OUT/replay.rrd
+    OUT/kitti/  OUT/omni3d/  OUT/catalog/  OUT/map/  OUT/replay.rrd
 
 `demo` is the Python call (it returns a `DemoResult`); `demo_command` is the click command
 ``wildlift demo``, plugged into the ``wildlift`` command through the ``wildlift.commands``
@@ -83,8 +83,12 @@ class DemoResult:
     kitti: Path
     omni3d: Path
     catalog: Path
+    map: Path | None
+    """The GIS layers' folder; None without geopandas (the ``gis`` extra)."""
     replay: Path
     """The Rerun recording (.rrd)."""
+    bilateral: list[Any]
+    """Each animal's `wildlift.viewpoint.bilateral.Bilateral`."""
     run: Any
     """The pipeline's `wildlift.pipeline.RunReport`."""
     answers: dict[str, list[dict[str, Any]]]
@@ -162,6 +166,9 @@ def next_commands(out_dir: Path, video_id: str) -> list[str]:
         f"cd {q(str(out_dir / 'catalog'))} && duckdb catalog.duckdb -c \"{LEFT_FLANK_A.sql}\"",
         f"wildlift query --store {q(str(out_dir / 'store'))} "
         "\"SELECT * FROM viewpoint_suggestions\"",
+        f"qgis {q(str(out_dir / 'map' / 'wildlift.gpkg'))}",
+        f"wildlift export wildbook --store {q(str(out_dir / 'store'))} "
+        f"{q(str(out_dir / 'wildbook'))}",
         f"python -m webbrowser {q(str(out_dir / 'report' / video_id / 'index.html'))}",
     ]
 
@@ -175,12 +182,14 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
     from rich.console import Console
 
     from exporters.catalog import export_catalog
+    from exporters.gis import export_gis
     from exporters.kitti import export_kitti
     from exporters.omni3d import export_omni3d
     from exporters.replay import replay
     from exporters.source import in_metres, load_export
     from wildlift.pipeline import run_video
     from wildlift.sim import simulate
+    from wildlift.viewpoint.bilateral import bilateral
     from wildlift.viewpoint.report import write_report
 
     out_dir = Path(out_dir)
@@ -201,12 +210,12 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
     out_dir.mkdir(parents=True, exist_ok=True)
     flight, store = out_dir / "flight", out_dir / "store"
     video_id = scenario
-    sim = step("render", f"1/8 render the {scenario} flight",
+    sim = step("render", f"1/9 render the {scenario} flight",
                lambda: simulate(flight, scenario, SEED, frames=frames, size=size))
     console.print(sim.line(), markup=False)
 
     options = {"input_dir": flight, "seed": SEED}
-    run = step("pipeline", "2/8 ingest, reconstruct, segment, track, fit, viewpoints",
+    run = step("pipeline", "2/9 ingest, reconstruct, segment, track, fit, viewpoints",
                lambda: run_video(store, flight / "video.mp4", prompt=_species(flight),
                                  telemetry=flight / "video.SRT", video_id=video_id,
                                  reconstruct="synthetic", reconstruct_options=options,
@@ -214,7 +223,7 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
                                  progress=True, console=console))
     console.print(run.table())
 
-    report = step("report", "3/8 viewpoint report",
+    report = step("report", "3/9 viewpoint report",
                   lambda: write_report(store, video_id, out_dir / "report" / video_id))
     console.print(f"report: {report}", markup=False)
 
@@ -222,21 +231,36 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
         console.print(f"{what}: {result.n_boxes} boxes -> {where or result.out_dir} "
                       f"({len(result.files)} files, {result.n_bytes:,} bytes)", markup=False)
 
-    console.rule("[bold]4/8 KITTI[/]", align="left")
+    console.rule("[bold]4/9 KITTI[/]", align="left")
     data, unit = step("read boxes", None, lambda: in_metres(load_export(store), "auto"))
     kitti = step("kitti", None, lambda: export_kitti(data, out_dir / "kitti", store_path=store))
     exported(f"KITTI (in {unit})", kitti)
-    omni3d = step("omni3d", "5/8 Omni3D",
+    omni3d = step("omni3d", "5/9 Omni3D",
                   lambda: export_omni3d(data, out_dir / "omni3d", units=unit))
     exported(f"Omni3D (in {unit})", omni3d)
-    catalog = step("catalog", "6/8 catalog (Parquet + DuckDB)",
+    catalog = step("catalog", "6/9 catalog (Parquet + DuckDB)",
                    lambda: export_catalog(store, out_dir / "catalog"))
     exported("catalog", catalog)
+    layers = step("map", "7/9 map (GeoPackage and GeoParquet)",
+                  lambda: _map(export_gis, load_export(store), out_dir / "map", store))
+    if layers is None:
+        console.print("map: skipped, it needs geopandas: pip install 'wildlift[gis]'",
+                      markup=False)
+    else:
+        console.print(f"map: {layers.n_boxes} boxes and {layers.n_tracks} tracks -> "
+                      f"{layers.out_dir} ({len(layers.files)} files, {layers.n_bytes:,} bytes;"
+                      f" UTM EPSG:{layers.utm_epsg})", markup=False)
     rrd = out_dir / "replay.rrd"
-    recording = step("replay", "7/8 Rerun recording", lambda: replay(store, rrd))
+    recording = step("replay", "8/9 Rerun recording", lambda: replay(store, rrd))
     exported("Rerun recording", recording, rrd)
 
-    answers = step("queries", "8/8 questions to the store", lambda: run_queries(store))
+    answers = step("queries", "9/9 questions to the store", lambda: run_queries(store))
+    flanks = bilateral(store, [video_id])
+    console.print("[bold]Bilateral completeness (left and right flank at grade A or B, "
+                  "what re-identification needs)[/]")
+    for b in flanks:
+        console.print(f"  {b.line()}", markup=False, soft_wrap=True)
+    console.print()
     for query in QUERIES:
         print_answer(console, query, answers[query.title])
 
@@ -247,8 +271,19 @@ def demo(out_dir: Path = DEFAULT_OUT, *, scenario: str = "mixed", frames: int | 
     console.print(_timing_table(seconds))
     return DemoResult(out_dir=out_dir, video_id=video_id, flight=flight, store=store,
                       report=report, kitti=out_dir / "kitti", omni3d=out_dir / "omni3d",
-                      catalog=out_dir / "catalog", replay=rrd, run=run, answers=answers,
+                      catalog=out_dir / "catalog",
+                      map=None if layers is None else layers.out_dir, replay=rrd,
+                      bilateral=flanks, run=run, answers=answers,
                       next_commands=commands, seconds=seconds)
+
+
+def _map(export: Callable[..., Any], data: Any, out: Path, store: Path) -> Any:
+    """The GIS layers, or None where geopandas (the ``gis`` extra) is not installed."""
+    try:
+        import geopandas  # noqa: F401
+    except ImportError:
+        return None
+    return export(data, out, store)
 
 
 def _timing_table(seconds: dict[str, float]) -> Any:
@@ -286,8 +321,9 @@ def demo_command(ctx: click.Context, out_dir: Path, scenario: str, frames: int |
                  size: str, open_tool: bool) -> None:
     """Try all of WildLIFT on a simulated flight, no footage or models needed: render the
     scene, run every stage (synthetic reconstruction and segmentation), draw the viewpoint
-    report, export KITTI, Omni3D, the catalog and a Rerun recording, answer a few
-    questions in SQL, and print what to try next. About two minutes for the default scene.
+    report, export KITTI, Omni3D, the catalog, the map layers and a Rerun recording, print
+    each animal's bilateral completeness, answer a few questions in SQL, and print what to
+    try next. About two minutes for the default scene.
 
     Example:
 

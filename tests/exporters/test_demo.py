@@ -8,12 +8,14 @@ import html
 import re
 from pathlib import Path
 
+import geopandas as gpd
 import pytest
 from click.testing import CliRunner
 
 from exporters.demo import QUERIES, cell_text, demo_command, next_commands
 from wildlift.cli import app_commands
 from wildlift.service import open_for_reading
+from wildlift.viewpoint.bilateral import bilateral
 
 SCENARIO, FRAMES, SIZE = "zebra-crossing", "12", "320x180"
 BAR = r"\s*[│|]\s*"
@@ -49,7 +51,17 @@ def test_every_output_lands_under_the_folder(ran):
     assert (out / "catalog" / "catalog.duckdb").is_file()
     assert (out / "replay.rrd").stat().st_size > 0
     assert sorted(p.name for p in out.iterdir()) == [
-        "catalog", "flight", "kitti", "omni3d", "replay.rrd", "report", "store"]
+        "catalog", "flight", "kitti", "map", "omni3d", "replay.rrd", "report", "store"]
+
+
+@pytest.mark.slow
+def test_the_map_and_the_bilateral_completeness(ran):
+    out, result, _ = ran
+    tracks = gpd.read_file(out / "map" / "wildlift.gpkg", layer="tracks")
+    assert len(tracks) == len(_query(out / "store", "SELECT * FROM coverage"))
+    assert "Bilateral completeness" in result.stdout
+    for b in bilateral(out / "store"):
+        assert b.line() in " ".join(result.stdout.split())
 
 
 @pytest.mark.slow
