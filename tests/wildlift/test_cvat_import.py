@@ -82,9 +82,9 @@ def test_iou_and_the_hungarian_match_per_frame():
 
 def test_the_report_of_jittered_missing_and_swapped_detections():
     """Our detections are DETECTOR1's boxes jittered by up to a pixel, without their
-    track 0's boxes at frames 3 and 4, plus one detection of ours they have no box for;
-    our tracks 10 and 11 follow their 0 and 1 until frame 5, then swap (their 1 ends at
-    frame 20, their 0 goes on to 30 after a gap)."""
+    track 0's boxes at frames 3 and 4, plus one tracked detection of ours they have no box
+    for (and an untracked one); our tracks 10 and 11 follow their 0 and 1 until frame 5,
+    then swap (their 1 ends at frame 20, their 0 goes on to 30 after a gap)."""
     parsed = parse_cvat((KABR / "DETECTOR1_DJI_tracks.xml").read_bytes())
     rng = np.random.default_rng(0)
     keep = ~((parsed.box_tracks == 0) & np.isin(parsed.frames, [3, 4]))
@@ -100,12 +100,15 @@ def test_the_report_of_jittered_missing_and_swapped_detections():
     matched: list[int | None] = [None] * len(parsed.frames)
     for t, o in zip(ti, oi, strict=True):
         matched[t] = int(det_ids[o])
-    extra = (5, 999)  # a detection of ours no box of theirs is
+    extra = (5, 999)  # a detection in our track 10 that no box of theirs is
+    identities[extra] = 10
+    untracked = (6, 998)  # in none of our tracks and none of theirs: they agree
     tracks, switches, merged, unmatched_ours, edits = compare(
         video_id="v", cvat_track_ids=parsed.track_ids, labels=parsed.labels,
         frames=parsed.frames, box_tracks=parsed.box_tracks, matched_det=matched,
         identities=identities,
-        detections=[(int(f), int(d)) for f, d in zip(frames, det_ids, strict=True)] + [extra],
+        detections=[(int(f), int(d)) for f, d in zip(frames, det_ids, strict=True)]
+        + [extra, untracked],
         spans={10: (0, 30), 11: (0, 30)}, next_track_id=12)
     zero, one = tracks
     assert (zero.n_boxes, zero.n_matched, zero.unmatched_frames) == (21, 19, [3, 4])
@@ -115,7 +118,7 @@ def test_the_report_of_jittered_missing_and_swapped_detections():
         (0, 5, 10, 11), (1, 5, 11, 10)]
     assert [(m.track_id, m.parts) for m in merged] == [(10, [(0, 0), (1, 5)]),
                                                         (11, [(1, 0), (0, 5)])]
-    assert unmatched_ours == [(5, 999, None)]
+    assert unmatched_ours == [(5, 999, 10)]
     # Split both at the swap (new ids 12 and 13), then join each first part to the other
     # track's second.
     assert edits == ["wildlift edit split v 10 5", "wildlift edit split v 11 5",

@@ -300,8 +300,8 @@ class ImportReport:
     tracks: list[TheirTrack]
     switches: list[Switch]
     merged: list[Merged]
-    unmatched_ours: list[tuple[int, int, int | None]]
-    """(frame, det_id, our track or None) of our detections no box of theirs matched, on
+    unmatched_ours: list[tuple[int, int, int]]
+    """(frame, det_id, our track) of our tracked detections no box of theirs matched, on
     the sampled frames from their first box to their last; not those of rejected boxes
     (a person said they are no animal)."""
     edits: list[str] = field(default_factory=list)
@@ -348,10 +348,9 @@ class ImportReport:
             parts = ", ".join(f"{c} from {at(f)}" for c, f in m.parts)
             out.append(f"our track {m.track_id} holds their tracks {parts}")
         if self.unmatched_ours:
-            listed = ", ".join(f"{f}/{d}" + (f" (track {t})" if t is not None else "")
-                               for f, d, t in self.unmatched_ours[:10])
+            listed = ", ".join(f"{f}/{d} (track {t})" for f, d, t in self.unmatched_ours[:10])
             more = ", ..." if len(self.unmatched_ours) > 10 else ""
-            out.append(f"{len(self.unmatched_ours)} detections of ours with no box of "
+            out.append(f"{len(self.unmatched_ours)} tracked detections of ours with no box of "
                        f"theirs (frame/det_id): {listed}{more}")
         for command in self.edits:
             out.append(f"fix: {command}")
@@ -363,7 +362,7 @@ def compare(*, video_id: str, cvat_track_ids: list[int], labels: list[str],
             identities: dict[tuple[int, int], int], detections: list[tuple[int, int]],
             spans: dict[int, tuple[int, int]], next_track_id: int
             ) -> tuple[list[TheirTrack], list[Switch], list[Merged],
-                       list[tuple[int, int, int | None]], list[str]]:
+                       list[tuple[int, int, int]], list[str]]:
     """Where their tracks and ours disagree.
 
     ``frames`` and ``box_tracks`` are their boxes on our sampled frames (N rows),
@@ -408,8 +407,10 @@ def compare(*, video_id: str, cvat_track_ids: list[int], labels: list[str],
               for track, parts in sorted(held.items()) if len(parts) > 1]
     matched_keys = {(int(frames[i]), int(d)) for i, d in enumerate(matched_det)
                     if d is not None}
-    unmatched_ours = [(f, d, identities.get((f, d))) for f, d in sorted(detections)
-                      if (f, d) not in matched_keys]
+    # A detection in none of our tracks (dropped, untracked) that they have no box for is
+    # no disagreement: neither side calls it an animal to follow.
+    unmatched_ours = [(f, d, identities[f, d]) for f, d in sorted(detections)
+                      if (f, d) not in matched_keys and (f, d) in identities]
     edits = _fixes(video_id, switches, merged, spans, next_track_id)
     return tracks, switches, merged, unmatched_ours, edits
 
