@@ -73,6 +73,8 @@ class Bilateral:
 def _seen(f: Flank) -> str:
     if f.grade is None:
         return f"{f.face} never scored"
+    if f.grade == "F":
+        return f"{f.face} F"  # no frame shows it at all: naming one would mislead
     return f"{f.face} {f.grade} at frame {f.frame}"
 
 
