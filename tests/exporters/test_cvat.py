@@ -293,9 +293,11 @@ def test_wrong_input_is_one_line_and_writes_nothing(store_copy, exported, tmp_pa
                                                        "<width>5472</width>"))
     past = tmp_path / "past.xml"
     past.write_text(exported.read_text().replace('<box frame="', '<box frame="9', 1))
+    kabr = Path(__file__).parents[1] / "data" / "kabr" / "DETECTOR1_DJI_tracks.xml"
     before = _head(store_copy)
     cases = [
         ([str(tmp_path / "missing.xml")], "no such file"),
+        ([str(kabr)], "42 boxes lie wholly outside the 320x180 frames of 'herd'"),
         ([str(bad)], "not well-formed XML"),
         ([str(wrong_size)], "original_size 5472x180"),
         ([str(past)], "past the end"),

@@ -481,8 +481,9 @@ def import_cvat(store: SessionLike, video_id: str, file: Path, *,
     """Import ``file`` (CVAT for video 1.1) as their tracks of ``video_id``: one
     `TracksImported` on the video's stream, and the report of where they and ours
     disagree. Refused, with nothing written: a file that cannot be read or is not CVAT
-    XML, an ``original_size`` other than the video's, a frame the video does not have, a
-    video not in the store or without detections."""
+    XML, an ``original_size`` other than the video's, a box wholly outside the video's
+    frames (a file for another size: kabr-tools' have no ``original_size``), a frame the
+    video does not have, a video not in the store or without detections."""
     file = Path(file)
     if not 0 < min_iou <= 1:
         raise InputError(f"--min-iou {min_iou:g}: expected a number in (0, 1]")
@@ -505,6 +506,16 @@ def _import(session: Session, video_id: str, file: Path, data: bytes, parsed: Cv
             raise InputError(f"{file}: original_size {w}x{h} is not the size of "
                              f"{video_id!r} ({record.width}x{record.height}); nothing was "
                              "imported")
+        b = parsed.boxes
+        off = (b[:, 0] >= record.width) | (b[:, 1] >= record.height) | (b[:, 2] <= 0) | (
+            b[:, 3] <= 0)
+        if off.any():
+            i = int(np.argmax(off))
+            raise InputError(
+                f"{file}: {int(off.sum())} boxes lie wholly outside the {record.width}x"
+                f"{record.height} frames of {video_id!r} (the first at frame "
+                f"{int(parsed.frames[i])}: {b[i, 0]:g},{b[i, 1]:g}-{b[i, 2]:g},{b[i, 3]:g}); "
+                "is the file for another video or size? Nothing was imported")
         if len(parsed.frames) and n_frames and int(parsed.frames.max()) >= n_frames:
             raise InputError(f"{file}: frame {int(parsed.frames.max())} is past the end of "
                              f"{video_id!r} ({n_frames} frames); nothing was imported")
