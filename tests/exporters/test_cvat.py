@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from lxml import etree
+from support.holder import holding
 
 from exporters.cvat import CvatBox, CvatTask, CvatTrack, cvat_document, export_cvat, video_tracks
 from exporters.source import REVIEWED_SOURCES, load_export
@@ -315,3 +316,22 @@ def test_wrong_input_is_one_line_and_writes_nothing(store_copy, exported, tmp_pa
                                    str(exported)])
     assert ok.exit_code == 0, ok.output
     assert "0 disagreements" in ok.stdout and _head(store_copy) == before + 1
+
+
+@pytest.mark.slow
+def test_an_import_while_another_process_holds_the_store_goes_through_it(store_copy,
+                                                                         exported):
+    setup = f"""
+        from pathlib import Path
+        from wildlift.session import Session
+        held = Session.hold(Path({str(store_copy)!r}))
+        held.__enter__()
+    """
+    before = _head(store_copy)
+    with holding(setup, "held.__exit__(None, None, None)") as holder:
+        result = CliRunner().invoke(main, ["import", "cvat", "--store", str(store_copy),
+                                           "herd", str(exported)])
+        assert result.exit_code == 0, result.output
+        assert result.stdout.strip().splitlines()[-1] == (
+            f"the store is held by process {holder.pid}: the import was applied by it")
+    assert _head(store_copy) == before + 1

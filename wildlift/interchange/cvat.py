@@ -33,6 +33,7 @@ and splits), so the report changes as the tracks are edited while the event stay
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import xml.etree.ElementTree as ET
 from collections import Counter
@@ -47,7 +48,7 @@ from store import AppendBatch, uuid7
 from wildlift import reads
 from wildlift.errors import InputError, shown
 from wildlift.events import TracksImported, video_stream
-from wildlift.session import Session, SessionLike, as_session, default_actor
+from wildlift.session import INBOX_WAIT_S, Session, SessionLike, as_session, default_actor
 
 MANUAL_ATTRIBUTE = "manual"
 """The box attribute `wildlift export cvat` writes: ``true`` where a person set the box."""
@@ -309,6 +310,12 @@ class ImportReport:
     the one the store will give if nothing else is split first)."""
     source_frames: dict[int, int] = field(default_factory=dict)
     """``{sampled frame: video frame}`` for the frames named above."""
+    held_by: int | None = None
+    """The process holding the store when the import went through its inbox."""
+    segment: Path | None = None
+    """That inbox segment."""
+    ingested: bool = False
+    """Whether the holder committed it within `INBOX_WAIT_S`."""
 
     @property
     def n_unmatched_theirs(self) -> int:
@@ -354,6 +361,10 @@ class ImportReport:
                        f"theirs (frame/det_id): {listed}{more}")
         for command in self.edits:
             out.append(f"fix: {command}")
+        if self.segment is not None:
+            out.append(f"the store is held by process {self.held_by}: the import "
+                       + ("was applied by it" if self.ingested else
+                          f"waits in {self.segment} until it takes its inbox"))
         return out
 
 
@@ -552,9 +563,10 @@ def _import(session: Session, video_id: str, file: Path, data: bytes, parsed: Cv
         last_frame=int(frames.max()) if len(frames) else None,
         n_unsampled=int((~on_sampled).sum()), n_outside=parsed.n_outside,
         tracks=track_rows, matches=matches)
-    session.append([AppendBatch(stream_id=video_stream(video_id), events=[
-        event.to_new_event(actor=actor or default_actor())])])
-    return report_of(session, event)
+    outcome = session.append([AppendBatch(stream_id=video_stream(video_id), events=[
+        event.to_new_event(actor=actor or default_actor())])], wait_s=INBOX_WAIT_S)
+    return dataclasses.replace(report_of(session, event), held_by=outcome.held_by,
+                               segment=outcome.segment, ingested=outcome.ingested)
 
 
 def report_of(store: SessionLike, event: TracksImported) -> ImportReport:
