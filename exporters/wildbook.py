@@ -259,7 +259,7 @@ def _plan(session: Session, video: VideoExport, per_face: int,
         "SELECT track_id, frame, face, grade FROM face_visibility WHERE video_id = ?",
         [video.video_id])}
     telemetry = telemetry_of(session, video.video_id)
-    where, positions = _positions(video, telemetry)
+    where, positions = encounter_positions(video, telemetry)
     chosen: dict[int, dict[str, list[dict[str, Any]]]] = {}
     for r in exemplars:
         if (r["track_id"], r["frame"]) not in row_of:
@@ -298,7 +298,7 @@ def _plan(session: Session, video: VideoExport, per_face: int,
     return _Plan(video, encounters, where)
 
 
-def _positions(video: VideoExport, telemetry: dict[str, Any]
+def encounter_positions(video: VideoExport, telemetry: dict[str, Any]
                ) -> tuple[str, dict[int, tuple[float, float]]]:
     """Where each box is (row -> lat, lon), and from what: the animal on the map, else
     the drone's GPS, else nothing."""

@@ -233,14 +233,14 @@ def test_a_species_without_a_binomial_is_refused(unclocked, tmp_path):
 
 def test_without_a_scale_positions_are_the_drones(survey):
     from exporters.gis import telemetry_of
-    from exporters.wildbook import _positions
+    from exporters.wildbook import encounter_positions
     from wildlift.session import Session
 
     video = load_export(survey.store).videos[0]
     telemetry = telemetry_of(Session.open(survey.store), video.video_id)
-    assert _positions(video, telemetry)[0] == "animal"
-    source, where = _positions(video, {**telemetry, "scale": None})
+    assert encounter_positions(video, telemetry)[0] == "animal"
+    source, where = encounter_positions(video, {**telemetry, "scale": None})
     cue = telemetry["frames"][int(video.frames[0])]
     assert source == "drone" and where[0] == (cue["lat"], cue["lon"])
     no_gps = {f: {**c, "lat": None, "lon": None} for f, c in telemetry["frames"].items()}
-    assert _positions(video, {**telemetry, "frames": no_gps}) == ("none", {})
+    assert encounter_positions(video, {**telemetry, "frames": no_gps}) == ("none", {})
