@@ -299,7 +299,7 @@ def _plan(session: Session, video: VideoExport, per_face: int,
 
 
 def encounter_positions(video: VideoExport, telemetry: dict[str, Any]
-               ) -> tuple[str, dict[int, tuple[float, float]]]:
+                        ) -> tuple[str, dict[int, tuple[float, float]]]:
     """Where each box is (row -> lat, lon), and from what: the animal on the map, else
     the drone's GPS, else nothing."""
     if unplaceable(video, telemetry) is None:
