@@ -46,7 +46,17 @@ from wildlift.geometry.georef import bearing_deg, offsets_enu
 from wildlift.session import Session, SessionLike, as_session
 
 GEOPACKAGE = "wildlift.gpkg"
+BOX_COLUMNS = ("video_id", "track_id", "frame", "source_frame", "t", "local_time", "species",
+               "grade", "viewpoint", "occlusion_pct", "heading_deg", "length_m", "width_m",
+               "height_m", "ground_alt_m", "source", "reviewed", "utm_epsg", "utm_e",
+               "utm_n")
+TRACK_COLUMNS = ("video_id", "track_id", "species", "grade", "diversity", "n_boxes",
+                 "first_frame", "last_frame", "start_time", "end_time", "duration_s",
+                 "distance_m", "mean_speed_m_s", "utm_epsg")
+DRONE_COLUMNS = ("video_id", "n_frames", "start_time", "end_time", "distance_m",
+                 "min_rel_alt_m", "max_rel_alt_m")
 LAYERS = ("boxes", "tracks", "drone")
+GEOMETRY_TYPES = {"boxes": "Point", "tracks": "LineString", "drone": "LineString Z"}
 WGS84 = "EPSG:4326"
 
 
@@ -101,6 +111,9 @@ def export_gis(data: ExportSet, out_dir: Path, store: SessionLike, *,
     if not placed:
         reasons = "; ".join(f"{v}: {why}" for v, why in left_out.items())
         raise ExportError(f"nothing to place on a map: {reasons}; nothing was written")
+    if not any(len(r["frame"]) for _, r, _ in placed):
+        raise ExportError("nothing to place on a map: no selected box is on a frame with GPS "
+                          "and gimbal angles; nothing was written")
     lon = np.concatenate([r["lon"] for _, r, _ in placed])
     lat = np.concatenate([r["lat"] for _, r, _ in placed])
     epsg = utm_epsg(float(np.median(lon)), float(np.median(lat)))
@@ -118,16 +131,26 @@ def export_gis(data: ExportSet, out_dir: Path, store: SessionLike, *,
     drone_rows = [dict(r, geometry=LineString(r.pop("_coords"))) for r in drone]
 
     out = prepare_out_dir(out_dir)
-    frames = {"boxes": gpd.GeoDataFrame(point_rows, geometry="geometry", crs=WGS84),
-              "tracks": gpd.GeoDataFrame(line_rows, geometry="geometry", crs=WGS84),
-              "drone": gpd.GeoDataFrame(drone_rows, geometry="geometry", crs=WGS84)}
+    frames = {"boxes": _layer(gpd, point_rows, BOX_COLUMNS),
+              "tracks": _layer(gpd, line_rows, TRACK_COLUMNS),
+              "drone": _layer(gpd, drone_rows, DRONE_COLUMNS)}
     for layer in LAYERS:
         frame = frames[layer]
-        frame.to_file(inside(out, GEOPACKAGE), layer=layer, driver="GPKG", engine="pyogrio")
+        frame.to_file(inside(out, GEOPACKAGE), layer=layer, driver="GPKG", engine="pyogrio",
+                      geometry_type=GEOMETRY_TYPES[layer])
         frame.to_parquet(inside(out, f"{layer}.parquet"), index=False)
     files = sorted(p for p in out.rglob("*") if p.is_file())
     return GisResult(out, files, len(boxes), len(tracks), len(placed), epsg, left_out,
                      n_unplaced)
+
+
+def _layer(gpd: Any, rows: list[dict[str, Any]], columns: tuple[str, ...]) -> Any:
+    """A layer of ``rows`` in ``columns``' order; an empty one keeps its columns (a
+    selection whose tracks have one box each has no lines)."""
+    import pandas as pd
+
+    frame = pd.DataFrame(rows, columns=[*columns, "geometry"])
+    return gpd.GeoDataFrame(frame, geometry="geometry", crs=WGS84)
 
 
 def utm_epsg(lon: float, lat: float) -> int:

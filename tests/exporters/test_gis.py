@@ -95,6 +95,19 @@ def test_the_drone_path_is_the_telemetry(layers, survey):
     np.testing.assert_allclose(line, [[c["lon"], c["lat"], c["abs_alt"]] for c in cues])
 
 
+def test_a_selection_of_single_boxes_has_an_empty_tracks_layer(survey, tmp_path):
+    out = tmp_path / "one-frame"
+    result = CliRunner().invoke(main, ["export", "gis", "--store", str(survey.store), str(out),
+                                       "--where", "b.frame = 3"])
+    assert result.exit_code == 0, result.output
+    assert "0 tracks" in result.output
+    found = {name: kind for name, kind in pyogrio.list_layers(out / GEOPACKAGE)}
+    assert found["tracks"] == "LineString"
+    tracks = gpd.read_file(out / GEOPACKAGE, layer="tracks")
+    assert tracks.empty and {"track_id", "distance_m", "grade"} <= set(tracks.columns)
+    assert (gpd.read_file(out / GEOPACKAGE, layer="boxes")["frame"] == 3).all()
+
+
 @pytest.fixture(scope="module")
 def crossing(tmp_path_factory):
     """A realistic reconstruction of two zebras under a fly-over, fitted."""
