@@ -343,12 +343,16 @@ def wildbook(store_path: Path, out_dir: Path, videos, where, only_reviewed, per_
             click.echo(f"note: {video_id}: positions are "
                        f"{'the drone' + chr(39) + 's GPS' if source == 'drone' else 'unknown'}"
                        " (the map needs GPS, gimbal angles and a metric scale)", err=True)
+    if result.n_without_exemplars:
+        click.echo(f"note: {result.n_without_exemplars} tracks have no exemplar among the "
+                   "exported frames and are not in the sheet", err=True)
     if not location_id:
         click.echo("note: no --location-id: fill Encounter.locationID before the import",
                    err=True)
     complete = sum(b.complete for b in result.bilateral)
+    among = " in the exported frames" if where is not None or only_reviewed else ""
     click.echo(f"bilateral: {complete} of {len(result.bilateral)} animals have both flanks "
-               "at grade A or B")
+               f"at grade A or B{among}")
     for b in result.bilateral:
         click.echo(f"  {b.video_id} {b.line()}")
     for line in data.notes:

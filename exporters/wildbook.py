@@ -105,6 +105,9 @@ class WildbookResult:
     out_dir: Path
     files: list[Path]
     n_encounters: int
+    n_without_exemplars: int
+    """Exported tracks left out of the sheet: none of their exported frames is an
+    exemplar (they are in ``bilateral.csv``)."""
     n_media: int
     bilateral: list[Bilateral]
     taxa: dict[str, tuple[str, str]]
@@ -200,7 +203,7 @@ def export_wildbook(data: ExportSet, out_dir: Path, store: SessionLike, *,
     rows = [flanks[k] for k in sorted(flanks) if k in selected]
     _write_csv(out / BILATERAL, BILATERAL_COLUMNS, [_bilateral_row(b) for b in rows])
     files = sorted(p for p in out.rglob("*") if p.is_file())
-    return WildbookResult(out, files, len(sheet), written, rows,
+    return WildbookResult(out, files, len(sheet), len(selected) - len(sheet), written, rows,
                           {s: chosen[s] for s in species},
                           {p.video.video_id: p.positions for p in plans})
 

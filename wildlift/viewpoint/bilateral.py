@@ -95,6 +95,9 @@ def flank(face: str, rows: Sequence[Mapping[str, Any]],
     if grade not in GOOD:
         if suggestion is not None:
             text = _from_run(suggestion)
+        elif grade == "F":
+            text = (f"not seen in the frames considered: fly on its {face} side, the "
+                    "animal centred")
         elif (best["occlusion_pct"] or 0.0) > occluded_pct:
             text = (f"another animal hides {best['occlusion_pct']:.0f}% of it at its best "
                     f"frame {best['frame']}: fly on its {face} side while it stands clear")

@@ -33,6 +33,11 @@ def test_a_covered_flank_below_b_says_what_held_it_back():
     assert "seen only obliquely" in oblique.suggestion and "Q 0.35" in oblique.suggestion
 
 
+def test_a_flank_the_frames_never_show():
+    f = flank("right", [_row(3, "F", 0.0)], None)
+    assert f.suggestion.startswith("not seen in the frames considered: fly on its right")
+
+
 def test_a_flank_never_scored():
     f = flank("left", [], None)
     assert f.grade is None and "wildlift viewpoints" in f.suggestion
