@@ -8,8 +8,10 @@ the ablation chose the defaults on these) under the ``realistic`` reconstruction
 run through the whole pipeline (`wildlift.pipeline.run_video` with the synthetic backends,
 as `wildlift run` does), and exported with each placement: each frame's own scale and
 gimbal attitude (the default), then each part off in turn (the video's one scale; one
-rotation for the video). The layer is read back with geopandas and scored by
-`wildlift.eval.georef.score_map`: the geodesic distance from each box to its true animal.
+rotation for the video), then with each smoothing of the tracks layer (none, and three
+accelerations). The layers are read back with geopandas and scored by
+`wildlift.eval.georef`: the geodesic distance from each box (and each line vertex) to its
+true animal, and each line's length against the true path's.
 ``--suite`` adds the suite's own flights (seeds 0 and 1) with the defaults, for reporting.
 Two flights at a time in worker processes.
 """
@@ -36,7 +38,7 @@ from store_bench import machine  # noqa: E402
 
 from exporters.gis import export_gis  # noqa: E402
 from exporters.source import load_export  # noqa: E402
-from wildlift.eval.georef import score_map  # noqa: E402
+from wildlift.eval.georef import score_map, score_track_lines  # noqa: E402
 from wildlift.pipeline import run_video  # noqa: E402
 from wildlift.sim import SCENARIOS, simulate  # noqa: E402
 
@@ -47,9 +49,17 @@ PLACEMENTS = {
     "video scale and rotation": {"scale": "video", "attitude": "video"},
 }
 DEFAULT = "per-frame scale and attitude (default)"
+SMOOTHING = {
+    "raw boxes (no smoothing)": {"smoothing": False},
+    "smoothed, acceleration 0.1": {"acceleration": 0.1},
+    "smoothed, acceleration 0.5 (default)": {"acceleration": 0.5},
+    "smoothed, acceleration 2": {"acceleration": 2.0},
+}
+SMOOTH_DEFAULT = "smoothed, acceleration 0.5 (default)"
 
 
-def flight(scenario: str, seed: int, frames: int, work: str, placements: list[str]) -> dict:
+def flight(scenario: str, seed: int, frames: int, work: str, placements: list[str],
+           smoothings: list[str]) -> dict:
     began = time.perf_counter()
     root = Path(work) / f"{scenario}-{seed}"
     sim, store = root / "flight", root / "store"
@@ -60,17 +70,23 @@ def flight(scenario: str, seed: int, frames: int, work: str, placements: list[st
               video_id="v", reconstruct="synthetic", reconstruct_options={"input_dir": sim},
               segment="synthetic", segment_options={"input_dir": sim})
     data = load_export(store)
-    out = {}
+    out, lines = {}, {}
+    layers = root / "map"
     for name in placements:
-        layers = root / "map"
         shutil.rmtree(layers, ignore_errors=True)
         export_gis(data, layers, store, **PLACEMENTS[name])
         scores = score_map(layers / "boxes.parquet", store, "v", sim)
         out[name] = {"error_m": scores.error_m.tolist(),
                      "heading_deg": scores.heading_error_deg.tolist(),
                      "unmatched": scores.unmatched}
+    for name in smoothings:
+        shutil.rmtree(layers, ignore_errors=True)
+        export_gis(data, layers, store, **SMOOTHING[name])
+        line = score_track_lines(layers, store, "v", sim)
+        lines[name] = {"vertex_m": line.vertex_error_m.tolist(),
+                       "ratio": line.length_ratio.tolist()}
     shutil.rmtree(root, ignore_errors=True)
-    return {"scenario": scenario, "seed": seed, "placements": out,
+    return {"scenario": scenario, "seed": seed, "placements": out, "lines": lines,
             "seconds": time.perf_counter() - began}
 
 
@@ -98,6 +114,20 @@ def tables(results: list[dict], placements: list[str]) -> str:
     return "\n".join(lines)
 
 
+LINE_HEADER = ("| | tracks | vertex error, median m | length / true length, median | p10 | "
+               "p90 |\n|---|---|---|---|---|---|")
+
+
+def line_table(results: list[dict], smoothings: list[str]) -> str:
+    lines = [LINE_HEADER]
+    for name in smoothings:
+        v = np.asarray([x for r in results for x in r["lines"][name]["vertex_m"]])
+        q = np.asarray([x for r in results for x in r["lines"][name]["ratio"]])
+        lines.append(f"| {name} | {len(q)} | {np.median(v):.2f} | {np.median(q):.2f} | "
+                     f"{np.quantile(q, 0.1):.2f} | {np.quantile(q, 0.9):.2f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", default="11,12")
@@ -108,23 +138,28 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     scenarios = sorted(SCENARIOS)
     work = tempfile.mkdtemp(prefix="gis-bench-")
-    jobs = [(s, seed, list(PLACEMENTS)) for seed in seeds for s in scenarios]
+    jobs = [(s, seed, list(PLACEMENTS), list(SMOOTHING)) for seed in seeds for s in scenarios]
     if args.suite:
-        jobs += [(s, seed, [DEFAULT]) for seed in (0, 1) for s in scenarios]
+        jobs += [(s, seed, [DEFAULT], [SMOOTH_DEFAULT]) for seed in (0, 1) for s in scenarios]
     with ProcessPoolExecutor(2) as pool:
-        done = list(pool.map(flight, *zip(*[(s, seed, args.frames, work, p)
-                                            for s, seed, p in jobs], strict=True)))
+        done = list(pool.map(flight, *zip(*[(s, seed, args.frames, work, p, m)
+                                            for s, seed, p, m in jobs], strict=True)))
     shutil.rmtree(work, ignore_errors=True)
     held = [r for r in done if r["seed"] in seeds]
     text = [f"_{dt.datetime.now(dt.UTC).date().isoformat()}, {machine()}; `benchmarks/gis_bench.py --seeds "
             f"{args.seeds} --frames {args.frames}`; every scenario, 512x288, the realistic "
             "reconstruction preset._", "",
             f"Held-out seeds {args.seeds}: each part of the placement off in turn.", "",
-            tables(held, list(PLACEMENTS))]
+            tables(held, list(PLACEMENTS)), "",
+            "The tracks layer: each track's line through its boxes, raw or smoothed "
+            "(`wildlift.geometry.smooth`), against the true path through the same frames "
+            "(tracks whose animal walked at least 0.5 m):", "",
+            line_table(held, list(SMOOTHING))]
     suite = [r for r in done if r["seed"] not in seeds]
     if suite:
         text += ["", "The suite's flights (seeds 0 and 1), the default placement, for "
-                 "reporting:", "", tables(suite, [DEFAULT])]
+                 "reporting:", "", tables(suite, [DEFAULT]), "",
+                 line_table(suite, [SMOOTH_DEFAULT])]
     section = "\n".join(text)
     print(section)
     path = args.out

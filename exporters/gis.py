@@ -43,6 +43,7 @@ import numpy as np
 from exporters.source import ExportSet, VideoExport, inside, prepare_out_dir
 from wildlift.errors import ExportError
 from wildlift.geometry.georef import bearing_deg, offsets_enu
+from wildlift.geometry.smooth import ACCELERATION, path_length, smooth_path
 from wildlift.session import Session, SessionLike, as_session
 
 GEOPACKAGE = "wildlift.gpkg"
@@ -58,6 +59,8 @@ DRONE_COLUMNS = ("video_id", "n_frames", "start_time", "end_time", "distance_m",
 LAYERS = ("boxes", "tracks", "drone")
 GEOMETRY_TYPES = {"boxes": "Point", "tracks": "LineString", "drone": "LineString Z"}
 WGS84 = "EPSG:4326"
+SIGMA_FLOOR_M = 0.3
+SIGMA_PER_RANGE = 0.03
 
 
 @dataclass(frozen=True)
@@ -81,12 +84,15 @@ class GisResult:
 
 
 def export_gis(data: ExportSet, out_dir: Path, store: SessionLike, *,
-               attitude: str = "frame", scale: str = "frame") -> GisResult:
+               attitude: str = "frame", scale: str = "frame", smoothing: bool = True,
+               acceleration: float = ACCELERATION) -> GisResult:
     """Write the layers of ``data``'s boxes (an `ExportSet` in reconstruction units) under
     ``out_dir``; ``store`` gives the telemetry, the coverage and the viewpoints.
     ``attitude`` as `wildlift.geometry.georef.ATTITUDES`; ``scale`` is ``frame`` (each
     frame's own metres per unit where the fit measured it, else the video's) or ``video``
-    (the video's for every frame)."""
+    (the video's for every frame); ``smoothing`` draws the tracks through the smoothed
+    path (`wildlift.geometry.smooth.smooth_path`, with ``acceleration``), else through the
+    boxes."""
     try:
         import geopandas as gpd
         from shapely import LineString, Point
@@ -124,7 +130,8 @@ def export_gis(data: ExportSet, out_dir: Path, store: SessionLike, *,
         east, north = to_utm(rows["lon"], rows["lat"])
         for i in range(len(rows["frame"])):
             boxes.append(_box_record(video, rows, extra, i, epsg, east[i], north[i]))
-        tracks += _track_records(video, rows, extra, east, north, epsg)
+        tracks += _track_records(video, rows, extra, east, north, epsg,
+                                 acceleration if smoothing else None)
         drone.append(_drone_record(video.video_id, extra, to_utm))
     point_rows = [dict(r, geometry=Point(r.pop("_lon"), r.pop("_lat"))) for r in boxes]
     line_rows = [dict(r, geometry=LineString(r.pop("_coords"))) for r in tracks]
@@ -167,10 +174,12 @@ def utm_epsg(lon: float, lat: float) -> int:
     return (32600 if lat >= 0 else 32700) + zone
 
 
-def _utm(epsg: int):
+def _utm(epsg: int, *, inverse: bool = False):
+    """lon, lat -> UTM east, north (or back, ``inverse``)."""
     from pyproj import Transformer
 
-    transformer = Transformer.from_crs(WGS84, f"EPSG:{epsg}", always_xy=True)
+    crs = (f"EPSG:{epsg}", WGS84) if inverse else (WGS84, f"EPSG:{epsg}")
+    transformer = Transformer.from_crs(*crs, always_xy=True)
     return lambda lon, lat: transformer.transform(np.asarray(lon), np.asarray(lat))
 
 
@@ -250,6 +259,7 @@ def place_boxes(video: VideoExport, telemetry: dict[str, Any], *, attitude: str 
             "ground_alt": np.array([c["abs_alt"] for c in cues], dtype=float).reshape(-1)
             + offsets[:, 2] - dims[:, 2] / 2,
             "heading": bearing_deg(front[:, 0], front[:, 1]), "dims": dims,
+            "range": np.linalg.norm(offsets, axis=1),
             "time": np.array([c["local_time"] for c in cues], dtype=object)}
 
 
@@ -282,19 +292,32 @@ def _box_record(video: VideoExport, rows: dict[str, np.ndarray], extra: dict[str
         "_lon": float(rows["lon"][i]), "_lat": float(rows["lat"][i])}
 
 
+def position_sigma(range_m: np.ndarray) -> np.ndarray:
+    """A placed box's position error (standard deviation, metres) at ``range_m`` from the
+    drone: `SIGMA_FLOOR_M` plus `SIGMA_PER_RANGE` of the range (a frame's scale error
+    stretches the range; its direction is good to a fraction of a degree)."""
+    return SIGMA_FLOOR_M + SIGMA_PER_RANGE * np.asarray(range_m, dtype=float)
+
+
 def _track_records(video: VideoExport, rows: dict[str, np.ndarray], extra: dict[str, Any],
-                   east: np.ndarray, north: np.ndarray, epsg: int) -> list[dict[str, Any]]:
+                   east: np.ndarray, north: np.ndarray, epsg: int,
+                   acceleration: float | None) -> list[dict[str, Any]]:
     out = []
     tracks = video.track_ids[rows["row"]]
+    from_utm = _utm(epsg, inverse=True)
     for track in np.unique(tracks).tolist():
         mine = np.nonzero(tracks == track)[0]  # frame order: the rows are
         if len(mine) < 2:
             continue
-        times = [video.cameras[int(f)].t for f in rows["frame"][mine]]
-        step = np.hypot(np.diff(east[mine]), np.diff(north[mine]))
+        times = np.array([video.cameras[int(f)].t for f in rows["frame"][mine]])
+        path = np.c_[east[mine], north[mine]]
+        if acceleration is not None:
+            path = smooth_path(times, path, position_sigma(rows["range"][mine]),
+                               acceleration=acceleration)
+        lon, lat = from_utm(path[:, 0], path[:, 1])
         duration = float(times[-1] - times[0])
         coverage = extra["coverage"].get(track)
-        distance = float(step.sum())
+        distance = path_length(path)
         out.append({
             "video_id": video.video_id, "track_id": int(track),
             "species": video.classes[int(rows["row"][mine[0]])],
@@ -306,7 +329,7 @@ def _track_records(video: VideoExport, rows: dict[str, np.ndarray], extra: dict[
             "duration_s": _number(duration), "distance_m": _number(distance, 2),
             "mean_speed_m_s": _number(distance / duration) if duration > 0 else None,
             "utm_epsg": epsg,
-            "_coords": list(zip(rows["lon"][mine].tolist(), rows["lat"][mine].tolist(),
+            "_coords": list(zip(np.asarray(lon).tolist(), np.asarray(lat).tolist(),
                                 strict=True))})
     return out
 

@@ -20,7 +20,7 @@ from exporters.gis import GEOPACKAGE, LAYERS, export_gis, utm_epsg
 from exporters.source import load_export
 from wildlift import service as store_service
 from wildlift.cli import main
-from wildlift.eval.georef import score_map
+from wildlift.eval.georef import score_map, score_track_lines
 from wildlift.sim import simulate
 
 
@@ -74,17 +74,27 @@ def test_every_box_is_a_point_with_its_attributes(layers, survey):
     np.testing.assert_allclose(boxes["utm_n"], north, atol=2e-3)
 
 
-def test_tracks_are_the_boxes_in_frame_order(layers):
+def test_tracks_follow_their_boxes_in_frame_order(layers, survey, tmp_path):
     boxes = gpd.read_file(layers / GEOPACKAGE, layer="boxes")
     tracks = gpd.read_file(layers / GEOPACKAGE, layer="tracks")
-    for track in tracks.itertuples():
+    raw = export_gis(load_export(survey.store), tmp_path / "raw", survey.store,
+                     smoothing=False)
+    unsmoothed = gpd.read_file(raw.out_dir / GEOPACKAGE, layer="tracks")
+    to_utm = Transformer.from_crs(4326, int(tracks["utm_epsg"].iloc[0]), always_xy=True)
+    for track, plain in zip(tracks.itertuples(), unsmoothed.itertuples(), strict=True):
         mine = boxes[boxes["track_id"] == track.track_id].sort_values("frame")
-        line = np.asarray(track.geometry.coords)
-        np.testing.assert_allclose(line, np.c_[mine.geometry.x, mine.geometry.y], atol=1e-9)
         assert (track.n_boxes, track.first_frame, track.last_frame) == (
             len(mine), mine["frame"].min(), mine["frame"].max())
-        steps = np.hypot(np.diff(mine["utm_e"]), np.diff(mine["utm_n"]))
-        assert track.distance_m == pytest.approx(steps.sum(), abs=0.02)
+        # Unsmoothed, the line runs through the boxes; smoothed, it has a vertex at each
+        # and is no longer.
+        np.testing.assert_allclose(np.asarray(plain.geometry.coords),
+                                   np.c_[mine.geometry.x, mine.geometry.y], atol=1e-9)
+        line = np.asarray(track.geometry.coords)
+        assert len(line) == len(mine)
+        east, north = to_utm.transform(line[:, 0], line[:, 1])
+        assert track.distance_m == pytest.approx(
+            np.hypot(np.diff(east), np.diff(north)).sum(), abs=0.02)
+        assert track.distance_m <= plain.distance_m + 1e-6
 
 
 def test_the_drone_path_is_the_telemetry(layers, survey):
@@ -127,6 +137,19 @@ def test_boxes_land_within_metres_of_the_true_animals(crossing, tmp_path):
     # The drone flies 20-40 m away; the realistic reconstruction's scale wanders by a few
     # per cent from frame to frame (docs/architecture.md §6.10).
     assert summary["median_m"] < 1.0 and summary["p90_m"] < 2.5
+
+
+def test_smoothed_tracks_are_about_as_long_as_the_true_paths(crossing, tmp_path):
+    flight, store = crossing
+    data = load_export(store)
+    ratios = {}
+    for smoothing in (True, False):
+        out = tmp_path / str(smoothing)
+        export_gis(data, out, store, smoothing=smoothing)
+        ratios[smoothing] = score_track_lines(out, store, "cross", flight).length_ratio
+    # A metre of jitter a frame makes the raw line several times too long.
+    assert np.median(ratios[False]) > 1.5
+    assert 0.6 < np.median(ratios[True]) < 1.4
 
 
 def test_each_frames_scale_places_better_than_the_videos(crossing, tmp_path):

@@ -11,6 +11,7 @@ and longitude from the GPS home point the way the simulator wrote the telemetry
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,3 +87,66 @@ def _front_bearing(animal: dict) -> float:
     """Compass bearing of the true box's local x (its front) in the ENU world."""
     front = quat_to_matrix(np.array([animal[k] for k in ("qw", "qx", "qy", "qz")]))[:, 0]
     return float(bearing_deg(front[0], front[1]))
+
+
+@dataclass(frozen=True)
+class TrackLineScores:
+    """The ``tracks`` layer of one video against the true paths."""
+
+    vertex_error_m: np.ndarray
+    """(V,) distance of each line vertex (a track's placed box, in frame order) from the
+    true centre of the animal most of the track's masks show, metres."""
+    length_ratio: np.ndarray
+    """(T,) each line's length over the true path's through the same frames."""
+
+    def summary(self) -> dict[str, float]:
+        r = self.length_ratio
+        return {"vertices": len(self.vertex_error_m),
+                "vertex_median_m": float(np.median(self.vertex_error_m)),
+                "tracks": len(r), "length_ratio_median": float(np.median(r)),
+                "length_ratio_p10": float(np.quantile(r, 0.1)),
+                "length_ratio_p90": float(np.quantile(r, 0.9))}
+
+
+def score_track_lines(layers: Path, store: SessionLike, video_id: str, flight_dir: Path
+                      ) -> TrackLineScores:
+    """Score the ``tracks`` layer in ``layers`` (an `exporters.gis` folder: its GeoParquet
+    files) of ``video_id``: each line's vertices are its track's boxes in frame order."""
+    import geopandas as gpd
+    from pyproj import Geod
+
+    tracks = gpd.read_parquet(layers / "tracks.parquet")
+    boxes = gpd.read_parquet(layers / "boxes.parquet")
+    tracks = tracks[tracks["video_id"] == video_id]
+    boxes = boxes[boxes["video_id"] == video_id]
+    votes: dict[int, Counter[int]] = {}
+    for b, m in matched_boxes(store, video_id, flight_dir):
+        if m.track_id is not None:
+            votes.setdefault(b["track_id"], Counter())[m.track_id] += 1
+    home = json.loads((flight_dir / "scene.json").read_text())["home"]
+    animals = pq.read_table(flight_dir / "ground_truth" / "animals.parquet",
+                            columns=["frame", "track_id", "cx", "cy"]).to_pylist()
+    true_at = {(a["frame"], a["track_id"]): (a["cx"], a["cy"]) for a in animals}
+    geod = Geod(ellps="WGS84")
+    errors, ratios = [], []
+    for line in tracks.itertuples():
+        if line.track_id not in votes:
+            continue
+        animal = votes[line.track_id].most_common(1)[0][0]
+        frames = sorted(boxes.loc[boxes["track_id"] == line.track_id, "frame"].tolist())
+        truth = [true_at.get((f, animal)) for f in frames]
+        keep = [i for i, xy in enumerate(truth) if xy is not None]
+        if len(keep) < 2:
+            continue
+        east = np.array([truth[i][0] for i in keep])
+        north = np.array([truth[i][1] for i in keep])
+        lat, lon = enu_to_latlon(east, north, home["lat"], home["lon"])
+        vertices = np.asarray(line.geometry.coords)[keep]
+        _, _, distance = geod.inv(vertices[:, 0], vertices[:, 1], lon, lat)
+        errors += np.asarray(distance, dtype=float).tolist()
+        true_length = float(np.hypot(np.diff(east), np.diff(north)).sum())
+        if true_length > 0.5:  # a standing animal's path has no length to compare
+            ratios.append(geod.line_length(vertices[:, 0], vertices[:, 1]) / true_length)
+    if not errors:
+        raise InputError(f"video {video_id!r}: no track line follows a true animal")
+    return TrackLineScores(np.array(errors), np.array(ratios))
