@@ -24,9 +24,10 @@ Columns, ``boxes``: video_id, track_id, frame, source_frame, t, local_time (the 
 clock, naive local time), species, grade (the track's coverage grade), viewpoint (the
 frame's Wildbook viewpoint), occlusion_pct, heading_deg (the animal's front, compass
 bearing), length_m, width_m, height_m, ground_alt_m, source, reviewed, utm_*.
-``tracks`` (one line per track of two or more placed boxes, in frame order): video_id,
-track_id, species, grade, diversity, n_boxes, first_frame, last_frame, start_time,
-end_time, duration_s, distance_m (along the line, in UTM metres), mean_speed_m_s.
+``tracks`` (one line per track of two or more placed boxes, a vertex at each in frame
+order, on the track's smoothed path: `wildlift.geometry.smooth`): video_id, track_id,
+species, grade, diversity, n_boxes, first_frame, last_frame, start_time, end_time,
+duration_s, distance_m (along the line, in UTM metres), mean_speed_m_s.
 ``drone`` (one line per video, Z = ``abs_alt``): video_id, n_frames, start_time, end_time,
 distance_m, min_rel_alt_m, max_rel_alt_m.
 """

@@ -2,8 +2,9 @@
 
     .venv/bin/python scripts/map_figure.py wildlift-demo/map/wildlift.gpkg docs/map.png
 
-The layers are read with geopandas and drawn in their UTM zone (metres): the drone's path,
-each track's line coloured by species, a dot where each track begins.
+The layers are read with geopandas and drawn in their UTM zone (metres): the drone's path
+(a triangle where it starts: a hover has no line), each track's line coloured by species,
+a dot where each track begins.
 """
 
 from __future__ import annotations
@@ -30,8 +31,9 @@ def main(package: Path, out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7.5, 5.2), dpi=130)
     for line in drone.geometry:
         x, y = line.xy
-        ax.plot([v - origin[0] for v in x], [v - origin[1] for v in y], "--", color="#3b7dd8",
-                lw=1.2, label="drone")
+        x, y = [v - origin[0] for v in x], [v - origin[1] for v in y]
+        ax.plot(x, y, "--", color="#3b7dd8", lw=1.2)
+        ax.plot(x[0], y[0], "^", color="#3b7dd8", ms=7, label="drone (its path dashed)")
     seen = set()
     for row in tracks.itertuples():
         x, y = row.geometry.xy
