@@ -101,8 +101,8 @@ INTERNAL_TABLES = ("box_fits", "box_edits", "keyframes", "face_keys", "reviews",
 
 EXPORTED_TABLES = tuple(t for p in projectors() for t in p.tables if t not in INTERNAL_TABLES)
 """notes, videos, frames, detections, tracklets, rt_runs, boxes, face_labels, history,
-track_lineage, video_scale, face_visibility, coverage, face_summary, exemplars, frame_viewpoints,
-viewpoint_suggestions, viewpoint_runs, imported_tracks, track_imports."""
+track_lineage, video_scale, frame_scale, face_visibility, coverage, face_summary, exemplars,
+frame_viewpoints, viewpoint_suggestions, viewpoint_runs, imported_tracks, track_imports."""
 
 SELECTION_VIEW = "catalog_selection"
 
@@ -113,7 +113,7 @@ SELECTION_RULES: dict[str, str] = {
     **dict.fromkeys(("coverage", "face_summary", "viewpoint_suggestions", "track_lineage"),
                     "track"),
     "tracklets": "tracker track",
-    **dict.fromkeys(("frames", "detections", "imported_tracks"), "frame"),
+    **dict.fromkeys(("frames", "detections", "imported_tracks", "frame_scale"), "frame"),
     **dict.fromkeys(("videos", "rt_runs", "viewpoint_runs", "notes", "video_scale",
                      "track_imports"), "video"),
 }
@@ -354,6 +354,10 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
     "notes": {
         "event_id": "the note's event id",
         "text": "the note",
+    },
+    "frame_scale": {
+        "metres_per_unit": "this frame's metres per reconstruction unit (telemetry altitude "
+                           "over the camera's height above the ground), from the latest fit",
     },
     "imported_tracks": {
         "import_id": "the import (TracksImported) the row came from",

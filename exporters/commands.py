@@ -13,6 +13,7 @@ replay = LazyCommand("replay", "exporters.cli:replay",
 demo = LazyCommand("demo", "exporters.demo:demo_command",
                    "Try all of WildLIFT on a simulated flight, no footage or models needed: "
                    "render the scene, run every stage (synthetic reconstruction and "
-                   "segmentation), draw the viewpoint report, export KITTI, Omni3D, the catalog "
-                   "and a Rerun recording, answer a few questions in SQL, and print what to try "
-                   "next.")
+                   "segmentation), draw the viewpoint report, export KITTI, Omni3D, the "
+                   "catalog, the map layers and a Rerun recording, print each animal's "
+                   "bilateral completeness, answer a few questions in SQL, and print what to "
+                   "try next.")

@@ -34,7 +34,8 @@ from wildlift.service import append_file, open_for_reading
 QUERY = ("select video_id, track_id, frame from face_visibility "
          "where face = 'left' and grade = 'A'")
 REQUIRED = {"videos", "frames", "detections", "tracklets", "rt_runs", "boxes", "face_labels",
-            "history", "track_lineage", "video_scale", "face_visibility", "coverage",
+            "history", "track_lineage", "video_scale", "frame_scale", "face_visibility",
+            "coverage",
             "face_summary",
             "exemplars", "frame_viewpoints", "viewpoint_suggestions", "viewpoint_runs", "notes",
             "imported_tracks", "track_imports"}
