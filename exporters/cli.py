@@ -19,6 +19,13 @@ _where = click.option("--where", help="SQL predicate on boxes (b) and face_visib
                                       "a box is exported when any of its face rows matches.")
 _reviewed = click.option("--only-reviewed", is_flag=True,
                          help="Only boxes a person accepted or set.")
+
+
+def _selection(command):
+    """The options every export takes: the store, the output folder, and which boxes."""
+    for option in (_reviewed, _where, _videos, _out, store_option):
+        command = option(command)
+    return command
 # Checked by the exporter rather than click.Choice, so a bad value is one line like every
 # other refused export.
 _unlabelled = click.option(
@@ -90,11 +97,7 @@ def export() -> None:
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 @_unlabelled
 @_units
 @click.option("--velodyne", is_flag=True,
@@ -128,11 +131,7 @@ def kitti(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabel
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 @_unlabelled
 @_units
 @click.option("--split", default="train", show_default=True, help="Split name in the file.")
@@ -157,11 +156,7 @@ def omni3d(store_path: Path, out_dir: Path, videos, where, only_reviewed, unlabe
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 def catalog(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     """Every view as Parquet (by video), a DuckDB file of views over them, catalog.json.
 
@@ -188,11 +183,7 @@ def catalog(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> No
 
 
 @export.command("csv")
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 @click.option("--reference", metavar="SPECIES=METRES",
               help="Scale each video to metres by a species' body length (the median box "
                    "length of that class), e.g. zebra=2.5, instead of the scale its "
@@ -215,11 +206,7 @@ def csv_(store_path: Path, out_dir: Path, videos, where, only_reviewed, referenc
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     """MOTChallenge text of the 2D tracks (mask boxes), one file per video.
 
@@ -236,11 +223,7 @@ def mot(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 def cvat(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     """CVAT for video 1.1 XML of the 2D tracks (mask boxes), one file per video, for a
     CVAT task made from the whole video.
@@ -261,11 +244,7 @@ def cvat(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 def gis(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
     """Map layers: every box's ground position (WGS84, and the flight's UTM zone) as
     points, each track as a line and the drone's path, as a GeoPackage (wildlift.gpkg,
@@ -297,11 +276,7 @@ def gis(store_path: Path, out_dir: Path, videos, where, only_reviewed) -> None:
 
 
 @export.command()
-@store_option
-@_out
-@_videos
-@_where
-@_reviewed
+@_selection
 @click.option("--per-face", type=int, default=1, show_default=True,
               help="Exemplar crops of each face per animal (the best first).")
 @click.option("--taxon", "taxa", multiple=True, metavar='SPECIES="Genus epithet"',

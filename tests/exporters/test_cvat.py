@@ -5,13 +5,13 @@ and a golden file of a tiny export."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 from lxml import etree
+from support.golden import golden_texts
 from support.holder import holding
 
 from exporters.cvat import CvatBox, CvatTask, CvatTrack, cvat_document, export_cvat, video_tracks
@@ -176,12 +176,7 @@ def test_golden_tiny_export():
         CvatBox(20, 2012, 1882, 2134, 1978, outside=True), CvatBox(40, 2013.25, 1882, 2135, 1977),
     ]), CvatTrack(2, "zebra", "auto", [CvatBox(10, 2513, 1921, 2615, 1991)])]
     text = cvat_document(task, tracks)
-    if os.environ.get("WILDLIFT_UPDATE_GOLDEN") == "1":
-        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-        GOLDEN.write_text(text)
-    if not GOLDEN.is_file():
-        pytest.fail(f"no golden file {GOLDEN}: run with WILDLIFT_UPDATE_GOLDEN=1")
-    assert text == GOLDEN.read_text()
+    assert golden_texts(GOLDEN.parent, {GOLDEN.name: text}) == {GOLDEN.name: text}
     schema = etree.XMLSchema(etree.parse(str(XSD)))
     assert schema.validate(etree.fromstring(text.encode())), schema.error_log
 

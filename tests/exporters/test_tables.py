@@ -8,13 +8,13 @@ import contextlib
 import csv
 import dataclasses
 import io
-import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 import pytest
+from support.golden import golden_texts
 
 from exporters.source import ExportSet, load_export
 from exporters.tables import (
@@ -199,15 +199,7 @@ def test_golden_header_lines(data, tables, mot, tmp_path):
     lines = {name: path.read_text().splitlines(keepends=True)[0] for name, path in ours.items()}
     lines["seqinfo_keys.txt"] = "".join(
         f"{k}\n" for k in _seqinfo(mot / "seqinfo" / "herd.ini"))
-    if os.environ.get("WILDLIFT_UPDATE_GOLDEN") == "1":
-        shutil.rmtree(GOLDEN, ignore_errors=True)
-        GOLDEN.mkdir(parents=True)
-        for name, line in lines.items():
-            (GOLDEN / name).write_text(line)
-    if not GOLDEN.is_dir():
-        pytest.fail(f"no golden files in {GOLDEN}: run with WILDLIFT_UPDATE_GOLDEN=1")
-    for name, line in lines.items():
-        assert line == (GOLDEN / name).read_text(), name
+    assert golden_texts(GOLDEN, lines) == lines
 
 
 # --- MOTChallenge -----------------------------------------------------------------------------

@@ -4,14 +4,13 @@ views, and the bilateral completeness table."""
 from __future__ import annotations
 
 import csv
-import os
 import re
-import shutil
 from pathlib import Path
 
 import cv2
 import pytest
 from click.testing import CliRunner
+from support.golden import golden_texts
 from support.sim import fitted_store
 
 from exporters.gis import export_gis
@@ -161,15 +160,7 @@ def test_where_keeps_only_the_selected_frames(survey, tmp_path):
 def test_golden_headers(export):
     lines = {name: (export / name).read_text().splitlines(keepends=True)[0]
              for name in (MEDIA, BILATERAL)}
-    if os.environ.get("WILDLIFT_UPDATE_GOLDEN") == "1":
-        shutil.rmtree(GOLDEN, ignore_errors=True)
-        GOLDEN.mkdir(parents=True)
-        for name, line in lines.items():
-            (GOLDEN / name).write_text(line)
-    if not GOLDEN.is_dir():
-        pytest.fail(f"no golden files in {GOLDEN}: run with WILDLIFT_UPDATE_GOLDEN=1")
-    for name, line in lines.items():
-        assert line == (GOLDEN / name).read_text(), name
+    assert golden_texts(GOLDEN, lines) == lines
 
 
 @pytest.mark.parametrize(("args", "message"), [
