@@ -212,3 +212,11 @@ def test_utm_zone_is_the_one_proj_places_the_point_in(lon, lat):
     found = {int(c.code) for c in query_utm_crs_info(
         datum_name="WGS 84", area_of_interest=AreaOfInterest(lon, lat, lon, lat))}
     assert utm_epsg(lon, lat) in found
+
+
+def test_without_geopandas_the_export_says_what_to_install(survey, tmp_path, monkeypatch):
+    monkeypatch.setitem(__import__("sys").modules, "geopandas", None)
+    result = CliRunner().invoke(main, ["export", "gis", "--store", str(survey.store),
+                                       str(tmp_path / "map")])
+    assert result.exit_code != 0 and "pip install 'wildlift[gis]'" in result.output
+    assert result.output.count("\n") == 1 and not (tmp_path / "map").exists()
