@@ -171,6 +171,10 @@ def export_wildbook(data: ExportSet, out_dir: Path, store: SessionLike, *,
                "enough)" if runs else "no viewpoint run: run `wildlift viewpoints` first")
         raise ExportError(f"nothing to export: {why}; nothing was written")
 
+    for plan in plans:
+        if plan.encounters and not plan.video.path.is_file():
+            raise InputError(f"{plan.video.path}: the video of {plan.video.video_id!r}, whose "
+                             "frames the crops come from, has moved; nothing was written")
     out = prepare_out_dir(out_dir)
     (out / "media").mkdir()
     n_media = max((len(e.crops) for p in plans for e in p.encounters), default=0)

@@ -4,6 +4,7 @@ views, and the bilateral completeness table."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import re
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from exporters.source import load_export
 from exporters.wildbook import BILATERAL, MEDIA, SHEET, export_wildbook
 from wildlift import service as store_service
 from wildlift.cli import main
+from wildlift.errors import InputError
 from wildlift.sim import simulate
 from wildlift.viewpoint.bilateral import bilateral
 from wildlift.viewpoint.service import compute_viewpoints
@@ -207,6 +209,15 @@ def test_a_video_without_a_clock_needs_a_date(unclocked, tmp_path):
         ("2024", "1", "31", "14", "5")] * len(rows)
     assert rows[0]["Encounter.genus"] == "Equus"
     assert rows[0]["Encounter.decimalLatitude"]  # the map places it: GPS and a scale
+
+
+def test_a_moved_video_is_refused_before_anything_is_written(survey, tmp_path):
+    data = load_export(survey.store)
+    moved = dataclasses.replace(data, videos=[dataclasses.replace(
+        data.videos[0], path=tmp_path / "elsewhere.mp4")])
+    with pytest.raises(InputError, match="has moved; nothing was written"):
+        export_wildbook(moved, tmp_path / "wb", survey.store)
+    assert not (tmp_path / "wb").exists()
 
 
 def test_a_species_without_a_binomial_is_refused(unclocked, tmp_path):
