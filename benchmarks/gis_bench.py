@@ -8,7 +8,7 @@ the ablation chose the defaults on these) under the ``realistic`` reconstruction
 run through the whole pipeline (`wildlift.pipeline.run_video` with the synthetic backends,
 as `wildlift run` does), and exported with each placement: each frame's own scale and
 gimbal attitude (the default), then each part off in turn (the video's one scale; one
-rotation for the video), then with each smoothing of the tracks layer (none, and three
+rotation for the video), then with each smoothing of the tracks layer (none, and four
 accelerations). The layers are read back with geopandas and scored by
 `wildlift.eval.georef`: the geodesic distance from each box (and each line vertex) to its
 true animal, and each line's length against the true path's.
@@ -39,6 +39,7 @@ from store_bench import machine  # noqa: E402
 from exporters.gis import export_gis  # noqa: E402
 from exporters.source import load_export  # noqa: E402
 from wildlift.eval.georef import score_map, score_track_lines  # noqa: E402
+from wildlift.geometry.smooth import ACCELERATION  # noqa: E402
 from wildlift.pipeline import run_video  # noqa: E402
 from wildlift.sim import SCENARIOS, simulate  # noqa: E402
 
@@ -49,13 +50,10 @@ PLACEMENTS = {
     "video scale and rotation": {"scale": "video", "attitude": "video"},
 }
 DEFAULT = "per-frame scale and attitude (default)"
-SMOOTHING = {
-    "raw boxes (no smoothing)": {"smoothing": False},
-    "smoothed, acceleration 0.1": {"acceleration": 0.1},
-    "smoothed, acceleration 0.5 (default)": {"acceleration": 0.5},
-    "smoothed, acceleration 2": {"acceleration": 2.0},
-}
-SMOOTH_DEFAULT = "smoothed, acceleration 0.5 (default)"
+SMOOTHING = {"raw boxes (no smoothing)": {"smoothing": False}} | {
+    f"smoothed, acceleration {a:g}" + (" (default)" if a == ACCELERATION else ""):
+    {"acceleration": a} for a in (0.03, 0.1, 0.5, 2.0)}
+SMOOTH_DEFAULT = f"smoothed, acceleration {ACCELERATION:g} (default)"
 
 
 def flight(scenario: str, seed: int, frames: int, work: str, placements: list[str],

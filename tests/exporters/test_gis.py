@@ -120,10 +120,11 @@ def test_a_selection_of_single_boxes_has_an_empty_tracks_layer(survey, tmp_path)
 
 @pytest.fixture(scope="module")
 def crossing(tmp_path_factory):
-    """A realistic reconstruction of two zebras under a fly-over, fitted."""
+    """A realistic reconstruction of two zebras under a fly-over, fitted: 80 frames, 11 s,
+    enough for a track's path to show through its jitter."""
     work = tmp_path_factory.mktemp("gis-truth")
     flight, store = work / "flight", work / "store"
-    simulate(flight, "zebra-crossing", 3, frames=30, size=(480, 270))
+    simulate(flight, "zebra-crossing", 3, frames=80, size=(400, 224))
     fitted_store(flight, store, "cross")
     return flight, store
 
@@ -133,7 +134,7 @@ def test_boxes_land_within_metres_of_the_true_animals(crossing, tmp_path):
     export_gis(load_export(store), tmp_path / "map", store)
     scores = score_map(tmp_path / "map" / "boxes.parquet", store, "cross", flight)
     summary = scores.summary()
-    assert summary["n"] > 40 and scores.unmatched == 0
+    assert summary["n"] > 150 and scores.unmatched == 0
     # The drone flies 20-40 m away; the realistic reconstruction's scale wanders by a few
     # per cent from frame to frame (docs/architecture.md §6.10).
     assert summary["median_m"] < 1.0 and summary["p90_m"] < 2.5

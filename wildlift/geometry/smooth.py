@@ -14,9 +14,10 @@ import numpy as np
 
 from wildlift.geometry.checks import as_array
 
-ACCELERATION = 0.5
-"""Spectral density of the animals' acceleration, m^2/s^3: a walk that speeds up, slows and
-turns by about a metre per second over a few seconds."""
+ACCELERATION = 0.1
+"""Spectral density of the animals' acceleration, m^2/s^3: a walk that changes its speed by
+about half a metre per second over a few seconds. Chosen on held-out simulator flights
+(EVALUATION.md, "the map": 0.03, 0.1, 0.5 and 2 tried)."""
 
 
 def smooth_path(times: np.ndarray, positions: np.ndarray, sigma: np.ndarray, *,
