@@ -48,7 +48,8 @@ def cvat(store_path: Path, video_id: str, file: Path, min_iou: float, outside: s
     \b
         wildlift import cvat --store ./survey DJI_0068 annotations.xml
         wildlift query --store ./survey "SELECT cvat_track_id, count(*) FROM
-            imported_tracks GROUP BY ALL"
+            imported_tracks WHERE import_id = (SELECT max(import_id) FROM
+            track_imports) GROUP BY ALL"
     """
     from wildlift.interchange.cvat import import_cvat
 
