@@ -18,6 +18,7 @@ from typing import Any
 
 from wildlift.reads import track_classes
 from wildlift.session import SessionLike, as_session
+from wildlift.viewpoint.coverage import GradeSettings
 from wildlift.viewpoint.directions import by_compass, on_the_animal
 
 FLANKS = ("left", "right")
@@ -78,12 +79,16 @@ def _seen(f: Flank) -> str:
     return f"{f.face} {f.grade} at frame {f.frame}"
 
 
+_B_OCCLUSION = GradeSettings().frame_occlusion[1]
+
+
 def flank(face: str, rows: Sequence[Mapping[str, Any]],
-          suggestion: Mapping[str, Any] | None, *, occluded_pct: float = 25.0) -> Flank:
+          suggestion: Mapping[str, Any] | None, *,
+          occluded_pct: float = _B_OCCLUSION) -> Flank:
     """``face``'s flank from its ``face_visibility`` rows (``frame``, ``grade``, ``q``,
     ``occlusion_pct``) and the run's suggestion row for it, if any. The best row is the
     best grade, then the highest Q. ``occluded_pct``: above it, the suggestion blames the
-    occluder (grade B's occlusion limit by default)."""
+    occluder (by default the most occlusion grade B allows)."""
     scored = [r for r in rows if r["grade"] is not None]
     if not scored:
         return Flank(face, None, None, None, None,
