@@ -234,8 +234,7 @@ def _video(session: Session, video_id: str, selected: str) -> VideoExport | None
         occlusion_pct=chosen.occlusion_pct, unlabelled=_unlabelled(left_out, unboxed, species),
         metres_per_unit=reads.video_scale(session, video_id),
         source_frames={f.frame: f.source_frame for f in record.frames},
-        n_frames=int(session.rows("SELECT n_frames FROM videos WHERE video_id = ?",
-                                  [video_id])[0]["n_frames"] or 0))
+        n_frames=record.n_frames)
 
 
 def _unlabelled(left_out: BoxTable, unboxed: list[dict[str, Any]],

@@ -256,15 +256,13 @@ def _plan(session: Session, video: VideoExport, per_face: int,
           date: dt.datetime | None) -> _Plan:
     row_of = {(int(t), int(f)): i for i, (t, f) in enumerate(zip(
         video.track_ids.tolist(), video.frames.tolist(), strict=True))}
+    # Each exemplar with its frame's viewpoint and its face's grade there: the rows the
+    # crops need, not the video's every face row.
     exemplars = session.rows(
-        "SELECT track_id, face, rank, frame, q, e FROM exemplars WHERE video_id = ? "
-        "ORDER BY track_id, face, rank", [video.video_id])
-    views = {(r["track_id"], r["frame"]): r for r in session.rows(
-        "SELECT track_id, frame, wildbook, occlusion_pct FROM frame_viewpoints "
-        "WHERE video_id = ?", [video.video_id])}
-    grades = {(r["track_id"], r["frame"], r["face"]): r["grade"] for r in session.rows(
-        "SELECT track_id, frame, face, grade FROM face_visibility WHERE video_id = ?",
-        [video.video_id])}
+        "SELECT e.track_id, e.face, e.rank, e.frame, e.q, e.e, v.wildbook, v.occlusion_pct, "
+        "fv.grade FROM exemplars e LEFT JOIN frame_viewpoints v USING (video_id, track_id, "
+        "frame) LEFT JOIN face_visibility fv USING (video_id, track_id, frame, face) "
+        "WHERE e.video_id = ? ORDER BY e.track_id, e.face, e.rank", [video.video_id])
     telemetry = telemetry_of(session, video.video_id)
     where, positions = encounter_positions(video, telemetry)
     chosen: dict[int, dict[str, list[dict[str, Any]]]] = {}
@@ -285,13 +283,11 @@ def _plan(session: Session, video: VideoExport, per_face: int,
                 if r["frame"] not in shown_under[face]:
                     continue
                 i = row_of[track, r["frame"]]
-                view = views.get((track, r["frame"]), {})
                 camera = video.cameras[r["frame"]]
                 crops.append(_Crop(
                     f"{video.video_id}_t{track}_{face}_f{r['frame']}.jpg", r["frame"],
-                    int(camera.source_frame), face, rank, view.get("wildbook"), r["q"],
-                    r["e"], view.get("occlusion_pct"), grades.get((track, r["frame"], face)),
-                    _crop_box(video, i), i))
+                    int(camera.source_frame), face, rank, r["wildbook"], r["q"], r["e"],
+                    r["occlusion_pct"], r["grade"], _crop_box(video, i), i))
         crops.sort(key=lambda c: (list(KEYWORD_FACE).index(c.face), c.rank))
         first = min(i for i, t in enumerate(video.track_ids.tolist()) if t == track)
         frame = int(video.frames[first])

@@ -52,6 +52,8 @@ class VideoRecord:
     fps: float
     species_prompt: tuple[str, ...]
     frames: list[SampledFrame]
+    n_frames: int = 0
+    """The file's frame count, as decoding counted it (0 where unknown)."""
 
 
 def known_videos(store: SessionLike) -> dict[str, dict[str, Any]]:
@@ -69,8 +71,8 @@ def video(store: SessionLike, video_id: str, *, need_file: bool = True) -> Video
     `InputError`."""
     session = as_session(store)
     with session.reading():
-        rows = session.rows("SELECT path, width, height, fps, species_prompt FROM videos "
-                            "WHERE video_id = ?", [video_id])
+        rows = session.rows("SELECT path, width, height, fps, species_prompt, n_frames "
+                            "FROM videos WHERE video_id = ?", [video_id])
         if not rows:
             known = sorted(known_videos(session))
             has = f"it has {', '.join(known[:8])}" if known else "it has none yet"
@@ -84,7 +86,8 @@ def video(store: SessionLike, video_id: str, *, need_file: bool = True) -> Video
         raise InputError(f"{path}: the video of {video_id!r} has moved; ingest it again")
     prompt = tuple(s.strip() for s in (v["species_prompt"] or "").split(",") if s.strip())
     return VideoRecord(video_id, path, v["width"], v["height"], v["fps"], prompt,
-                       [SampledFrame(f["frame"], f["source_frame"], f["t"]) for f in frames])
+                       [SampledFrame(f["frame"], f["source_frame"], f["t"]) for f in frames],
+                       int(v["n_frames"] or 0))
 
 
 # --- runs --------------------------------------------------------------------------------

@@ -44,6 +44,30 @@ class MapScores:
                 "unmatched": self.unmatched}
 
 
+@dataclass(frozen=True)
+class _Truth:
+    shown: dict[tuple[int, int], int | None]
+    """(frame, our track) -> the true animal that box's mask shows (None: none)."""
+    animals: dict[tuple[int, int], dict]
+    """(frame, true animal) -> its row of ``animals.parquet``."""
+    home: dict
+
+    def latlon(self, east: np.ndarray, north: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ENU metres of the flight's world to latitude and longitude, as its SRT has them."""
+        return enu_to_latlon(np.asarray(east), np.asarray(north), self.home["lat"],
+                             self.home["lon"])
+
+
+def _truth(store: SessionLike, video_id: str, flight_dir: Path) -> _Truth:
+    animals = pq.read_table(flight_dir / "ground_truth" / "animals.parquet",
+                            columns=["frame", "track_id", "cx", "cy", "qw", "qx", "qy", "qz"]
+                            ).to_pylist()
+    return _Truth({(b["frame"], b["track_id"]): m.track_id
+                   for b, m in matched_boxes(store, video_id, flight_dir)},
+                  {(a["frame"], a["track_id"]): a for a in animals},
+                  json.loads((flight_dir / "scene.json").read_text())["home"])
+
+
 def score_map(boxes_layer: Path, store: SessionLike, video_id: str, flight_dir: Path
               ) -> MapScores:
     """Score the ``boxes`` layer (a GeoParquet file of `exporters.gis`) of ``video_id``."""
@@ -54,21 +78,15 @@ def score_map(boxes_layer: Path, store: SessionLike, video_id: str, flight_dir: 
     layer = layer[layer["video_id"] == video_id]
     if layer.empty:
         raise InputError(f"{boxes_layer}: no box of video {video_id!r}")
-    truth_of = {(b["frame"], b["track_id"]): m.track_id
-                for b, m in matched_boxes(store, video_id, flight_dir)}
-    home = json.loads((flight_dir / "scene.json").read_text())["home"]
-    animals = pq.read_table(flight_dir / "ground_truth" / "animals.parquet",
-                            columns=["frame", "track_id", "cx", "cy", "qw", "qx", "qy", "qz"]
-                            ).to_pylist()
-    true_at = {(a["frame"], a["track_id"]): a for a in animals}
+    truth = _truth(store, video_id, flight_dir)
     ours_lon, ours_lat, true_e, true_n, heading, true_heading = [], [], [], [], [], []
     unmatched = 0
     for row in layer.itertuples():
-        animal = truth_of.get((row.frame, row.track_id))
+        animal = truth.shown.get((row.frame, row.track_id))
         if animal is None:
             unmatched += 1
             continue
-        a = true_at[(row.frame, animal)]
+        a = truth.animals[(row.frame, animal)]
         ours_lon.append(row.geometry.x)
         ours_lat.append(row.geometry.y)
         true_e.append(a["cx"])
@@ -77,7 +95,7 @@ def score_map(boxes_layer: Path, store: SessionLike, video_id: str, flight_dir: 
         true_heading.append(_front_bearing(a))
     if not ours_lon:
         raise InputError(f"video {video_id!r}: no placed box shows a true animal")
-    lat, lon = enu_to_latlon(np.array(true_e), np.array(true_n), home["lat"], home["lon"])
+    lat, lon = truth.latlon(true_e, true_n)
     _, _, distance = Geod(ellps="WGS84").inv(np.array(ours_lon), np.array(ours_lat), lon, lat)
     turn = np.abs((np.array(heading, dtype=float) - np.array(true_heading) + 180) % 360 - 180)
     return MapScores(np.asarray(distance, dtype=float), turn, unmatched)
@@ -119,14 +137,11 @@ def score_track_lines(layers: Path, store: SessionLike, video_id: str, flight_di
     boxes = gpd.read_parquet(layers / "boxes.parquet")
     tracks = tracks[tracks["video_id"] == video_id]
     boxes = boxes[boxes["video_id"] == video_id]
+    truth = _truth(store, video_id, flight_dir)
     votes: dict[int, Counter[int]] = {}
-    for b, m in matched_boxes(store, video_id, flight_dir):
-        if m.track_id is not None:
-            votes.setdefault(b["track_id"], Counter())[m.track_id] += 1
-    home = json.loads((flight_dir / "scene.json").read_text())["home"]
-    animals = pq.read_table(flight_dir / "ground_truth" / "animals.parquet",
-                            columns=["frame", "track_id", "cx", "cy"]).to_pylist()
-    true_at = {(a["frame"], a["track_id"]): (a["cx"], a["cy"]) for a in animals}
+    for (_, track), animal in truth.shown.items():
+        if animal is not None:
+            votes.setdefault(track, Counter())[animal] += 1
     geod = Geod(ellps="WGS84")
     errors, ratios = [], []
     for line in tracks.itertuples():
@@ -134,13 +149,13 @@ def score_track_lines(layers: Path, store: SessionLike, video_id: str, flight_di
             continue
         animal = votes[line.track_id].most_common(1)[0][0]
         frames = sorted(boxes.loc[boxes["track_id"] == line.track_id, "frame"].tolist())
-        truth = [true_at.get((f, animal)) for f in frames]
-        keep = [i for i, xy in enumerate(truth) if xy is not None]
+        true_rows = [truth.animals.get((f, animal)) for f in frames]
+        keep = [i for i, a in enumerate(true_rows) if a is not None]
         if len(keep) < 2:
             continue
-        east = np.array([truth[i][0] for i in keep])
-        north = np.array([truth[i][1] for i in keep])
-        lat, lon = enu_to_latlon(east, north, home["lat"], home["lon"])
+        east = np.array([true_rows[i]["cx"] for i in keep])
+        north = np.array([true_rows[i]["cy"] for i in keep])
+        lat, lon = truth.latlon(east, north)
         vertices = np.asarray(line.geometry.coords)[keep]
         _, _, distance = geod.inv(vertices[:, 0], vertices[:, 1], lon, lat)
         errors += np.asarray(distance, dtype=float).tolist()

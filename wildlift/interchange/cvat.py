@@ -509,8 +509,7 @@ def _import(session: Session, video_id: str, file: Path, data: bytes, parsed: Cv
             min_iou: float, actor: str | None) -> ImportReport:
     with session.reading():
         record = reads.video(session, video_id, need_file=False)
-        n_frames = session.rows("SELECT n_frames FROM videos WHERE video_id = ?",
-                                [video_id])[0]["n_frames"]
+        n_frames = record.n_frames
         if parsed.original_size is not None and parsed.original_size != (record.width,
                                                                           record.height):
             w, h = parsed.original_size
