@@ -277,7 +277,8 @@ def test_two_tracks_swapped_from_a_frame_on_are_named_with_the_frame(store_copy,
     assert (a, frame, a, b) in found and (b, frame, b, a) in found
     assert any(f"identity switch in their track {a} at frame {frame}" in line
                for line in report.lines())
-    assert f"wildlift edit split herd {a} {frame}" in report.edits
+    # The edit names the store, so that a person can run it as printed.
+    assert f"wildlift edit split --store {store_copy} herd {a} {frame}" in report.edits
 
 
 @pytest.mark.slow

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import shlex
 import xml.etree.ElementTree as ET
 from collections import Counter
 from dataclasses import dataclass, field
@@ -371,7 +372,8 @@ class ImportReport:
 def compare(*, video_id: str, cvat_track_ids: list[int], labels: list[str],
             frames: np.ndarray, box_tracks: np.ndarray, matched_det: list[int | None],
             identities: dict[tuple[int, int], int], detections: list[tuple[int, int]],
-            spans: dict[int, tuple[int, int]], next_track_id: int
+            spans: dict[int, tuple[int, int]], next_track_id: int,
+            store: Path | None = None
             ) -> tuple[list[TheirTrack], list[Switch], list[Merged],
                        list[tuple[int, int, int]], list[str]]:
     """Where their tracks and ours disagree.
@@ -380,7 +382,8 @@ def compare(*, video_id: str, cvat_track_ids: list[int], labels: list[str],
     ``matched_det`` the det_id each matched (None: none); ``identities`` our track of each
     tracked detection ``(frame, det_id)``; ``detections`` every detection of ours on the
     compared frames; ``spans`` our tracks' first and last frames (the ``boxes`` view);
-    ``next_track_id`` the id the store gives the next split. Returns their tracks, the
+    ``next_track_id`` the id the store gives the next split; ``store`` the folder the
+    fixing edits name (``--store``; left out for None). Returns their tracks, the
     switches, the merged tracks, our unmatched detections and the fixing edits."""
     frames = np.asarray(frames, dtype=np.int64)
     box_tracks = np.asarray(box_tracks, dtype=np.int64)
@@ -422,12 +425,13 @@ def compare(*, video_id: str, cvat_track_ids: list[int], labels: list[str],
     # no disagreement: neither side calls it an animal to follow.
     unmatched_ours = [(f, d, identities[f, d]) for f, d in sorted(detections)
                       if (f, d) not in matched_keys and (f, d) in identities]
-    edits = _fixes(video_id, switches, merged, spans, next_track_id)
+    edits = _fixes(video_id, switches, merged, spans, next_track_id, store)
     return tracks, switches, merged, unmatched_ours, edits
 
 
 def _fixes(video_id: str, switches: list[Switch], merged: list[Merged],
-           spans: dict[int, tuple[int, int]], next_track_id: int) -> list[str]:
+           spans: dict[int, tuple[int, int]], next_track_id: int,
+           store: Path | None) -> list[str]:
     """Edits that give each of their tracks one track of ours: at a switch from A to B at
     frame f, A keeps the frames before f and takes B's from f on (a merge alone where B
     begins after A ends); a track of ours that holds several of theirs is split where each
@@ -435,17 +439,19 @@ def _fixes(video_id: str, switches: list[Switch], merged: list[Merged],
     commands: list[str] = []
     splits: dict[tuple[int, int], int] = {}  # (track, frame) -> the new id
     new_id = next_track_id
+    # Commands a person copies: they must edit the store the import went to.
+    where = "" if store is None else f"--store {shlex.quote(str(store))} "
 
     def split(track: int, frame: int) -> int:
         nonlocal new_id
         if (track, frame) not in splits:
             splits[track, frame] = new_id
-            commands.append(f"wildlift edit split {video_id} {track} {frame}")
+            commands.append(f"wildlift edit split {where}{video_id} {track} {frame}")
             new_id += 1
         return splits[track, frame]
 
     def merge(kept: int, other: int) -> None:
-        command = f"wildlift edit merge {video_id} {kept} {other}"
+        command = f"wildlift edit merge {where}{video_id} {kept} {other}"
         if command not in commands:
             commands.append(command)
 
@@ -602,7 +608,7 @@ def report_of(store: SessionLike, event: TracksImported) -> ImportReport:
         frames=np.array([r[0] for r in rows], dtype=np.int64),
         box_tracks=np.array([r[1] for r in rows], dtype=np.int64),
         matched_det=[r[2] for r in rows], identities=identities, detections=detections,
-        spans=spans, next_track_id=int(top or 0) + 1)
+        spans=spans, next_track_id=int(top or 0) + 1, store=session.path)
     # Their boxes on sampled frames: every match and every unmatched one.
     return ImportReport(
         video_id=video_id, import_id=event.import_id, file=event.file, sha256=event.sha256,
