@@ -250,7 +250,7 @@ def test_two_tracks_swapped_from_a_frame_on_are_named_with_the_frame(store_copy,
     frames_of = {int(t.attrib["id"]): {int(b.attrib["frame"]) for b in t.iter("box")
                                        if b.attrib["outside"] == "0"}
                  for t in root.iterfind("track")}
-    # Two tracks both seen on at least two sampled frames from one on.
+    # Two tracks seen together on at least three sampled frames.
     pairs = [(a, b) for a in frames_of for b in frames_of if a < b
              and len(frames_of[a] & frames_of[b]) >= 3]
     a, b = pairs[0]

@@ -111,10 +111,15 @@ def test_media_are_the_exemplars_with_their_viewpoints(export, survey):
 
 def test_the_bilateral_table_is_the_views(export, survey):
     _, rows = read_csv(export / BILATERAL)
-    expected = bilateral(survey.store)
-    assert [(int(r["track_id"]), r["complete"] == "yes", r["left_grade"], r["right_grade"])
-            for r in rows] == [(b.track_id, b.complete, b.left.grade or "",
-                                b.right.grade or "") for b in expected]
+    with store_service.open_for_reading(survey.store) as opened:
+        best = {(r["track_id"], r["face"]): r["grade"] for r in opened.query(
+            "SELECT track_id, face, min(grade) AS grade FROM face_visibility WHERE face IN "
+            "('left', 'right') GROUP BY ALL").to_pylist()}  # 'A' < 'B' < 'C' < 'F'
+    tracks = sorted({t for t, _ in best})
+    assert [(int(r["track_id"]), r["left_grade"], r["right_grade"]) for r in rows] == [
+        (t, best[t, "left"], best[t, "right"]) for t in tracks]
+    assert [r["complete"] == "yes" for r in rows] == [b.complete for b in
+                                                      bilateral(survey.store)]
     for r in rows:
         assert (r["complete"] == "yes") == (
             r["left_grade"] in ("A", "B") and r["right_grade"] in ("A", "B"))
@@ -136,11 +141,14 @@ def test_positions_are_the_maps(export, survey, tmp_path):
 
 
 def test_the_export_is_deterministic(export, survey, tmp_path):
-    CliRunner().invoke(main, ["export", "wildbook", "--store", str(survey.store),
-                              str(tmp_path / "again"), "--per-face", "2", "--location-id",
-                              "Mpala"])
-    for name in (SHEET, MEDIA, BILATERAL):
-        assert (tmp_path / "again" / name).read_bytes() == (export / name).read_bytes()
+    again = CliRunner().invoke(main, ["export", "wildbook", "--store", str(survey.store),
+                                      str(tmp_path / "again"), "--per-face", "2",
+                                      "--location-id", "Mpala"])
+    assert again.exit_code == 0, again.output
+    names = [SHEET, MEDIA, BILATERAL] + [f"media/{p.name}" for p in (export / "media").iterdir()]
+    for name in names:
+        assert (tmp_path / "again" / name).read_bytes() == (export / name).read_bytes(), name
+    assert len(list((tmp_path / "again" / "media").iterdir())) == len(names) - 3
 
 
 def test_where_keeps_only_the_selected_frames(survey, tmp_path):
@@ -223,7 +231,7 @@ def test_a_moved_video_is_refused_before_anything_is_written(survey, tmp_path):
 def test_a_species_without_a_binomial_is_refused(unclocked, tmp_path):
     data = load_export(unclocked)
     data.videos[0].classes[:] = ["warthog"] * len(data.videos[0].classes)
-    with pytest.raises(Exception, match='--taxon warthog="Genus epithet"'):
+    with pytest.raises(InputError, match='--taxon warthog="Genus epithet"'):
         export_wildbook(data, tmp_path / "wb", unclocked,
                         date=__import__("datetime").datetime(2024, 1, 31))
     assert not (tmp_path / "wb").exists()

@@ -70,8 +70,13 @@ def test_iou_and_the_hungarian_match_per_frame():
     a = np.array([[0, 0, 10, 10], [20, 0, 30, 10]], dtype=float)
     assert iou_matrix(a, a[::-1]).tolist() == [[0.0, 1.0], [1.0, 0.0]]
     assert iou_matrix(a[:1], np.array([[5, 0, 15, 10]]))[0, 0] == pytest.approx(1 / 3)
-    # Greedy on their first box would take our first (0.82 for each) and leave their
-    # second a poorer one; the assignment gives each its own.
+    # Greedy on their first box would take our first (IoU 0.54) and leave their second
+    # 0.05 with our other; the assignment gives each the one it overlaps well.
+    theirs = np.array([[0, 0, 10, 10], [5, 0, 15, 10]], dtype=float)
+    ours = np.array([[3, 0, 13, 10], [-4, 0, 6, 10]], dtype=float)
+    ti, oi, _ = match_boxes(np.zeros(2), theirs, np.zeros(2), ours, min_iou=0.4)
+    assert ti.tolist() == [0, 1] and oi.tolist() == [1, 0]
+    # The same box among others is its own match.
     theirs = np.array([[1, 0, 11, 10], [3, 0, 13, 10]], dtype=float)
     ours = np.array([[2, 0, 12, 10], [3, 0, 13, 10], [1, 0, 11, 10]], dtype=float)
     ti, oi, iou = match_boxes(np.zeros(2), theirs, np.zeros(3), ours)

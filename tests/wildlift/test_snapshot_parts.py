@@ -44,7 +44,9 @@ def test_an_edit_rewrites_its_video_s_files_and_the_snapshot_is_the_database(tmp
     for table in ("boxes", "box_edits", "history", "face_labels", "coverage"):
         old, new = before.tables[table], after.tables[table]
         assert new.key == "video_id"
-        if "flight0000" in old.parts:
+        if table in ("box_edits", "history"):  # only the second flight was ever edited
+            assert set(new.parts) == {"flight0001"}, table
+        else:
             assert new.parts["flight0000"] == old.parts["flight0000"], table  # kept
         assert new.parts["flight0001"] != old.parts.get("flight0001"), table
     assert Manifest.load(path / "views") == after

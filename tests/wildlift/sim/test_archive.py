@@ -59,7 +59,7 @@ def test_flights_read_as_a_real_run_s(archive):
     assert 0 < grade_a < SIZE.boxes
 
 
-def test_the_same_seed_makes_the_same_archive(tmp_path, archive):
+def test_a_flights_fit_is_the_same_whatever_the_archives_size(tmp_path, archive):
     _, report = archive
     again = make_archive(tmp_path / "again", ArchiveSize(flights=1, frames=30, animals=3,
                                                          edits=8), seed=3)

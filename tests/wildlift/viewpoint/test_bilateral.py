@@ -48,5 +48,6 @@ def test_complete_needs_both_flanks_at_a_or_b():
     b = Bilateral("v", 3, "zebra", left, right)
     assert not b.complete and b.missing == ("right",)
     assert b.line().startswith("track 3 (zebra): missing right; left B at frame 1, right C")
-    assert Bilateral("v", 3, None, left, left).line() == (
-        "track 3: complete; left B at frame 1, left B at frame 1")
+    both = Bilateral("v", 3, None, left, flank("right", [_row(2, "A")], None))
+    assert both.complete and both.missing == ()
+    assert both.line() == "track 3: complete; left B at frame 1, right A at frame 2"
